@@ -1,0 +1,292 @@
+//! The paper's metrics — ECR, ICR, TD, CT — and the collision checks behind them.
+//!
+//! Definitions (paper §IV, "Evaluation Metrics"), over a set of fleets:
+//! - **ECR**: trajectories with an environment collision / all trajectories. A collision
+//!   is a point closer to an obstacle than `S_thresh` (`sdf < S_thresh`); leaving the
+//!   flyable volume (below the ground, above the ceiling) also counts.
+//! - **ICR**: trajectories in at least one inter-agent collision / all trajectories. Two
+//!   agents collide when their distance is below `dist_thresh` at times within `t_thresh`.
+//!   (The paper's "number of inter-trajectory collisions over the number of
+//!   trajectories" is read per trajectory so that ICR, like ECR, lies in [0, 1]; the
+//!   colliding pairs are reported too.)
+//! - **TD**: mean travel distance (nu). **CT**: mean calculation time (s), measured by
+//!   the caller and passed through.
+//!
+//! [`CheckMode::Waypoints`] checks only at waypoints, as the paper does; it misses
+//! collisions between sparse waypoints. [`CheckMode::Continuous`] assumes linear motion
+//! between waypoints: the environment is checked along every segment with steps of at
+//! most `S_thresh / 2` (longer steps only where the SDF proves them safe), and two agents
+//! by their exact closest approach over every interval where both move linearly
+//! (within the overlap of their time spans; `t_thresh` plays no part).
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::frame::{Bounds, Point};
+use crate::sdf::ExactSdf;
+use crate::trajectory::{Fleet, Trajectory};
+
+/// The thresholds of the metrics.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Thresholds {
+    /// `S_thresh`: the safety distance to obstacles (nu).
+    pub safety_distance_nu: f32,
+    /// `t_thresh`: waypoints closer in time than this are compared (s); waypoint mode only.
+    pub inter_time_s: f32,
+    /// `dist_thresh`: the safety distance between agents (nu).
+    pub inter_distance_nu: f32,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Self {
+            safety_distance_nu: 0.02,
+            inter_time_s: 0.1,
+            inter_distance_nu: 0.04,
+        }
+    }
+}
+
+/// Where collisions are looked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CheckMode {
+    /// At waypoints only, as in the paper.
+    Waypoints,
+    /// Along the linear motion between waypoints.
+    Continuous,
+}
+
+/// The smallest step of the continuous environment check (nu), so that a zero safety
+/// distance still terminates.
+const MIN_STEP_NU: f32 = 1e-4;
+
+/// Whether `trajectory` comes closer than `safety_distance_nu` to an obstacle or leaves `bounds`.
+pub fn env_collides(
+    trajectory: &Trajectory,
+    sdf: &ExactSdf,
+    bounds: &Bounds,
+    safety_distance_nu: f32,
+    mode: CheckMode,
+) -> bool {
+    let w = trajectory.waypoints();
+    // The volume is a box: if the waypoints are in it, so are the segments between them.
+    if trajectory.check_in(bounds).is_err() {
+        return true;
+    }
+    match mode {
+        CheckMode::Waypoints => w
+            .iter()
+            .any(|p| sdf.distance(&p.position) < safety_distance_nu),
+        CheckMode::Continuous => w
+            .windows(2)
+            .any(|s| segment_collides(&s[0].position, &s[1].position, sdf, safety_distance_nu)),
+    }
+}
+
+/// Walks the segment `a → b`: at a point of signed distance `d`, every point within
+/// `d - S` is at least `S` from obstacles (the SDF is 1-Lipschitz), so the walk may skip
+/// that far; elsewhere it steps `S / 2`.
+fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu: f32) -> bool {
+    let ab = b - a;
+    let len = ab.norm();
+    let min_step = (safety_distance_nu / 2.0).max(MIN_STEP_NU);
+    let mut s = 0.0f32;
+    loop {
+        let p = if len > 0.0 { a + ab * (s / len) } else { *a };
+        let d = sdf.distance(&p);
+        if d < safety_distance_nu {
+            return true;
+        }
+        if s >= len {
+            return false;
+        }
+        s = (s + (d - safety_distance_nu).max(min_step)).min(len);
+    }
+}
+
+/// Axis-aligned box of a trajectory's waypoints.
+fn waypoint_box(t: &Trajectory) -> Bounds {
+    let first = t.first().position;
+    t.waypoints()
+        .iter()
+        .fold(Bounds::new(first, first), |b, w| {
+            Bounds::new(b.min.inf(&w.position), b.max.sup(&w.position))
+        })
+}
+
+fn boxes_within(a: &Bounds, b: &Bounds, dist: f32) -> bool {
+    (0..3).all(|i| a.min[i] - b.max[i] < dist && b.min[i] - a.max[i] < dist)
+}
+
+/// Whether two trajectories collide (see the module doc for each mode).
+pub fn pair_collides(a: &Trajectory, b: &Trajectory, th: &Thresholds, mode: CheckMode) -> bool {
+    let dist = th.inter_distance_nu;
+    match mode {
+        CheckMode::Waypoints => {
+            let wb = b.waypoints();
+            a.waypoints().iter().any(|p| {
+                let lo = wb.partition_point(|q| q.t_s < p.t_s - th.inter_time_s);
+                wb[lo..]
+                    .iter()
+                    .take_while(|q| q.t_s <= p.t_s + th.inter_time_s)
+                    .any(|q| (p.position - q.position).norm() < dist)
+            })
+        }
+        CheckMode::Continuous => closest_approach_nu(a, b).is_some_and(|d| d < dist),
+    }
+}
+
+/// The smallest distance between two agents at the same time, over the overlap of their
+/// time spans, assuming linear motion between waypoints; `None` if the spans do not overlap.
+pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
+    let (lo, hi) = (
+        a.first().t_s.max(b.first().t_s),
+        a.last().t_s.min(b.last().t_s),
+    );
+    if lo > hi {
+        return None;
+    }
+    let mut times: Vec<f32> = a
+        .waypoints()
+        .iter()
+        .chain(b.waypoints())
+        .map(|w| w.t_s)
+        .filter(|&t| t > lo && t < hi)
+        .collect();
+    times.push(lo);
+    times.push(hi);
+    times.sort_by(f32::total_cmp);
+    times.dedup();
+    let gap = |t: f32| a.position_at(t) - b.position_at(t);
+    let mut best = gap(lo).norm();
+    for w in times.windows(2) {
+        let (r0, r1) = (gap(w[0]), gap(w[1]));
+        // Both move linearly over [w0, w1], so their gap does too: r(u) = r0 + (r1 - r0) u.
+        let dr = r1 - r0;
+        let dd = dr.norm_squared();
+        let u = if dd > 0.0 {
+            (-r0.dot(&dr) / dd).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        best = best.min((r0 + dr * u).norm());
+    }
+    Some(best)
+}
+
+/// The collision checks of one fleet.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FleetCheck {
+    /// Per agent: an environment collision.
+    pub env: Vec<bool>,
+    /// Per agent: at least one inter-agent collision.
+    pub inter: Vec<bool>,
+    /// The colliding pairs `(i, k)`, `i < k`, in order.
+    pub pairs: Vec<(usize, usize)>,
+}
+
+impl FleetCheck {
+    /// Whether agent `i` passed both checks.
+    pub fn valid(&self, i: usize) -> bool {
+        !self.env[i] && !self.inter[i]
+    }
+
+    /// Whether every agent passed both checks.
+    pub fn all_valid(&self) -> bool {
+        (0..self.env.len()).all(|i| self.valid(i))
+    }
+}
+
+/// Runs the environment and inter-agent checks on every agent of `fleet`.
+pub fn check_fleet(
+    fleet: &Fleet,
+    sdf: &ExactSdf,
+    bounds: &Bounds,
+    th: &Thresholds,
+    mode: CheckMode,
+) -> FleetCheck {
+    let t = &fleet.trajectories;
+    let env = t
+        .iter()
+        .map(|tr| env_collides(tr, sdf, bounds, th.safety_distance_nu, mode))
+        .collect();
+    let boxes: Vec<Bounds> = t.iter().map(waypoint_box).collect();
+    let mut inter = vec![false; t.len()];
+    let mut pairs = Vec::new();
+    for i in 0..t.len() {
+        for k in i + 1..t.len() {
+            if boxes_within(&boxes[i], &boxes[k], th.inter_distance_nu)
+                && pair_collides(&t[i], &t[k], th, mode)
+            {
+                inter[i] = true;
+                inter[k] = true;
+                pairs.push((i, k));
+            }
+        }
+    }
+    FleetCheck { env, inter, pairs }
+}
+
+/// The paper's metrics over a set of fleets.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// How the checks were made.
+    pub mode: CheckMode,
+    /// Trajectories counted.
+    pub trajectories: usize,
+    /// Environment collision rate.
+    pub ecr: f64,
+    /// Inter-agent collision rate (per trajectory).
+    pub icr: f64,
+    /// Colliding pairs over all fleets.
+    pub colliding_pairs: usize,
+    /// Mean travel distance (nu).
+    pub td_nu: f64,
+    /// Mean calculation time (s), if the caller measured one.
+    pub ct_s: Option<f64>,
+}
+
+/// Computes [`Metrics`] over `fleets` (in parallel); `ct_s` is passed through.
+pub fn evaluate(
+    fleets: &[Fleet],
+    sdf: &ExactSdf,
+    bounds: &Bounds,
+    th: &Thresholds,
+    mode: CheckMode,
+    ct_s: Option<f64>,
+) -> Metrics {
+    let checks: Vec<FleetCheck> = fleets
+        .par_iter()
+        .map(|f| check_fleet(f, sdf, bounds, th, mode))
+        .collect();
+    let trajectories: usize = fleets.iter().map(Fleet::len).sum();
+    let count = |pick: &dyn Fn(&FleetCheck) -> usize| checks.iter().map(pick).sum::<usize>();
+    let env = count(&|c| c.env.iter().filter(|&&x| x).count());
+    let inter = count(&|c| c.inter.iter().filter(|&&x| x).count());
+    let length: f64 = fleets
+        .iter()
+        .flat_map(|f| &f.trajectories)
+        .map(|t| f64::from(t.length_nu()))
+        .sum();
+    let rate = |n: usize| {
+        if trajectories == 0 {
+            0.0
+        } else {
+            n as f64 / trajectories as f64
+        }
+    };
+    Metrics {
+        mode,
+        trajectories,
+        ecr: rate(env),
+        icr: rate(inter),
+        colliding_pairs: count(&|c| c.pairs.len()),
+        td_nu: if trajectories == 0 {
+            0.0
+        } else {
+            length / trajectories as f64
+        },
+        ct_s,
+    }
+}

@@ -1,0 +1,172 @@
+//! Scenes: a static obstacle mesh in the scene frame plus its flyable volume.
+//!
+//! A [`Scene`] is either one of the three built-in procedural scenes (modelled on the
+//! paper's Table 1) or a triangle-mesh file normalized into the scene frame. Obstacles
+//! are closed, outward-oriented, pairwise disjoint triangle meshes, so the signed
+//! distance of the whole mesh is the union's and any third-party mesh library computes
+//! the same value from the exported OBJ.
+
+mod import;
+mod mesh;
+mod procedural;
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+pub use import::{ImportError, MAX_MESH_FILE_BYTES, MAX_MESH_TRIANGLES};
+pub use mesh::{MeshBuilder, Placement, TriangleMesh};
+
+use crate::frame::Bounds;
+
+/// The names of the built-in scenes, in the order `ntm scene list` prints them.
+pub const BUILTIN_SCENES: [&str; 3] = ["stonehenge", "ice_forest", "building_forest"];
+
+/// Errors of loading or exporting a scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The name is no built-in scene and no file exists at that path.
+    #[error("unknown scene '{0}': not a built-in scene ({builtins}) and no such file", builtins = BUILTIN_SCENES.join(", "))]
+    Unknown(String),
+    /// The mesh file could not be imported.
+    #[error(transparent)]
+    Import(#[from] ImportError),
+    /// Writing an export failed.
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file being written.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// How an imported mesh was mapped into the scene frame: `p_scene = scale * p_file + translation`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Normalization {
+    /// Uniform scale factor (nu per file unit).
+    pub scale: f32,
+    /// Translation applied after scaling (nu).
+    pub translation: [f32; 3],
+}
+
+/// Where a scene came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum SceneSource {
+    /// A built-in procedural scene.
+    Builtin,
+    /// A mesh file, and the transform that normalized it.
+    Imported {
+        /// The file as given.
+        path: String,
+        /// File frame → scene frame.
+        normalization: Normalization,
+    },
+}
+
+/// A static scene: obstacles and the flyable volume, in the scene frame.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    /// Built-in name, or the file stem of an imported mesh.
+    pub name: String,
+    /// The obstacle surfaces (nu).
+    pub mesh: TriangleMesh,
+    /// The flyable volume: ground (`z = 0`) to ceiling.
+    pub bounds: Bounds,
+    /// How many metres one normalized unit stands for.
+    pub metres_per_unit: f32,
+    /// Built-in, or imported with its normalization.
+    pub source: SceneSource,
+}
+
+impl Scene {
+    /// A built-in scene by name, or `None` if the name is not one of [`BUILTIN_SCENES`].
+    pub fn builtin(name: &str) -> Option<Self> {
+        match name {
+            "stonehenge" => Some(procedural::stonehenge()),
+            "ice_forest" => Some(procedural::ice_forest()),
+            "building_forest" => Some(procedural::building_forest()),
+            _ => None,
+        }
+    }
+
+    /// What `--env` means everywhere: a built-in scene name, else a mesh file path.
+    pub fn load(env: &str) -> Result<Self, SceneError> {
+        if let Some(scene) = Self::builtin(env) {
+            return Ok(scene);
+        }
+        let path = Path::new(env);
+        if !path.exists() {
+            return Err(SceneError::Unknown(env.to_owned()));
+        }
+        Ok(import::import_mesh_file(path)?)
+    }
+
+    /// Number of obstacles (the mesh's closed components).
+    pub fn obstacle_count(&self) -> usize {
+        self.mesh.obstacles.len()
+    }
+
+    /// Hash of the geometry and the frame: vertices, triangles, bounds and scale, as
+    /// little-endian bytes under SHA-256, in lowercase hex. Datasets and checkpoints
+    /// record it so that they are never used with another scene.
+    pub fn fingerprint(&self) -> String {
+        let mut h = Sha256::new();
+        h.update(b"ntm-scene-v1\0");
+        for v in self.bounds.to_array() {
+            h.update(v.to_le_bytes());
+        }
+        h.update(self.metres_per_unit.to_le_bytes());
+        h.update((self.mesh.vertices.len() as u64).to_le_bytes());
+        for v in &self.mesh.vertices {
+            for c in v {
+                h.update(c.to_le_bytes());
+            }
+        }
+        h.update((self.mesh.triangles.len() as u64).to_le_bytes());
+        for t in &self.mesh.triangles {
+            for i in t {
+                h.update(i.to_le_bytes());
+            }
+        }
+        hex::encode(h.finalize())
+    }
+
+    /// Writes the obstacles as a Wavefront OBJ (one `o` group per obstacle, scene frame,
+    /// nu), with every coordinate printed so that it reads back to the same `f32`.
+    pub fn write_obj(&self, out: &mut impl Write) -> std::io::Result<()> {
+        writeln!(
+            out,
+            "# ntm scene '{}' (scene frame: z up, normalized units)",
+            self.name
+        )?;
+        writeln!(out, "# fingerprint {}", self.fingerprint())?;
+        writeln!(out, "# flyable volume {:?}", self.bounds.to_array())?;
+        for v in &self.mesh.vertices {
+            writeln!(out, "v {:?} {:?} {:?}", v[0], v[1], v[2])?;
+        }
+        for (k, range) in self.mesh.obstacles.iter().enumerate() {
+            writeln!(out, "o obstacle_{k}")?;
+            for t in &self.mesh.triangles[range.start as usize..range.end as usize] {
+                writeln!(out, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// [`Self::write_obj`] to a file.
+    pub fn export_obj(&self, path: &Path) -> Result<(), SceneError> {
+        let write = || -> std::io::Result<()> {
+            let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+            self.write_obj(&mut f)?;
+            f.flush()
+        };
+        write().map_err(|source| SceneError::Write {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+}

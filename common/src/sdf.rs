@@ -1,0 +1,129 @@
+//! The exact signed distance of a scene's obstacle mesh, via parry3d.
+//!
+//! Negative inside an obstacle, positive outside, zero on its surface, in normalized
+//! units. The magnitude is the distance to the closest triangle; the sign comes from the
+//! angle-weighted pseudo-normal of the closest feature (Bærentzen & Aanæs 2005), which is
+//! exact for closed, consistently oriented, pairwise disjoint surfaces: the only kind a
+//! [`crate::Scene`] holds.
+
+use parry3d::math::Vector as PVector;
+use parry3d::query::PointQueryWithLocation;
+use parry3d::shape::{TriMesh, TriMeshFlags};
+use rayon::prelude::*;
+
+use crate::frame::Point;
+use crate::scene::TriangleMesh;
+
+/// Why a mesh cannot carry a signed distance.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TopologyError {
+    /// The mesh has no triangles.
+    #[error("the mesh has no triangles")]
+    Empty,
+    /// A triangle refers to a vertex that does not exist.
+    #[error("triangle {triangle} refers to vertex {index}, but there are only {vertices} vertices")]
+    IndexOutOfRange {
+        /// The triangle's position in the file's triangle list.
+        triangle: usize,
+        /// The bad index.
+        index: u32,
+        /// How many vertices there are.
+        vertices: usize,
+    },
+    /// An edge is shared by more than two triangles, or two neighbours disagree on orientation.
+    #[error("the surface is not a consistently oriented manifold: {0}")]
+    NotManifold(String),
+    /// Some edges border only one triangle: the surface has holes.
+    #[error(
+        "the surface is not closed: {boundary_edges} edges border a single triangle (a signed distance needs closed surfaces)"
+    )]
+    NotClosed {
+        /// Number of half-edges without a twin.
+        boundary_edges: usize,
+    },
+}
+
+/// Builds parry's mesh with half-edge topology, checking that it is a closed,
+/// consistently oriented manifold; also returns the triangles of each connected
+/// component, in parry's order.
+pub(crate) fn checked_parry_mesh(
+    mesh: &TriangleMesh,
+    flags: TriMeshFlags,
+) -> Result<(TriMesh, Vec<Vec<u32>>), TopologyError> {
+    if mesh.triangles.is_empty() {
+        return Err(TopologyError::Empty);
+    }
+    let vertices = mesh.vertices.len();
+    for (triangle, t) in mesh.triangles.iter().enumerate() {
+        if let Some(&index) = t.iter().find(|&&i| i as usize >= vertices) {
+            return Err(TopologyError::IndexOutOfRange {
+                triangle,
+                index,
+                vertices,
+            });
+        }
+    }
+    let points = mesh
+        .vertices
+        .iter()
+        .map(|v| PVector::new(v[0], v[1], v[2]))
+        .collect();
+    let mut trimesh =
+        TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)?;
+    trimesh
+        .set_flags(flags | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::CONNECTED_COMPONENTS)
+        .map_err(|e| TopologyError::NotManifold(format!("{e:?}")))?;
+    let topology = trimesh
+        .topology()
+        .ok_or_else(|| TopologyError::NotManifold("no topology".into()))?;
+    let boundary_edges = topology
+        .half_edges
+        .iter()
+        .filter(|e| e.twin == u32::MAX)
+        .count();
+    if boundary_edges > 0 {
+        return Err(TopologyError::NotClosed { boundary_edges });
+    }
+    let components = trimesh
+        .connected_components()
+        .map(|cc| {
+            cc.ranges
+                .windows(2)
+                .map(|w| cc.grouped_faces[w[0]..w[1]].to_vec())
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok((trimesh, components))
+}
+
+/// The exact signed distance of a closed obstacle mesh.
+#[derive(Debug)]
+pub struct ExactSdf {
+    mesh: TriMesh,
+}
+
+impl ExactSdf {
+    /// Builds the BVH and pseudo-normals of `mesh`, after checking that it is closed and
+    /// consistently oriented (see [`TopologyError`]).
+    ///
+    /// Performance: O(n log n) in the triangle count; ~20k triangles take milliseconds.
+    pub fn new(mesh: &TriangleMesh) -> Result<Self, TopologyError> {
+        let (mesh, _) = checked_parry_mesh(mesh, TriMeshFlags::ORIENTED)?;
+        Ok(Self { mesh })
+    }
+
+    /// Signed distance at `p` (scene frame, nu): negative inside an obstacle.
+    ///
+    /// Performance: a best-first BVH descent, a few microseconds per query.
+    pub fn distance(&self, p: &Point) -> f32 {
+        let q = PVector::new(p.x, p.y, p.z);
+        let (proj, _) = self.mesh.project_local_point_and_get_location(q, false);
+        let d = (q - proj.point).length();
+        if proj.is_inside { -d } else { d }
+    }
+
+    /// [`Self::distance`] at every point, in parallel (rayon); output order = input order.
+    pub fn distance_batch(&self, points: &[Point]) -> Vec<f32> {
+        points.par_iter().map(|p| self.distance(p)).collect()
+    }
+}

@@ -1,0 +1,307 @@
+//! 4D trajectories: time-stamped waypoints in the scene frame, and fleets of them.
+//!
+//! A [`Trajectory`] always holds at least two waypoints with finite coordinates and
+//! strictly increasing times; motion between waypoints is linear. This is the shape the
+//! paper uses: `T + 1` waypoints `(t_j, p_j)`, `j = 0..=T`.
+
+use crate::frame::{Bounds, Point};
+
+/// One 4D waypoint: a time (s) and a position in the scene frame (nu).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Waypoint {
+    /// Time (s) on the trajectory's clock.
+    pub t_s: f32,
+    /// Position (scene frame, nu).
+    pub position: Point,
+}
+
+impl Waypoint {
+    /// A waypoint at time `t_s` and position `(x, y, z)` (nu).
+    pub fn new(t_s: f32, x: f32, y: f32, z: f32) -> Self {
+        Self {
+            t_s,
+            position: Point::new(x, y, z),
+        }
+    }
+
+    /// `[t_s, x, y, z]`, the layout of datasets and of the wire.
+    pub fn to_array(&self) -> [f32; 4] {
+        [self.t_s, self.position.x, self.position.y, self.position.z]
+    }
+
+    /// The inverse of [`Self::to_array`].
+    pub fn from_array(a: [f32; 4]) -> Self {
+        Self::new(a[0], a[1], a[2], a[3])
+    }
+}
+
+/// Why waypoints do not form a valid trajectory.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrajectoryError {
+    /// Fewer than two waypoints.
+    #[error("a trajectory needs at least 2 waypoints, got {len}")]
+    TooShort {
+        /// How many there were.
+        len: usize,
+    },
+    /// A coordinate or time is NaN or infinite.
+    #[error("waypoint {index} is not finite")]
+    NonFinite {
+        /// The waypoint's index.
+        index: usize,
+    },
+    /// A time is not greater than the previous one.
+    #[error("waypoint {index}: time {t_s} s is not after the previous waypoint's {previous_s} s")]
+    NonIncreasingTime {
+        /// The waypoint's index.
+        index: usize,
+        /// Its time.
+        t_s: f32,
+        /// The previous waypoint's time.
+        previous_s: f32,
+    },
+    /// A waypoint lies outside the flyable volume.
+    #[error("waypoint {index} at ({x}, {y}, {z}) nu is outside the flyable volume")]
+    OutOfBounds {
+        /// The waypoint's index.
+        index: usize,
+        /// Its `x` (nu).
+        x: f32,
+        /// Its `y` (nu).
+        y: f32,
+        /// Its `z` (nu).
+        z: f32,
+    },
+}
+
+/// A piecewise-linear 4D trajectory (see the module doc for its invariants).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    waypoints: Vec<Waypoint>,
+}
+
+impl Trajectory {
+    /// Validates and wraps waypoints: at least two, finite, strictly increasing times.
+    pub fn new(waypoints: Vec<Waypoint>) -> Result<Self, TrajectoryError> {
+        if waypoints.len() < 2 {
+            return Err(TrajectoryError::TooShort {
+                len: waypoints.len(),
+            });
+        }
+        for (index, w) in waypoints.iter().enumerate() {
+            if !w.to_array().iter().all(|c| c.is_finite()) {
+                return Err(TrajectoryError::NonFinite { index });
+            }
+            if index > 0 && w.t_s <= waypoints[index - 1].t_s {
+                let previous_s = waypoints[index - 1].t_s;
+                return Err(TrajectoryError::NonIncreasingTime {
+                    index,
+                    t_s: w.t_s,
+                    previous_s,
+                });
+            }
+        }
+        Ok(Self { waypoints })
+    }
+
+    /// The straight-line proposal of the paper's eq. (2): `segments + 1` waypoints
+    /// `p_j = s + (g - s) j / T` at equally spaced times `t_j = duration_s · j / T`
+    /// (the paper uses `duration_s = T`).
+    pub fn line(
+        start: Point,
+        goal: Point,
+        segments: usize,
+        duration_s: f32,
+    ) -> Result<Self, TrajectoryError> {
+        let t = segments as f32;
+        let waypoints = (0..=segments)
+            .map(|j| {
+                let f = j as f32 / t;
+                Waypoint {
+                    t_s: duration_s * f,
+                    position: start + (goal - start) * f,
+                }
+            })
+            .collect();
+        Self::new(waypoints)
+    }
+
+    /// `segments + 1` waypoints along the polyline `path`, equally spaced in arc length
+    /// and in time from `t0_s` to `t0_s + duration_s` (constant speed): how a search
+    /// path becomes a trajectory.
+    pub fn along_path(
+        path: &[Point],
+        segments: usize,
+        t0_s: f32,
+        duration_s: f32,
+    ) -> Result<Self, TrajectoryError> {
+        if path.len() < 2 || segments == 0 {
+            return Err(TrajectoryError::TooShort {
+                len: path.len().min(segments + 1),
+            });
+        }
+        let mut cumulative = Vec::with_capacity(path.len());
+        let mut total = 0.0f64;
+        cumulative.push(0.0);
+        for w in path.windows(2) {
+            total += f64::from((w[1] - w[0]).norm());
+            cumulative.push(total);
+        }
+        let mut seg = 0usize;
+        let waypoints = (0..=segments)
+            .map(|j| {
+                let f = j as f64 / segments as f64;
+                let s = total * f;
+                while seg + 2 < path.len() && cumulative[seg + 1] < s {
+                    seg += 1;
+                }
+                let len = cumulative[seg + 1] - cumulative[seg];
+                let u = if len > 0.0 {
+                    ((s - cumulative[seg]) / len).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let position = path[seg] + (path[seg + 1] - path[seg]) * u as f32;
+                let position = if j == segments {
+                    path[path.len() - 1]
+                } else {
+                    position
+                };
+                Waypoint {
+                    t_s: t0_s + duration_s * f as f32,
+                    position,
+                }
+            })
+            .collect();
+        Self::new(waypoints)
+    }
+
+    /// Wraps `[t_s, x, y, z]` rows (see [`Self::new`]).
+    pub fn from_arrays(rows: &[[f32; 4]]) -> Result<Self, TrajectoryError> {
+        Self::new(rows.iter().copied().map(Waypoint::from_array).collect())
+    }
+
+    /// The waypoints, in time order.
+    pub fn waypoints(&self) -> &[Waypoint] {
+        &self.waypoints
+    }
+
+    /// The waypoints as `[t_s, x, y, z]` rows.
+    pub fn to_arrays(&self) -> Vec<[f32; 4]> {
+        self.waypoints.iter().map(Waypoint::to_array).collect()
+    }
+
+    /// First waypoint.
+    pub fn first(&self) -> &Waypoint {
+        &self.waypoints[0]
+    }
+
+    /// Last waypoint.
+    pub fn last(&self) -> &Waypoint {
+        &self.waypoints[self.waypoints.len() - 1]
+    }
+
+    /// Time from the first to the last waypoint (s).
+    pub fn duration_s(&self) -> f32 {
+        self.last().t_s - self.first().t_s
+    }
+
+    /// Travel distance: the sum of segment lengths (nu).
+    pub fn length_nu(&self) -> f32 {
+        self.waypoints
+            .windows(2)
+            .map(|w| f64::from((w[1].position - w[0].position).norm()))
+            .sum::<f64>() as f32
+    }
+
+    /// Position at time `t_s` by linear interpolation; clamped to the end positions
+    /// outside the trajectory's time span.
+    pub fn position_at(&self, t_s: f32) -> Point {
+        let w = &self.waypoints;
+        if t_s <= w[0].t_s {
+            return w[0].position;
+        }
+        // First waypoint at or after t_s.
+        let k = w.partition_point(|p| p.t_s < t_s);
+        if k >= w.len() {
+            return self.last().position;
+        }
+        let (a, b) = (&w[k - 1], &w[k]);
+        let u = (t_s - a.t_s) / (b.t_s - a.t_s);
+        a.position + (b.position - a.position) * u
+    }
+
+    /// The same motion sampled at `segments + 1` equally spaced times over the same span.
+    pub fn resampled(&self, segments: usize) -> Result<Self, TrajectoryError> {
+        let (t0, span) = (self.first().t_s, self.duration_s());
+        let waypoints = (0..=segments)
+            .map(|j| {
+                let t_s = if j == segments {
+                    self.last().t_s
+                } else {
+                    t0 + span * j as f32 / segments as f32
+                };
+                Waypoint {
+                    t_s,
+                    position: self.position_at(t_s),
+                }
+            })
+            .collect();
+        Self::new(waypoints)
+    }
+
+    /// Checks that every waypoint lies in `bounds` (the volume is convex, so the
+    /// segments between them do too).
+    pub fn check_in(&self, bounds: &Bounds) -> Result<(), TrajectoryError> {
+        match self
+            .waypoints
+            .iter()
+            .position(|w| !bounds.contains(&w.position))
+        {
+            None => Ok(()),
+            Some(index) => {
+                let p = self.waypoints[index].position;
+                Err(TrajectoryError::OutOfBounds {
+                    index,
+                    x: p.x,
+                    y: p.y,
+                    z: p.z,
+                })
+            }
+        }
+    }
+}
+
+/// The trajectories of `N` agents planned together; agent `i` is `trajectories[i]`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Fleet {
+    /// One trajectory per agent.
+    pub trajectories: Vec<Trajectory>,
+}
+
+impl Fleet {
+    /// Straight-line proposals (eq. 2) for every start/goal pair.
+    pub fn lines(
+        starts: &[Point],
+        goals: &[Point],
+        segments: usize,
+        duration_s: f32,
+    ) -> Result<Self, TrajectoryError> {
+        let trajectories = starts
+            .iter()
+            .zip(goals)
+            .map(|(s, g)| Trajectory::line(*s, *g, segments, duration_s))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { trajectories })
+    }
+
+    /// Number of agents.
+    pub fn len(&self) -> usize {
+        self.trajectories.len()
+    }
+
+    /// Whether the fleet has no agents.
+    pub fn is_empty(&self) -> bool {
+        self.trajectories.is_empty()
+    }
+}

@@ -1,0 +1,101 @@
+//! The Zenoh key expressions of one fleet. Every key starts `ntm/v1/<fleet>/`.
+//!
+//! | key | payload | publisher |
+//! |---|---|---|
+//! | `ntm/v1/<fleet>/agent/<agent>/intent` | [`super::AgentIntent`] | agent |
+//! | `ntm/v1/<fleet>/agent/<agent>/state` | [`super::AgentState`] | agent |
+//! | `ntm/v1/<fleet>/agent/<agent>/plan` | [`super::Plan`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/status` | [`super::CoordinatorStatus`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/rejection` | [`super::Rejection`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/plan_service` | query: [`super::PlanRequest`] → [`super::PlanReply`] | coordinator (queryable) |
+//! | `ntm/v1/<fleet>/alive/agent/<agent>` | liveliness token | agent |
+//! | `ntm/v1/<fleet>/alive/coordinator` | liveliness token | coordinator |
+
+use super::Id;
+
+/// The version chunk every key starts with; bumped with [`super::WIRE_VERSION`].
+pub const KEY_PREFIX: &str = "ntm/v1";
+/// The fleet id used when none is given.
+pub const DEFAULT_FLEET: &str = "default";
+
+/// Builds and parses the key expressions of one fleet.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct FleetKeys {
+    /// `ntm/v1/<fleet>`.
+    root: String,
+}
+
+impl FleetKeys {
+    /// The keys of `fleet`.
+    pub fn new(fleet: &Id) -> Self {
+        Self {
+            root: format!("{KEY_PREFIX}/{fleet}"),
+        }
+    }
+
+    /// `ntm/v1/<fleet>/agent/<agent>/intent`
+    pub fn intent(&self, agent: &Id) -> String {
+        format!("{}/agent/{agent}/intent", self.root)
+    }
+    /// Every agent's intent: `ntm/v1/<fleet>/agent/*/intent`
+    pub fn intents(&self) -> String {
+        format!("{}/agent/*/intent", self.root)
+    }
+    /// `ntm/v1/<fleet>/agent/<agent>/state`
+    pub fn state(&self, agent: &Id) -> String {
+        format!("{}/agent/{agent}/state", self.root)
+    }
+    /// Every agent's state: `ntm/v1/<fleet>/agent/*/state`
+    pub fn states(&self) -> String {
+        format!("{}/agent/*/state", self.root)
+    }
+    /// `ntm/v1/<fleet>/agent/<agent>/plan`
+    pub fn plan(&self, agent: &Id) -> String {
+        format!("{}/agent/{agent}/plan", self.root)
+    }
+    /// Every agent's plan: `ntm/v1/<fleet>/agent/*/plan`
+    pub fn plans(&self) -> String {
+        format!("{}/agent/*/plan", self.root)
+    }
+    /// `ntm/v1/<fleet>/coordinator/status`
+    pub fn status(&self) -> String {
+        format!("{}/coordinator/status", self.root)
+    }
+    /// `ntm/v1/<fleet>/coordinator/rejection`
+    pub fn rejections(&self) -> String {
+        format!("{}/coordinator/rejection", self.root)
+    }
+    /// `ntm/v1/<fleet>/coordinator/plan_service`
+    pub fn plan_service(&self) -> String {
+        format!("{}/coordinator/plan_service", self.root)
+    }
+    /// `ntm/v1/<fleet>/alive/agent/<agent>`
+    pub fn agent_alive(&self, agent: &Id) -> String {
+        format!("{}/alive/agent/{agent}", self.root)
+    }
+    /// Every agent's liveliness token: `ntm/v1/<fleet>/alive/agent/*`
+    pub fn agents_alive(&self) -> String {
+        format!("{}/alive/agent/*", self.root)
+    }
+    /// `ntm/v1/<fleet>/alive/coordinator`
+    pub fn coordinator_alive(&self) -> String {
+        format!("{}/alive/coordinator", self.root)
+    }
+    /// Everything of this fleet, for monitors: `ntm/v1/<fleet>/**`
+    pub fn everything(&self) -> String {
+        format!("{}/**", self.root)
+    }
+
+    /// The agent a concrete key of this fleet names (`agent/<id>/…` or
+    /// `alive/agent/<id>`), if the key is one and the id is valid.
+    pub fn agent_of(&self, key: &str) -> Option<Id> {
+        let rest = key.strip_prefix(&self.root)?.strip_prefix('/')?;
+        let chunks: Vec<&str> = rest.split('/').collect();
+        let id = match chunks.as_slice() {
+            ["agent", id, "intent" | "state" | "plan"] => *id,
+            ["alive", "agent", id] => *id,
+            _ => return None,
+        };
+        Id::try_from(id).ok()
+    }
+}

@@ -1,0 +1,483 @@
+//! The messages. Field docs give units and frames; `WIRE.md` mirrors them.
+
+use serde::{Deserialize, Serialize};
+
+use super::lenient;
+use super::{Limits, MAX_ID_LEN, MAX_REQUEST_AGENTS, MAX_WAYPOINTS, WireError, WireMessage};
+use crate::frame::{Bounds, Point};
+use crate::trajectory::{Trajectory, TrajectoryError, Waypoint};
+
+/// An agent, fleet or coordinator id: 1 to [`MAX_ID_LEN`] bytes of `[A-Za-z0-9_-]`, so
+/// that it is one key-expression chunk.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Id(String);
+
+/// An id that breaks the rule of [`Id`].
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+#[error("invalid id {0:?}: expected 1 to 64 characters of [A-Za-z0-9_-]")]
+pub struct InvalidId(pub String);
+
+impl Id {
+    /// The id as text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl TryFrom<String> for Id {
+    type Error = InvalidId;
+    fn try_from(s: String) -> Result<Self, InvalidId> {
+        let ok = !s.is_empty()
+            && s.len() <= MAX_ID_LEN
+            && s.bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if ok { Ok(Self(s)) } else { Err(InvalidId(s)) }
+    }
+}
+
+impl TryFrom<&str> for Id {
+    type Error = InvalidId;
+    fn try_from(s: &str) -> Result<Self, InvalidId> {
+        Self::try_from(s.to_owned())
+    }
+}
+
+impl std::str::FromStr for Id {
+    type Err = InvalidId;
+    fn from_str(s: &str) -> Result<Self, InvalidId> {
+        Self::try_from(s)
+    }
+}
+
+impl From<Id> for String {
+    fn from(id: Id) -> String {
+        id.0
+    }
+}
+
+impl std::fmt::Display for Id {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Trajectory rows `[t_s, x, y, z]` of a domain trajectory (times relative to its time base).
+pub fn to_rows(trajectory: &Trajectory) -> Vec<[f64; 4]> {
+    trajectory
+        .waypoints()
+        .iter()
+        .map(|w| w.to_array().map(f64::from))
+        .collect()
+}
+
+/// The domain trajectory of validated rows.
+pub fn from_rows(rows: &[[f64; 4]]) -> Result<Trajectory, TrajectoryError> {
+    Trajectory::new(
+        rows.iter()
+            .map(|r| Waypoint::from_array(r.map(|c| c as f32)))
+            .collect(),
+    )
+}
+
+/// A position `[x, y, z]` (nu) as a domain point.
+pub fn to_point(p: &[f64; 3]) -> Point {
+    Point::new(p[0] as f32, p[1] as f32, p[2] as f32)
+}
+
+/// A domain point as a wire position.
+pub fn from_point(p: &Point) -> [f64; 3] {
+    [p.x, p.y, p.z].map(f64::from)
+}
+
+fn check_finite(field: &str, values: &[f64]) -> Result<(), WireError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(WireError::NonFinite {
+            field: field.to_owned(),
+        })
+    }
+}
+
+fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireError> {
+    check_finite(field, p)?;
+    if bounds.contains(&to_point(p)) {
+        return Ok(());
+    }
+    let detail = format!(
+        "{p:?} is outside the flyable volume {:?}",
+        bounds.to_array()
+    );
+    Err(WireError::OutOfBounds {
+        field: field.to_owned(),
+        detail,
+    })
+}
+
+fn check_len(field: &str, len: usize, min: usize, max: usize) -> Result<(), WireError> {
+    if (min..=max).contains(&len) {
+        return Ok(());
+    }
+    Err(WireError::WrongLength {
+        field: field.to_owned(),
+        detail: format!("{len}, expected {min} to {max}"),
+    })
+}
+
+/// Rows: `min_rows..=MAX_WAYPOINTS` of them, finite, in bounds, strictly increasing times.
+fn check_rows(
+    field: &str,
+    rows: &[[f64; 4]],
+    min_rows: usize,
+    bounds: &Bounds,
+) -> Result<(), WireError> {
+    check_len(field, rows.len(), min_rows, MAX_WAYPOINTS)?;
+    for (i, r) in rows.iter().enumerate() {
+        check_finite(&format!("{field}[{i}]"), r)?;
+        check_point(&format!("{field}[{i}]"), &[r[1], r[2], r[3]], bounds)?;
+        // Compared as the f32 the domain keeps, so that what passes here converts.
+        if i > 0 && (r[0] as f32) <= (rows[i - 1][0] as f32) {
+            return Err(WireError::NonIncreasingTime {
+                field: field.to_owned(),
+                index: i,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// An agent's intent: where it is going and the trajectory it would fly.
+/// Key: [`super::FleetKeys::intent`]. Published on start, on every change, and periodically.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentIntent {
+    /// Wire version ([`super::WIRE_VERSION`]).
+    pub v: u16,
+    /// The agent; must match the key's agent chunk.
+    pub agent: Id,
+    /// Increases by at least one with every intent this agent publishes; plans echo it.
+    pub seq: u64,
+    /// Mission-clock time (s) that `t_s = 0` in `trajectory` stands for.
+    #[serde(deserialize_with = "lenient::number")]
+    pub time_base_s: f64,
+    /// Where the agent starts, or started (scene frame, nu).
+    #[serde(deserialize_with = "lenient::point")]
+    pub start: [f64; 3],
+    /// Where it is going (scene frame, nu).
+    #[serde(deserialize_with = "lenient::point")]
+    pub goal: [f64; 3],
+    /// The agent's current remaining trajectory, `[t_s, x, y, z]` rows (s relative to
+    /// `time_base_s`, nu): first row = its current state, last row = the goal.
+    #[serde(deserialize_with = "lenient::rows")]
+    pub trajectory: Vec<[f64; 4]>,
+}
+
+impl WireMessage for AgentIntent {
+    const KIND: &'static str = "agent intent";
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        check_finite("time_base_s", &[self.time_base_s])?;
+        check_point("start", &self.start, &limits.bounds)?;
+        check_point("goal", &self.goal, &limits.bounds)?;
+        check_rows("trajectory", &self.trajectory, 2, &limits.bounds)
+    }
+}
+
+/// What a plan tells its agent to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanAction {
+    /// Fly `trajectory`: it passed the safety gate.
+    Follow,
+    /// Hover in place: no safe plan was found this round.
+    Hold,
+    /// Keep flying the last valid plan (its `seq` in `keep_seq`): this round's failed the gate.
+    KeepLast,
+}
+
+/// A corrected plan for one agent.
+/// Key: [`super::FleetKeys::plan`]. Published after every planning round that involves the agent.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// Wire version.
+    pub v: u16,
+    /// The agent this plan is for.
+    pub agent: Id,
+    /// The planning round that produced it.
+    pub round: u64,
+    /// Increases by one with every plan sent to this agent: a gap means a lost plan.
+    pub seq: u64,
+    /// The `seq` of the intent this round planned from.
+    pub intent_seq: u64,
+    /// Follow, hold or keep the last plan.
+    pub action: PlanAction,
+    /// True exactly when `action` is `follow`: the trajectory passed the continuous
+    /// environment and inter-agent checks. Never true for anything else.
+    pub valid: bool,
+    /// For `keep_last`: the `seq` of the plan to keep; absent otherwise.
+    #[serde(default)]
+    pub keep_seq: Option<u64>,
+    /// Mission-clock time (s) that `t_s = 0` in `trajectory` stands for.
+    #[serde(deserialize_with = "lenient::number")]
+    pub time_base_s: f64,
+    /// For `follow`: `[t_s, x, y, z]` rows; empty for `hold` and `keep_last`.
+    #[serde(deserialize_with = "lenient::rows")]
+    pub trajectory: Vec<[f64; 4]>,
+}
+
+impl WireMessage for Plan {
+    const KIND: &'static str = "plan";
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        let inconsistent = |detail: &str| {
+            Err(WireError::Inconsistent {
+                message: Self::KIND,
+                detail: detail.to_owned(),
+            })
+        };
+        check_finite("time_base_s", &[self.time_base_s])?;
+        if self.valid != (self.action == PlanAction::Follow) {
+            return inconsistent("valid must be true exactly when action is follow");
+        }
+        if (self.action == PlanAction::KeepLast) != self.keep_seq.is_some() {
+            return inconsistent("keep_seq must be present exactly when action is keep_last");
+        }
+        match self.action {
+            PlanAction::Follow => check_rows("trajectory", &self.trajectory, 2, &limits.bounds),
+            PlanAction::Hold | PlanAction::KeepLast => {
+                check_len("trajectory", self.trajectory.len(), 0, 0)
+            }
+        }
+    }
+}
+
+/// An agent's flight mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentMode {
+    /// On the ground or hovering at its start, waiting for a first plan.
+    Waiting,
+    /// Flying a valid plan.
+    Flying,
+    /// Hovering in place on a `hold`, or because its plans stopped coming.
+    Holding,
+    /// At its goal.
+    Arrived,
+}
+
+/// An agent's state.
+/// Key: [`super::FleetKeys::state`]. Published at the agent's state rate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentState {
+    /// Wire version.
+    pub v: u16,
+    /// The agent.
+    pub agent: Id,
+    /// Increases with every state this agent publishes.
+    pub seq: u64,
+    /// Mission-clock time of this state (s).
+    #[serde(deserialize_with = "lenient::number")]
+    pub t_s: f64,
+    /// Position (scene frame, nu).
+    #[serde(deserialize_with = "lenient::point")]
+    pub position: [f64; 3],
+    /// Velocity (scene frame, nu/s).
+    #[serde(deserialize_with = "lenient::point")]
+    pub velocity_nu_per_s: [f64; 3],
+    /// Flight mode.
+    pub mode: AgentMode,
+    /// `seq` of the plan being flown; absent before the first.
+    #[serde(default)]
+    pub plan_seq: Option<u64>,
+}
+
+impl WireMessage for AgentState {
+    const KIND: &'static str = "agent state";
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        check_finite("t_s", &[self.t_s])?;
+        check_finite("velocity_nu_per_s", &self.velocity_nu_per_s)?;
+        check_point("position", &self.position, &limits.bounds)
+    }
+}
+
+/// Which planner the coordinator runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Planner {
+    /// The Neural Trajectory Model, then the optimizer, then the safety gate.
+    Ntm,
+    /// The optimizer alone, then the safety gate (no model loaded).
+    OptimizerOnly,
+}
+
+/// The outcome of one planning round.
+/// Key: [`super::FleetKeys::status`]. Published after every round.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CoordinatorStatus {
+    /// Wire version.
+    pub v: u16,
+    /// The coordinator that ran the round.
+    pub coordinator: Id,
+    /// The round's id; increases by one per round.
+    pub round: u64,
+    /// The planner used.
+    pub planner: Planner,
+    /// Agents in the round.
+    pub agents: u32,
+    /// From the round's start to its plans' publication (ms).
+    #[serde(deserialize_with = "lenient::number")]
+    pub latency_ms: f64,
+    /// Colliding agent pairs among the input trajectories (continuous check).
+    pub conflicts_before: u32,
+    /// Colliding agent pairs among the output trajectories (continuous check).
+    pub conflicts_after: u32,
+    /// Environment collision rate of the output trajectories.
+    #[serde(deserialize_with = "lenient::number")]
+    pub ecr_after: f64,
+    /// Inter-agent collision rate of the output trajectories.
+    #[serde(deserialize_with = "lenient::number")]
+    pub icr_after: f64,
+    /// Agents told to hold this round, sorted.
+    pub held: Vec<Id>,
+    /// Agents told to keep their last valid plan this round, sorted.
+    pub kept_last: Vec<Id>,
+    /// Payloads rejected since the coordinator started.
+    pub rejected_total: u64,
+}
+
+impl WireMessage for CoordinatorStatus {
+    const KIND: &'static str = "coordinator status";
+    fn validate(&self, _limits: &Limits) -> Result<(), WireError> {
+        check_finite("latency_ms", &[self.latency_ms])?;
+        for (field, rate) in [("ecr_after", self.ecr_after), ("icr_after", self.icr_after)] {
+            check_finite(field, &[rate])?;
+            if !(0.0..=1.0).contains(&rate) {
+                return Err(WireError::OutOfBounds {
+                    field: field.into(),
+                    detail: format!("{rate} is not in [0, 1]"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Why a payload was rejected: the [`Rejection::reason`] codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RejectReason {
+    /// Not CBOR, or not the message's shape.
+    Malformed,
+    /// `v` missing or not spoken here.
+    UnsupportedVersion,
+    /// Larger than the payload limit.
+    TooLarge,
+    /// A NaN or infinite number.
+    NonFinite,
+    /// A position outside the flyable volume.
+    OutOfBounds,
+    /// An array of the wrong length.
+    WrongLength,
+    /// Trajectory times that do not strictly increase.
+    NonIncreasingTime,
+    /// Fields that contradict each other, or an id that does not match the key.
+    Inconsistent,
+    /// A start, goal or current position inside an obstacle's safety distance.
+    InsideObstacle,
+    /// Another live agent already uses this id.
+    DuplicateAgent,
+}
+
+/// A rejected payload, so that its sender learns why.
+/// Key: [`super::FleetKeys::rejections`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rejection {
+    /// Wire version.
+    pub v: u16,
+    /// The agent the payload came from, when the key names a valid one.
+    #[serde(default)]
+    pub agent: Option<Id>,
+    /// The key expression the payload arrived on.
+    pub key: String,
+    /// The reason code.
+    pub reason: RejectReason,
+    /// A human-readable explanation.
+    pub detail: String,
+}
+
+impl WireMessage for Rejection {
+    const KIND: &'static str = "rejection";
+    fn validate(&self, _limits: &Limits) -> Result<(), WireError> {
+        Ok(())
+    }
+}
+
+/// A one-shot planning request to the coordinator's queryable.
+/// Key: [`super::FleetKeys::plan_service`] (a Zenoh query with this payload).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanRequest {
+    /// Wire version.
+    pub v: u16,
+    /// Start positions, one per agent (scene frame, nu).
+    #[serde(deserialize_with = "lenient::points")]
+    pub starts: Vec<[f64; 3]>,
+    /// Goal positions, one per agent, in the same order (scene frame, nu).
+    #[serde(deserialize_with = "lenient::points")]
+    pub goals: Vec<[f64; 3]>,
+}
+
+impl WireMessage for PlanRequest {
+    const KIND: &'static str = "plan request";
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        check_len("starts", self.starts.len(), 1, MAX_REQUEST_AGENTS)?;
+        check_len(
+            "goals",
+            self.goals.len(),
+            self.starts.len(),
+            self.starts.len(),
+        )?;
+        for (i, (s, g)) in self.starts.iter().zip(&self.goals).enumerate() {
+            check_point(&format!("starts[{i}]"), s, &limits.bounds)?;
+            check_point(&format!("goals[{i}]"), g, &limits.bounds)?;
+        }
+        Ok(())
+    }
+}
+
+/// The reply to a [`PlanRequest`]: one trajectory per agent, in request order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanReply {
+    /// Wire version.
+    pub v: u16,
+    /// The planner used.
+    pub planner: Planner,
+    /// Per agent, `[t_s, x, y, z]` rows (s from the start of the plan, nu).
+    #[serde(deserialize_with = "lenient::fleet_rows")]
+    pub trajectories: Vec<Vec<[f64; 4]>>,
+    /// Per agent: whether its trajectory passed the safety gate.
+    pub valid: Vec<bool>,
+    /// Planning time (ms).
+    #[serde(deserialize_with = "lenient::number")]
+    pub latency_ms: f64,
+}
+
+impl WireMessage for PlanReply {
+    const KIND: &'static str = "plan reply";
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        check_len(
+            "trajectories",
+            self.trajectories.len(),
+            1,
+            MAX_REQUEST_AGENTS,
+        )?;
+        check_len(
+            "valid",
+            self.valid.len(),
+            self.trajectories.len(),
+            self.trajectories.len(),
+        )?;
+        check_finite("latency_ms", &[self.latency_ms])?;
+        for (i, rows) in self.trajectories.iter().enumerate() {
+            check_rows(&format!("trajectories[{i}]"), rows, 2, &limits.bounds)?;
+        }
+        Ok(())
+    }
+}

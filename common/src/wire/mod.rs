@@ -1,0 +1,184 @@
+//! The wire contract of the coordination system: versioned CBOR messages and the Zenoh
+//! key expressions. Nothing else in ntm builds a payload or a key by hand; `WIRE.md`
+//! documents the same contract for clients in other languages.
+//!
+//! # Encoding
+//! Every message is one CBOR map with text keys (serde field names), `v` = [`WIRE_VERSION`]
+//! among them. Positions are `[x, y, z]` in the scene frame (normalized units);
+//! trajectories are arrays of `[t_s, x, y, z]` rows with `t_s` in seconds relative to the
+//! message's `time_base_s` (seconds on the fleet's mission clock). Receivers accept any
+//! CBOR float width and integers where a float is expected, and ignore unknown keys.
+//!
+//! # Version rule
+//! A new optional key may be added within a version. Removing a key or changing its
+//! meaning, type or unit bumps [`WIRE_VERSION`] and the key-expression prefix together
+//! (`ntm/v1` → `ntm/v2`). A payload whose `v` differs is rejected as
+//! [`WireError::UnsupportedVersion`].
+//!
+//! # Decoding
+//! [`decode`] never panics: the payload size is capped ([`MAX_PAYLOAD_BYTES`]), nesting is
+//! capped, and after the shape is parsed every message is validated (finite numbers,
+//! positions in the flyable volume, lengths, strictly increasing times).
+
+mod keys;
+mod lenient;
+mod messages;
+
+pub use keys::{DEFAULT_FLEET, FleetKeys, KEY_PREFIX};
+pub use messages::*;
+
+use crate::frame::Bounds;
+
+/// The version every message carries in its `v` key.
+pub const WIRE_VERSION: u16 = 1;
+/// Payloads larger than this are rejected before parsing (bytes).
+pub const MAX_PAYLOAD_BYTES: usize = 1 << 20;
+/// Most waypoints a trajectory may have on the wire.
+pub const MAX_WAYPOINTS: usize = 1024;
+/// Most agents one planning request may ask for.
+pub const MAX_REQUEST_AGENTS: usize = 1024;
+/// Longest agent, fleet or coordinator id (bytes).
+pub const MAX_ID_LEN: usize = 64;
+/// Deepest CBOR nesting accepted (the messages need 4).
+const MAX_NESTING: usize = 16;
+
+/// Why a payload was rejected (or, for [`WireError::Encode`], could not be produced).
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum WireError {
+    /// The payload exceeds [`MAX_PAYLOAD_BYTES`].
+    #[error("payload of {bytes} bytes exceeds the limit of {MAX_PAYLOAD_BYTES}")]
+    TooLarge {
+        /// Its size.
+        bytes: usize,
+    },
+    /// Not CBOR, or not the shape of the expected message (missing key, wrong type, bad id).
+    #[error("malformed {message}: {detail}")]
+    Malformed {
+        /// The expected message kind.
+        message: &'static str,
+        /// The parser's words.
+        detail: String,
+    },
+    /// The `v` key is missing or is not [`WIRE_VERSION`].
+    #[error("unsupported wire version {got:?} (this build speaks {WIRE_VERSION})")]
+    UnsupportedVersion {
+        /// The version found, if any.
+        got: Option<i128>,
+    },
+    /// A number is NaN or infinite.
+    #[error("{field} is not finite")]
+    NonFinite {
+        /// Which field.
+        field: String,
+    },
+    /// A position lies outside the flyable volume, or a number outside its range.
+    #[error("{field} is out of bounds: {detail}")]
+    OutOfBounds {
+        /// Which field.
+        field: String,
+        /// The value and the bounds.
+        detail: String,
+    },
+    /// An array has the wrong length.
+    #[error("{field} has the wrong length: {detail}")]
+    WrongLength {
+        /// Which field.
+        field: String,
+        /// Expected and found.
+        detail: String,
+    },
+    /// A trajectory's times do not strictly increase.
+    #[error("{field}: time of row {index} is not after the previous row's")]
+    NonIncreasingTime {
+        /// Which field.
+        field: String,
+        /// The first offending row.
+        index: usize,
+    },
+    /// Fields contradict each other (a plan marked valid that says hold, ...).
+    #[error("inconsistent {message}: {detail}")]
+    Inconsistent {
+        /// The message kind.
+        message: &'static str,
+        /// What contradicts what.
+        detail: String,
+    },
+    /// Serialization failed (never expected for in-memory buffers).
+    #[error("cannot encode {message}: {detail}")]
+    Encode {
+        /// The message kind.
+        message: &'static str,
+        /// The serializer's words.
+        detail: String,
+    },
+}
+
+impl WireError {
+    /// The reason code a [`Rejection`] carries for this error.
+    pub fn reason(&self) -> RejectReason {
+        match self {
+            Self::TooLarge { .. } => RejectReason::TooLarge,
+            Self::Malformed { .. } | Self::Encode { .. } => RejectReason::Malformed,
+            Self::UnsupportedVersion { .. } => RejectReason::UnsupportedVersion,
+            Self::NonFinite { .. } => RejectReason::NonFinite,
+            Self::OutOfBounds { .. } => RejectReason::OutOfBounds,
+            Self::WrongLength { .. } => RejectReason::WrongLength,
+            Self::NonIncreasingTime { .. } => RejectReason::NonIncreasingTime,
+            Self::Inconsistent { .. } => RejectReason::Inconsistent,
+        }
+    }
+}
+
+/// What a receiver checks a message against.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// The flyable volume of the fleet's scene: every position must lie in it.
+    pub bounds: Bounds,
+}
+
+/// A message of the contract: its kind's name and its content checks.
+pub trait WireMessage: serde::Serialize + serde::de::DeserializeOwned {
+    /// The message's name in errors and in `WIRE.md`.
+    const KIND: &'static str;
+    /// Content checks after the shape is parsed (finite, in bounds, lengths, times).
+    fn validate(&self, limits: &Limits) -> Result<(), WireError>;
+}
+
+/// Encodes `msg` as CBOR (see the module doc).
+pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, WireError> {
+    let mut out = Vec::new();
+    ciborium::ser::into_writer(msg, &mut out).map_err(|e| WireError::Encode {
+        message: M::KIND,
+        detail: e.to_string(),
+    })?;
+    Ok(out)
+}
+
+/// Decodes and validates one message; never panics, whatever `bytes` hold.
+pub fn decode<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<M, WireError> {
+    if bytes.len() > MAX_PAYLOAD_BYTES {
+        return Err(WireError::TooLarge { bytes: bytes.len() });
+    }
+    let malformed = |detail: String| WireError::Malformed {
+        message: M::KIND,
+        detail,
+    };
+    let value: ciborium::Value = ciborium::de::from_reader_with_recursion_limit(bytes, MAX_NESTING)
+        .map_err(|e| malformed(e.to_string()))?;
+    let ciborium::Value::Map(entries) = &value else {
+        return Err(malformed("not a CBOR map".into()));
+    };
+    let version = entries
+        .iter()
+        .find_map(|(k, v)| (k.as_text() == Some("v")).then_some(v));
+    match version
+        .and_then(ciborium::Value::as_integer)
+        .map(i128::from)
+    {
+        Some(v) if v == i128::from(WIRE_VERSION) => {}
+        got => return Err(WireError::UnsupportedVersion { got }),
+    }
+    let msg: M = value.deserialized().map_err(|e| malformed(e.to_string()))?;
+    msg.validate(limits)?;
+    Ok(msg)
+}

@@ -1,0 +1,424 @@
+use ntm_common::wire::{
+    AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits,
+    Plan, PlanAction, PlanReply, PlanRequest, Planner, RejectReason, Rejection, WIRE_VERSION,
+    WireError, WireMessage, decode, encode, from_rows, to_rows,
+};
+use ntm_common::{Bounds, Point, Trajectory};
+use proptest::prelude::*;
+
+fn limits() -> Limits {
+    Limits {
+        bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0)),
+    }
+}
+
+fn id(s: &str) -> Id {
+    Id::try_from(s).expect("id")
+}
+
+fn intent() -> AgentIntent {
+    AgentIntent {
+        v: WIRE_VERSION,
+        agent: id("drone-7"),
+        seq: 3,
+        time_base_s: 12.5,
+        start: [-0.5, 0.25, 0.5],
+        goal: [0.75, -0.5, 0.25],
+        trajectory: vec![[0.0, -0.5, 0.25, 0.5], [2.0, 0.75, -0.5, 0.25]],
+    }
+}
+
+fn plan() -> Plan {
+    Plan {
+        v: WIRE_VERSION,
+        agent: id("drone-7"),
+        round: 42,
+        seq: 9,
+        intent_seq: 3,
+        action: PlanAction::Follow,
+        valid: true,
+        keep_seq: None,
+        time_base_s: 12.5,
+        trajectory: vec![
+            [0.0, -0.5, 0.25, 0.5],
+            [1.0, 0.0, 0.0, 0.5],
+            [2.0, 0.75, -0.5, 0.25],
+        ],
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(s: &str) -> Vec<u8> {
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex"))
+        .collect()
+}
+
+/// The golden encodings. WIRE.md quotes the first two; a change here is a wire change.
+const GOLDEN_INTENT: &str = "a7617601656167656e746764726f6e652d3763736571036b74696d655f626173655f73f94a4065737461727483f9b800f93400f9380064676f616c83f93a00f9b800f934006a7472616a6563746f72798284f90000f9b800f93400f9380084f94000f93a00f9b800f93400";
+const GOLDEN_PLAN: &str = "aa617601656167656e746764726f6e652d3765726f756e64182a63736571096a696e74656e745f7365710366616374696f6e66666f6c6c6f776576616c6964f5686b6565705f736571f66b74696d655f626173655f73f94a406a7472616a6563746f72798384f90000f9b800f93400f9380084f93c00f90000f90000f9380084f94000f93a00f9b800f93400";
+
+#[test]
+fn golden_bytes_both_ways() {
+    for (msg_hex, bytes) in [
+        (GOLDEN_INTENT, encode(&intent())),
+        (GOLDEN_PLAN, encode(&plan())),
+    ] {
+        assert_eq!(hex(&bytes.expect("encode")), msg_hex);
+    }
+    assert_eq!(
+        decode::<AgentIntent>(&unhex(GOLDEN_INTENT), &limits()),
+        Ok(intent())
+    );
+    assert_eq!(decode::<Plan>(&unhex(GOLDEN_PLAN), &limits()), Ok(plan()));
+}
+
+/// What a generic encoder (Python's cbor2, say) writes: float64 everywhere, integers for
+/// whole coordinates, keys in another order, and an extra key this version does not know.
+#[test]
+fn payloads_of_generic_encoders_decode() {
+    use ciborium::Value as V;
+    let f = |x: f64| V::Float(x);
+    let row = |r: [V; 4]| V::Array(r.into());
+    let map = V::Map(vec![
+        (
+            V::Text("trajectory".into()),
+            V::Array(vec![
+                row([V::Integer(0.into()), f(-0.5), f(0.25), f(0.5)]),
+                row([V::Integer(2.into()), f(0.75), f(-0.5), f(0.25)]),
+            ]),
+        ),
+        (
+            V::Text("goal".into()),
+            V::Array(vec![f(0.75), f(-0.5), f(0.25)]),
+        ),
+        (
+            V::Text("start".into()),
+            V::Array(vec![f(-0.5), f(0.25), f(0.5)]),
+        ),
+        (V::Text("time_base_s".into()), f(12.5)),
+        (V::Text("seq".into()), V::Integer(3.into())),
+        (V::Text("agent".into()), V::Text("drone-7".into())),
+        (V::Text("future_key".into()), V::Bool(true)),
+        (V::Text("v".into()), V::Integer(1.into())),
+    ]);
+    let mut bytes = Vec::new();
+    ciborium::ser::into_writer(&map, &mut bytes).expect("encode");
+    assert_eq!(decode::<AgentIntent>(&bytes, &limits()), Ok(intent()));
+}
+
+fn reencode(mutate: impl FnOnce(&mut ciborium::Value)) -> Vec<u8> {
+    let mut v: ciborium::Value =
+        ciborium::de::from_reader(encode(&intent()).expect("encode").as_slice()).expect("value");
+    mutate(&mut v);
+    let mut bytes = Vec::new();
+    ciborium::ser::into_writer(&v, &mut bytes).expect("encode");
+    bytes
+}
+
+fn set(key: &'static str, value: ciborium::Value) -> impl FnOnce(&mut ciborium::Value) {
+    move |v| {
+        if let ciborium::Value::Map(entries) = v {
+            entries.retain(|(k, _)| k.as_text() != Some(key));
+            entries.push((ciborium::Value::Text(key.into()), value));
+        }
+    }
+}
+
+#[test]
+fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
+    let ok = intent();
+    let with = |f: &dyn Fn(&mut AgentIntent)| {
+        let mut m = ok.clone();
+        f(&mut m);
+        decode::<AgentIntent>(&encode(&m).expect("encode"), &limits())
+    };
+    let reason = |r: Result<AgentIntent, WireError>| r.expect_err("rejected").reason();
+    assert_eq!(
+        reason(with(&|m| m.start[1] = f64::NAN)),
+        RejectReason::NonFinite
+    );
+    assert_eq!(
+        reason(with(&|m| m.time_base_s = f64::INFINITY)),
+        RejectReason::NonFinite
+    );
+    assert_eq!(
+        reason(with(&|m| m.goal[2] = -0.1)),
+        RejectReason::OutOfBounds
+    );
+    assert_eq!(
+        reason(with(&|m| m.trajectory[1][1] = 3.0)),
+        RejectReason::OutOfBounds
+    );
+    assert_eq!(
+        reason(with(&|m| m.trajectory.truncate(1))),
+        RejectReason::WrongLength
+    );
+    assert_eq!(
+        reason(with(&|m| m.trajectory = vec![[0.0, 0.0, 0.0, 0.5]; 2000])),
+        RejectReason::WrongLength
+    );
+    assert_eq!(
+        reason(with(&|m| m.trajectory[1][0] = 0.0)),
+        RejectReason::NonIncreasingTime
+    );
+    assert_eq!(reason(with(&|m| m.v = 2)), RejectReason::UnsupportedVersion);
+
+    let raw = |bytes: Vec<u8>| decode::<AgentIntent>(&bytes, &limits()).expect_err("rejected");
+    assert_eq!(
+        raw(reencode(|v| if let ciborium::Value::Map(e) = v {
+            e.retain(|(k, _)| k.as_text() != Some("v"))
+        })),
+        WireError::UnsupportedVersion { got: None }
+    );
+    assert_eq!(
+        raw(reencode(set("v", ciborium::Value::Text("1".into())))).reason(),
+        RejectReason::UnsupportedVersion
+    );
+    assert_eq!(
+        raw(reencode(set("agent", ciborium::Value::Text("a/b".into())))).reason(),
+        RejectReason::Malformed
+    );
+    assert_eq!(
+        raw(reencode(set("agent", ciborium::Value::Text(String::new())))).reason(),
+        RejectReason::Malformed
+    );
+    assert_eq!(
+        raw(reencode(set("start", ciborium::Value::Array(vec![])))).reason(),
+        RejectReason::Malformed
+    );
+    assert_eq!(
+        raw(reencode(set("seq", ciborium::Value::Integer((-1).into())))).reason(),
+        RejectReason::Malformed
+    );
+    assert_eq!(
+        raw(b"\xff\x00garbage".to_vec()).reason(),
+        RejectReason::Malformed
+    );
+    assert_eq!(
+        raw(vec![0x82, 0x01, 0x02]).reason(),
+        RejectReason::Malformed,
+        "an array, not a map"
+    );
+    assert_eq!(
+        raw(vec![0; ntm_common::wire::MAX_PAYLOAD_BYTES + 1]).reason(),
+        RejectReason::TooLarge
+    );
+    let err = raw(reencode(set(
+        "goal",
+        ciborium::Value::Array(vec![
+            ciborium::Value::Float(0.0),
+            ciborium::Value::Float(0.0),
+            ciborium::Value::Float(-1.0),
+        ]),
+    )));
+    assert!(
+        err.to_string().contains("goal") && err.to_string().contains("outside"),
+        "{err}"
+    );
+}
+
+#[test]
+fn plans_must_be_consistent() {
+    let check = |f: &dyn Fn(&mut Plan)| {
+        let mut p = plan();
+        f(&mut p);
+        decode::<Plan>(&encode(&p).expect("encode"), &limits())
+            .map(|_| ())
+            .map_err(|e| e.reason())
+    };
+    assert_eq!(check(&|_| {}), Ok(()));
+    assert_eq!(check(&|p| p.valid = false), Err(RejectReason::Inconsistent));
+    let hold = |p: &mut Plan| {
+        p.action = PlanAction::Hold;
+        p.valid = false;
+        p.trajectory.clear();
+    };
+    assert_eq!(check(&hold), Ok(()));
+    assert_eq!(
+        check(&|p| {
+            hold(p);
+            p.valid = true
+        }),
+        Err(RejectReason::Inconsistent)
+    );
+    assert_eq!(
+        check(&|p| {
+            hold(p);
+            p.trajectory = vec![[0.0, 0.0, 0.0, 0.5]]
+        }),
+        Err(RejectReason::WrongLength)
+    );
+    assert_eq!(
+        check(&|p| {
+            hold(p);
+            p.action = PlanAction::KeepLast
+        }),
+        Err(RejectReason::Inconsistent),
+        "keep_last needs keep_seq"
+    );
+    assert_eq!(
+        check(&|p| {
+            hold(p);
+            p.action = PlanAction::KeepLast;
+            p.keep_seq = Some(8)
+        }),
+        Ok(())
+    );
+}
+
+#[test]
+fn every_message_round_trips() {
+    fn round<M: WireMessage + PartialEq + std::fmt::Debug>(m: M) {
+        let bytes = encode(&m).expect("encode");
+        assert_eq!(decode::<M>(&bytes, &limits()), Ok(m));
+    }
+    round(intent());
+    round(plan());
+    round(AgentState {
+        v: 1,
+        agent: id("a1"),
+        seq: 5,
+        t_s: 3.25,
+        position: [0.0, 0.5, 0.5],
+        velocity_nu_per_s: [0.1, 0.0, -0.05],
+        mode: AgentMode::Flying,
+        plan_seq: Some(2),
+    });
+    round(CoordinatorStatus {
+        v: 1,
+        coordinator: id("coord"),
+        round: 7,
+        planner: Planner::OptimizerOnly,
+        agents: 64,
+        latency_ms: 3.5,
+        conflicts_before: 4,
+        conflicts_after: 0,
+        ecr_after: 0.0,
+        icr_after: 0.0,
+        held: vec![id("a3")],
+        kept_last: vec![],
+        rejected_total: 2,
+    });
+    round(Rejection {
+        v: 1,
+        agent: Some(id("a3")),
+        key: "ntm/v1/default/agent/a3/intent".into(),
+        reason: RejectReason::InsideObstacle,
+        detail: "start".into(),
+    });
+    round(PlanRequest {
+        v: 1,
+        starts: vec![[0.0, 0.0, 0.5]],
+        goals: vec![[0.5, 0.5, 0.5]],
+    });
+    round(PlanReply {
+        v: 1,
+        planner: Planner::Ntm,
+        trajectories: vec![intent().trajectory],
+        valid: vec![true],
+        latency_ms: 1.5,
+    });
+    let bad = PlanRequest {
+        v: 1,
+        starts: vec![[0.0, 0.0, 0.5]; 2],
+        goals: vec![[0.5, 0.5, 0.5]],
+    };
+    assert_eq!(
+        decode::<PlanRequest>(&encode(&bad).expect("encode"), &limits()).map_err(|e| e.reason()),
+        Err(RejectReason::WrongLength)
+    );
+}
+
+#[test]
+fn rows_convert_to_domain_trajectories() {
+    let t = from_rows(&intent().trajectory).expect("trajectory");
+    assert_eq!(t.waypoints().len(), 2);
+    assert_eq!(to_rows(&t), intent().trajectory);
+    let line = Trajectory::line(Point::new(0.0, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), 4, 4.0)
+        .expect("line");
+    assert_eq!(from_rows(&to_rows(&line)), Ok(line));
+}
+
+#[test]
+fn key_expressions() {
+    let keys = FleetKeys::new(&id(DEFAULT_FLEET));
+    let a = id("drone-7");
+    assert_eq!(keys.intent(&a), "ntm/v1/default/agent/drone-7/intent");
+    assert_eq!(keys.plan(&a), "ntm/v1/default/agent/drone-7/plan");
+    assert_eq!(keys.state(&a), "ntm/v1/default/agent/drone-7/state");
+    assert_eq!(keys.intents(), "ntm/v1/default/agent/*/intent");
+    assert_eq!(keys.status(), "ntm/v1/default/coordinator/status");
+    assert_eq!(keys.rejections(), "ntm/v1/default/coordinator/rejection");
+    assert_eq!(
+        keys.plan_service(),
+        "ntm/v1/default/coordinator/plan_service"
+    );
+    assert_eq!(keys.agent_alive(&a), "ntm/v1/default/alive/agent/drone-7");
+    assert_eq!(keys.coordinator_alive(), "ntm/v1/default/alive/coordinator");
+    assert_eq!(keys.everything(), "ntm/v1/default/**");
+    for key in [
+        keys.intent(&a),
+        keys.state(&a),
+        keys.plan(&a),
+        keys.agent_alive(&a),
+    ] {
+        assert_eq!(keys.agent_of(&key), Some(a.clone()), "{key}");
+    }
+    assert_eq!(keys.agent_of("ntm/v1/default/agent/$bad/intent"), None);
+    assert_eq!(keys.agent_of("ntm/v1/other/agent/drone-7/intent"), None);
+    assert_eq!(keys.agent_of(&keys.status()), None);
+    for bad in ["", "a/b", "a*", "x".repeat(65).as_str(), "sp ace", "ü"] {
+        assert!(Id::try_from(bad).is_err(), "{bad:?}");
+    }
+}
+
+fn decode_all(bytes: &[u8]) {
+    let l = limits();
+    let _ = decode::<AgentIntent>(bytes, &l);
+    let _ = decode::<Plan>(bytes, &l);
+    let _ = decode::<AgentState>(bytes, &l);
+    let _ = decode::<CoordinatorStatus>(bytes, &l);
+    let _ = decode::<Rejection>(bytes, &l);
+    let _ = decode::<PlanRequest>(bytes, &l);
+    let _ = decode::<PlanReply>(bytes, &l);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    #[test]
+    fn decoding_arbitrary_bytes_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+        decode_all(&bytes);
+    }
+
+    #[test]
+    fn decoding_mutated_valid_payloads_never_panics(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8), cut in any::<usize>()) {
+        for base in [encode(&intent()).expect("encode"), encode(&plan()).expect("encode")] {
+            let mut bytes = base.clone();
+            for (at, x) in &flips {
+                let i = at % bytes.len();
+                bytes[i] ^= x;
+            }
+            decode_all(&bytes);
+            decode_all(&bytes[..cut % bytes.len()]);
+        }
+    }
+
+    #[test]
+    fn valid_intents_round_trip(
+        seq in any::<u64>(),
+        t0 in -1e6f64..1e6,
+        pts in proptest::collection::vec((-1.0f64..=1.0, -1.0f64..=1.0, 0.0f64..=1.0, 0.001f64..10.0), 2..40),
+    ) {
+        let mut t = 0.0;
+        let rows: Vec<[f64; 4]> = pts.iter().map(|&(x, y, z, dt)| { t += dt; [t, x, y, z] }).collect();
+        let m = AgentIntent { seq, time_base_s: t0, start: [rows[0][1], rows[0][2], rows[0][3]], trajectory: rows, ..intent() };
+        let back = decode::<AgentIntent>(&encode(&m).expect("encode"), &limits());
+        prop_assert_eq!(back, Ok(m));
+    }
+}
