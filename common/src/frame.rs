@@ -61,8 +61,6 @@ impl Bounds {
 
     /// The box as `[min_x, min_y, min_z, max_x, max_y, max_z]`, for reports and hashing.
     pub fn to_array(&self) -> [f32; 6] {
-        [
-            self.min.x, self.min.y, self.min.z, self.max.x, self.max.y, self.max.z,
-        ]
+        [self.min.x, self.min.y, self.min.z, self.max.x, self.max.y, self.max.z]
     }
 }

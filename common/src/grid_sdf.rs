@@ -56,50 +56,34 @@ impl GridSdf {
     /// Performance: one exact query per sample; a 2×2×1 nu region at 1/64 nu is ~1.1 M
     /// samples.
     pub fn build(sdf: &ExactSdf, region: &Bounds, spacing_nu: f32) -> Result<Self, GridError> {
-        if !(spacing_nu.is_finite() && spacing_nu > 0.0) || !region.is_non_empty() {
-            return Err(GridError::Invalid {
-                spacing_nu,
-                region: region.to_array(),
-            });
+        if !(spacing_nu.is_finite() && spacing_nu > 0.0 && region.is_non_empty()) {
+            return Err(GridError::Invalid { spacing_nu, region: region.to_array() });
         }
         let size = region.size();
         let mut dims = [0usize; 3];
         for i in 0..3 {
             let cells = (size[i] / spacing_nu).ceil();
             if !cells.is_finite() || cells > MAX_GRID_SAMPLES as f32 {
-                return Err(GridError::TooLarge {
-                    samples: usize::MAX,
-                });
+                return Err(GridError::TooLarge { samples: usize::MAX });
             }
             dims[i] = cells as usize + 1;
         }
-        let samples = dims
-            .iter()
-            .try_fold(1usize, |acc, &d| acc.checked_mul(d))
-            .unwrap_or(usize::MAX);
+        let samples = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d)).unwrap_or(usize::MAX);
         if samples > MAX_GRID_SAMPLES {
             return Err(GridError::TooLarge { samples });
         }
         let origin = region.min;
         let plane = dims[0] * dims[1];
         let mut values = vec![0.0f32; samples];
-        values
-            .par_chunks_mut(dims[0])
-            .enumerate()
-            .for_each(|(row, out)| {
-                let (j, k) = (row % dims[1], row / dims[1]);
-                for (i, v) in out.iter_mut().enumerate() {
-                    let p = origin + Vector::new(i as f32, j as f32, k as f32) * spacing_nu;
-                    *v = sdf.distance(&p);
-                }
-            });
+        values.par_chunks_mut(dims[0]).enumerate().for_each(|(row, out)| {
+            let (j, k) = (row % dims[1], row / dims[1]);
+            for (i, v) in out.iter_mut().enumerate() {
+                let p = origin + Vector::new(i as f32, j as f32, k as f32) * spacing_nu;
+                *v = sdf.distance(&p);
+            }
+        });
         debug_assert_eq!(values.len(), plane * dims[2]);
-        Ok(Self {
-            origin,
-            spacing_nu,
-            dims,
-            values,
-        })
+        Ok(Self { origin, spacing_nu, dims, values })
     }
 
     /// Distance between neighbouring samples (nu).
@@ -114,11 +98,8 @@ impl GridSdf {
 
     /// The box the samples span.
     pub fn region(&self) -> Bounds {
-        let far = Vector::new(
-            (self.dims[0] - 1) as f32,
-            (self.dims[1] - 1) as f32,
-            (self.dims[2] - 1) as f32,
-        ) * self.spacing_nu;
+        let far = Vector::new((self.dims[0] - 1) as f32, (self.dims[1] - 1) as f32, (self.dims[2] - 1) as f32)
+            * self.spacing_nu;
         Bounds::new(self.origin, self.origin + far)
     }
 

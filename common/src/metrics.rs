@@ -39,11 +39,7 @@ pub struct Thresholds {
 
 impl Default for Thresholds {
     fn default() -> Self {
-        Self {
-            safety_distance_nu: 0.02,
-            inter_time_s: 0.1,
-            inter_distance_nu: 0.04,
-        }
+        Self { safety_distance_nu: 0.02, inter_time_s: 0.1, inter_distance_nu: 0.04 }
     }
 }
 
@@ -75,12 +71,10 @@ pub fn env_collides(
         return true;
     }
     match mode {
-        CheckMode::Waypoints => w
-            .iter()
-            .any(|p| sdf.distance(&p.position) < safety_distance_nu),
-        CheckMode::Continuous => w
-            .windows(2)
-            .any(|s| segment_collides(&s[0].position, &s[1].position, sdf, safety_distance_nu)),
+        CheckMode::Waypoints => w.iter().any(|p| sdf.distance(&p.position) < safety_distance_nu),
+        CheckMode::Continuous => {
+            w.windows(2).any(|s| segment_collides(&s[0].position, &s[1].position, sdf, safety_distance_nu))
+        }
     }
 }
 
@@ -110,9 +104,7 @@ fn waypoint_box(t: &Trajectory) -> Bounds {
     let first = t.first().position;
     t.waypoints()
         .iter()
-        .fold(Bounds::new(first, first), |b, w| {
-            Bounds::new(b.min.inf(&w.position), b.max.sup(&w.position))
-        })
+        .fold(Bounds::new(first, first), |b, w| Bounds::new(b.min.inf(&w.position), b.max.sup(&w.position)))
 }
 
 fn boxes_within(a: &Bounds, b: &Bounds, dist: f32) -> bool {
@@ -140,20 +132,12 @@ pub fn pair_collides(a: &Trajectory, b: &Trajectory, th: &Thresholds, mode: Chec
 /// The smallest distance between two agents at the same time, over the overlap of their
 /// time spans, assuming linear motion between waypoints; `None` if the spans do not overlap.
 pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
-    let (lo, hi) = (
-        a.first().t_s.max(b.first().t_s),
-        a.last().t_s.min(b.last().t_s),
-    );
+    let (lo, hi) = (a.first().t_s.max(b.first().t_s), a.last().t_s.min(b.last().t_s));
     if lo > hi {
         return None;
     }
-    let mut times: Vec<f32> = a
-        .waypoints()
-        .iter()
-        .chain(b.waypoints())
-        .map(|w| w.t_s)
-        .filter(|&t| t > lo && t < hi)
-        .collect();
+    let mut times: Vec<f32> =
+        a.waypoints().iter().chain(b.waypoints()).map(|w| w.t_s).filter(|&t| t > lo && t < hi).collect();
     times.push(lo);
     times.push(hi);
     times.sort_by(f32::total_cmp);
@@ -165,11 +149,7 @@ pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
         // Both move linearly over [w0, w1], so their gap does too: r(u) = r0 + (r1 - r0) u.
         let dr = r1 - r0;
         let dd = dr.norm_squared();
-        let u = if dd > 0.0 {
-            (-r0.dot(&dr) / dd).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
+        let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
         best = best.min((r0 + dr * u).norm());
     }
     Some(best)
@@ -199,26 +179,15 @@ impl FleetCheck {
 }
 
 /// Runs the environment and inter-agent checks on every agent of `fleet`.
-pub fn check_fleet(
-    fleet: &Fleet,
-    sdf: &ExactSdf,
-    bounds: &Bounds,
-    th: &Thresholds,
-    mode: CheckMode,
-) -> FleetCheck {
+pub fn check_fleet(fleet: &Fleet, sdf: &ExactSdf, bounds: &Bounds, th: &Thresholds, mode: CheckMode) -> FleetCheck {
     let t = &fleet.trajectories;
-    let env = t
-        .iter()
-        .map(|tr| env_collides(tr, sdf, bounds, th.safety_distance_nu, mode))
-        .collect();
+    let env = t.iter().map(|tr| env_collides(tr, sdf, bounds, th.safety_distance_nu, mode)).collect();
     let boxes: Vec<Bounds> = t.iter().map(waypoint_box).collect();
     let mut inter = vec![false; t.len()];
     let mut pairs = Vec::new();
     for i in 0..t.len() {
         for k in i + 1..t.len() {
-            if boxes_within(&boxes[i], &boxes[k], th.inter_distance_nu)
-                && pair_collides(&t[i], &t[k], th, mode)
-            {
+            if boxes_within(&boxes[i], &boxes[k], th.inter_distance_nu) && pair_collides(&t[i], &t[k], th, mode) {
                 inter[i] = true;
                 inter[k] = true;
                 pairs.push((i, k));
@@ -256,25 +225,14 @@ pub fn evaluate(
     mode: CheckMode,
     ct_s: Option<f64>,
 ) -> Metrics {
-    let checks: Vec<FleetCheck> = fleets
-        .par_iter()
-        .map(|f| check_fleet(f, sdf, bounds, th, mode))
-        .collect();
+    let checks: Vec<FleetCheck> = fleets.par_iter().map(|f| check_fleet(f, sdf, bounds, th, mode)).collect();
     let trajectories: usize = fleets.iter().map(Fleet::len).sum();
     let count = |pick: &dyn Fn(&FleetCheck) -> usize| checks.iter().map(pick).sum::<usize>();
     let env = count(&|c| c.env.iter().filter(|&&x| x).count());
     let inter = count(&|c| c.inter.iter().filter(|&&x| x).count());
-    let length: f64 = fleets
-        .iter()
-        .flat_map(|f| &f.trajectories)
-        .map(|t| f64::from(t.length_nu()))
-        .sum();
+    let length: f64 = fleets.iter().flat_map(|f| &f.trajectories).map(|t| f64::from(t.length_nu())).sum();
     let rate = |n: usize| {
-        if trajectories == 0 {
-            0.0
-        } else {
-            n as f64 / trajectories as f64
-        }
+        if trajectories == 0 { 0.0 } else { n as f64 / trajectories as f64 }
     };
     Metrics {
         mode,
@@ -282,11 +240,7 @@ pub fn evaluate(
         ecr: rate(env),
         icr: rate(inter),
         colliding_pairs: count(&|c| c.pairs.len()),
-        td_nu: if trajectories == 0 {
-            0.0
-        } else {
-            length / trajectories as f64
-        },
+        td_nu: if trajectories == 0 { 0.0 } else { length / trajectories as f64 },
         ct_s,
     }
 }

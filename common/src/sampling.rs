@@ -48,12 +48,7 @@ pub struct FreeSpaceSpec {
 
 impl Default for FreeSpaceSpec {
     fn default() -> Self {
-        Self {
-            clearance_nu: 0.05,
-            min_separation_nu: 0.1,
-            min_start_goal_nu: 0.5,
-            attempts_per_point: 10_000,
-        }
+        Self { clearance_nu: 0.05, min_separation_nu: 0.1, min_start_goal_nu: 0.5, attempts_per_point: 10_000 }
     }
 }
 
@@ -90,47 +85,36 @@ pub fn sample_start_goal_sets(
     rng: &mut impl Rng,
 ) -> Result<(Vec<Point>, Vec<Point>), SamplingError> {
     if !bounds.shrunk(spec.clearance_nu).is_non_empty() {
-        return Err(SamplingError::NoRoom {
-            clearance_nu: spec.clearance_nu,
-        });
+        return Err(SamplingError::NoRoom { clearance_nu: spec.clearance_nu });
     }
     let budget = spec.attempts_per_point.saturating_mul(n.max(1));
     let mut attempts = 0usize;
     let mut next = |accept: &dyn Fn(&Point) -> bool| -> Option<Point> {
         while attempts < budget {
             attempts += 1;
-            if let Some(p) = sample_free_point(sdf, bounds, spec.clearance_nu, 1, rng) {
-                if accept(&p) {
-                    return Some(p);
-                }
+            if let Some(p) = sample_free_point(sdf, bounds, spec.clearance_nu, 1, rng)
+                && accept(&p)
+            {
+                return Some(p);
             }
         }
         None
     };
-    let apart = |taken: &[Point], p: &Point| {
-        taken
-            .iter()
-            .all(|q| (p - q).norm() >= spec.min_separation_nu)
-    };
+    let apart = |taken: &[Point], p: &Point| taken.iter().all(|q| (p - q).norm() >= spec.min_separation_nu);
     let mut starts: Vec<Point> = Vec::with_capacity(n);
     let mut goals: Vec<Point> = Vec::with_capacity(n);
     for _ in 0..n {
         let Some(s) = next(&|p| apart(&starts, p)) else {
             break;
         };
-        let Some(g) = next(&|p| apart(&goals, p) && (p - s).norm() >= spec.min_start_goal_nu)
-        else {
+        let Some(g) = next(&|p| apart(&goals, p) && (p - s).norm() >= spec.min_start_goal_nu) else {
             break;
         };
         starts.push(s);
         goals.push(g);
     }
     if starts.len() < n {
-        return Err(SamplingError::Exhausted {
-            found: starts.len(),
-            wanted: n,
-            attempts,
-        });
+        return Err(SamplingError::Exhausted { found: starts.len(), wanted: n, attempts });
     }
     Ok((starts, goals))
 }

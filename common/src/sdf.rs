@@ -56,42 +56,22 @@ pub(crate) fn checked_parry_mesh(
     let vertices = mesh.vertices.len();
     for (triangle, t) in mesh.triangles.iter().enumerate() {
         if let Some(&index) = t.iter().find(|&&i| i as usize >= vertices) {
-            return Err(TopologyError::IndexOutOfRange {
-                triangle,
-                index,
-                vertices,
-            });
+            return Err(TopologyError::IndexOutOfRange { triangle, index, vertices });
         }
     }
-    let points = mesh
-        .vertices
-        .iter()
-        .map(|v| PVector::new(v[0], v[1], v[2]))
-        .collect();
-    let mut trimesh =
-        TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)?;
+    let points = mesh.vertices.iter().map(|v| PVector::new(v[0], v[1], v[2])).collect();
+    let mut trimesh = TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)?;
     trimesh
         .set_flags(flags | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::CONNECTED_COMPONENTS)
         .map_err(|e| TopologyError::NotManifold(format!("{e:?}")))?;
-    let topology = trimesh
-        .topology()
-        .ok_or_else(|| TopologyError::NotManifold("no topology".into()))?;
-    let boundary_edges = topology
-        .half_edges
-        .iter()
-        .filter(|e| e.twin == u32::MAX)
-        .count();
+    let topology = trimesh.topology().ok_or_else(|| TopologyError::NotManifold("no topology".into()))?;
+    let boundary_edges = topology.half_edges.iter().filter(|e| e.twin == u32::MAX).count();
     if boundary_edges > 0 {
         return Err(TopologyError::NotClosed { boundary_edges });
     }
     let components = trimesh
         .connected_components()
-        .map(|cc| {
-            cc.ranges
-                .windows(2)
-                .map(|w| cc.grouped_faces[w[0]..w[1]].to_vec())
-                .collect()
-        })
+        .map(|cc| cc.ranges.windows(2).map(|w| cc.grouped_faces[w[0]..w[1]].to_vec()).collect())
         .unwrap_or_default();
     Ok((trimesh, components))
 }

@@ -18,10 +18,7 @@ pub struct Waypoint {
 impl Waypoint {
     /// A waypoint at time `t_s` and position `(x, y, z)` (nu).
     pub fn new(t_s: f32, x: f32, y: f32, z: f32) -> Self {
-        Self {
-            t_s,
-            position: Point::new(x, y, z),
-        }
+        Self { t_s, position: Point::new(x, y, z) }
     }
 
     /// `[t_s, x, y, z]`, the layout of datasets and of the wire.
@@ -84,9 +81,7 @@ impl Trajectory {
     /// Validates and wraps waypoints: at least two, finite, strictly increasing times.
     pub fn new(waypoints: Vec<Waypoint>) -> Result<Self, TrajectoryError> {
         if waypoints.len() < 2 {
-            return Err(TrajectoryError::TooShort {
-                len: waypoints.len(),
-            });
+            return Err(TrajectoryError::TooShort { len: waypoints.len() });
         }
         for (index, w) in waypoints.iter().enumerate() {
             if !w.to_array().iter().all(|c| c.is_finite()) {
@@ -94,11 +89,7 @@ impl Trajectory {
             }
             if index > 0 && w.t_s <= waypoints[index - 1].t_s {
                 let previous_s = waypoints[index - 1].t_s;
-                return Err(TrajectoryError::NonIncreasingTime {
-                    index,
-                    t_s: w.t_s,
-                    previous_s,
-                });
+                return Err(TrajectoryError::NonIncreasingTime { index, t_s: w.t_s, previous_s });
             }
         }
         Ok(Self { waypoints })
@@ -107,20 +98,12 @@ impl Trajectory {
     /// The straight-line proposal of the paper's eq. (2): `segments + 1` waypoints
     /// `p_j = s + (g - s) j / T` at equally spaced times `t_j = duration_s · j / T`
     /// (the paper uses `duration_s = T`).
-    pub fn line(
-        start: Point,
-        goal: Point,
-        segments: usize,
-        duration_s: f32,
-    ) -> Result<Self, TrajectoryError> {
+    pub fn line(start: Point, goal: Point, segments: usize, duration_s: f32) -> Result<Self, TrajectoryError> {
         let t = segments as f32;
         let waypoints = (0..=segments)
             .map(|j| {
                 let f = j as f32 / t;
-                Waypoint {
-                    t_s: duration_s * f,
-                    position: start + (goal - start) * f,
-                }
+                Waypoint { t_s: duration_s * f, position: start + (goal - start) * f }
             })
             .collect();
         Self::new(waypoints)
@@ -129,16 +112,9 @@ impl Trajectory {
     /// `segments + 1` waypoints along the polyline `path`, equally spaced in arc length
     /// and in time from `t0_s` to `t0_s + duration_s` (constant speed): how a search
     /// path becomes a trajectory.
-    pub fn along_path(
-        path: &[Point],
-        segments: usize,
-        t0_s: f32,
-        duration_s: f32,
-    ) -> Result<Self, TrajectoryError> {
+    pub fn along_path(path: &[Point], segments: usize, t0_s: f32, duration_s: f32) -> Result<Self, TrajectoryError> {
         if path.len() < 2 || segments == 0 {
-            return Err(TrajectoryError::TooShort {
-                len: path.len().min(segments + 1),
-            });
+            return Err(TrajectoryError::TooShort { len: path.len().min(segments + 1) });
         }
         let mut cumulative = Vec::with_capacity(path.len());
         let mut total = 0.0f64;
@@ -156,21 +132,10 @@ impl Trajectory {
                     seg += 1;
                 }
                 let len = cumulative[seg + 1] - cumulative[seg];
-                let u = if len > 0.0 {
-                    ((s - cumulative[seg]) / len).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
+                let u = if len > 0.0 { ((s - cumulative[seg]) / len).clamp(0.0, 1.0) } else { 0.0 };
                 let position = path[seg] + (path[seg + 1] - path[seg]) * u as f32;
-                let position = if j == segments {
-                    path[path.len() - 1]
-                } else {
-                    position
-                };
-                Waypoint {
-                    t_s: t0_s + duration_s * f as f32,
-                    position,
-                }
+                let position = if j == segments { path[path.len() - 1] } else { position };
+                Waypoint { t_s: t0_s + duration_s * f as f32, position }
             })
             .collect();
         Self::new(waypoints)
@@ -208,10 +173,7 @@ impl Trajectory {
 
     /// Travel distance: the sum of segment lengths (nu).
     pub fn length_nu(&self) -> f32 {
-        self.waypoints
-            .windows(2)
-            .map(|w| f64::from((w[1].position - w[0].position).norm()))
-            .sum::<f64>() as f32
+        self.waypoints.windows(2).map(|w| f64::from((w[1].position - w[0].position).norm())).sum::<f64>() as f32
     }
 
     /// Position at time `t_s` by linear interpolation; clamped to the end positions
@@ -236,15 +198,8 @@ impl Trajectory {
         let (t0, span) = (self.first().t_s, self.duration_s());
         let waypoints = (0..=segments)
             .map(|j| {
-                let t_s = if j == segments {
-                    self.last().t_s
-                } else {
-                    t0 + span * j as f32 / segments as f32
-                };
-                Waypoint {
-                    t_s,
-                    position: self.position_at(t_s),
-                }
+                let t_s = if j == segments { self.last().t_s } else { t0 + span * j as f32 / segments as f32 };
+                Waypoint { t_s, position: self.position_at(t_s) }
             })
             .collect();
         Self::new(waypoints)
@@ -253,20 +208,11 @@ impl Trajectory {
     /// Checks that every waypoint lies in `bounds` (the volume is convex, so the
     /// segments between them do too).
     pub fn check_in(&self, bounds: &Bounds) -> Result<(), TrajectoryError> {
-        match self
-            .waypoints
-            .iter()
-            .position(|w| !bounds.contains(&w.position))
-        {
+        match self.waypoints.iter().position(|w| !bounds.contains(&w.position)) {
             None => Ok(()),
             Some(index) => {
                 let p = self.waypoints[index].position;
-                Err(TrajectoryError::OutOfBounds {
-                    index,
-                    x: p.x,
-                    y: p.y,
-                    z: p.z,
-                })
+                Err(TrajectoryError::OutOfBounds { index, x: p.x, y: p.y, z: p.z })
             }
         }
     }
@@ -281,12 +227,7 @@ pub struct Fleet {
 
 impl Fleet {
     /// Straight-line proposals (eq. 2) for every start/goal pair.
-    pub fn lines(
-        starts: &[Point],
-        goals: &[Point],
-        segments: usize,
-        duration_s: f32,
-    ) -> Result<Self, TrajectoryError> {
+    pub fn lines(starts: &[Point], goals: &[Point], segments: usize, duration_s: f32) -> Result<Self, TrajectoryError> {
         let trajectories = starts
             .iter()
             .zip(goals)

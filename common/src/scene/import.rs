@@ -96,21 +96,12 @@ pub enum ImportError {
 /// Reads a mesh file (format by extension), validates it and normalizes it into the scene frame.
 pub fn import_mesh_file(path: &Path) -> Result<Scene, ImportError> {
     let name = path.display().to_string();
-    let io = |source| ImportError::Io {
-        path: name.clone(),
-        source,
-    };
+    let io = |source| ImportError::Io { path: name.clone(), source };
     let size = std::fs::metadata(path).map_err(io)?.len();
     if size > MAX_MESH_FILE_BYTES {
-        return Err(ImportError::TooLarge {
-            path: name,
-            what: format!("{size} bytes > {MAX_MESH_FILE_BYTES}"),
-        });
+        return Err(ImportError::TooLarge { path: name, what: format!("{size} bytes > {MAX_MESH_FILE_BYTES}") });
     }
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let mut raw = match ext.as_deref() {
         Some("obj") => read_obj(path, &name)?,
         Some("stl") => read_stl(path, &name)?,
@@ -125,25 +116,21 @@ pub fn import_mesh_file(path: &Path) -> Result<Scene, ImportError> {
         return Err(ImportError::TooLarge { path: name, what });
     }
     for (vertex, v) in raw.vertices.iter().enumerate() {
-        if let Some(&value) = v
-            .iter()
-            .find(|c| !c.is_finite() || c.abs() > MAX_ABS_COORDINATE)
-        {
-            return Err(ImportError::NonFinite {
-                path: name,
-                vertex,
-                value,
-            });
+        if let Some(&value) = v.iter().find(|c| !c.is_finite() || c.abs() > MAX_ABS_COORDINATE) {
+            return Err(ImportError::NonFinite { path: name, vertex, value });
+        }
+    }
+    let vertices = raw.vertices.len();
+    for (triangle, t) in raw.triangles.iter().enumerate() {
+        if let Some(&index) = t.iter().find(|&&i| i as usize >= vertices) {
+            let source = TopologyError::IndexOutOfRange { triangle, index, vertices };
+            return Err(ImportError::Topology { path: name, source });
         }
     }
     merge_duplicate_vertices(&mut raw);
-    raw.triangles
-        .retain(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2]);
+    raw.triangles.retain(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2]);
     if raw.triangles.is_empty() {
-        return Err(ImportError::Degenerate {
-            path: name,
-            reason: "every triangle repeats a vertex".into(),
-        });
+        return Err(ImportError::Degenerate { path: name, reason: "every triangle repeats a vertex".into() });
     }
     let normalization = normalize(&mut raw, &name)?;
     finish(raw, path, name, normalization)
@@ -151,23 +138,14 @@ pub fn import_mesh_file(path: &Path) -> Result<Scene, ImportError> {
 
 /// Maps the mesh into the scene frame in place and returns the transform.
 fn normalize(mesh: &mut TriangleMesh, name: &str) -> Result<Normalization, ImportError> {
-    let (lo, hi) = mesh.vertex_bounds().ok_or_else(|| ImportError::Empty {
-        path: name.to_owned(),
-    })?;
+    let (lo, hi) = mesh.vertex_bounds().ok_or_else(|| ImportError::Empty { path: name.to_owned() })?;
     let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
     if let Some(axis) = (0..3).find(|&i| extent[i] <= 0.0 || !extent[i].is_finite()) {
         let reason = format!("zero extent along {}", ["x", "y", "z"][axis]);
-        return Err(ImportError::Degenerate {
-            path: name.to_owned(),
-            reason,
-        });
+        return Err(ImportError::Degenerate { path: name.to_owned(), reason });
     }
     let scale = NORMALIZED_EXTENT_NU / extent[0].max(extent[1]);
-    let translation = [
-        -scale * (lo[0] + hi[0]) / 2.0,
-        -scale * (lo[1] + hi[1]) / 2.0,
-        -scale * lo[2],
-    ];
+    let translation = [-scale * (lo[0] + hi[0]) / 2.0, -scale * (lo[1] + hi[1]) / 2.0, -scale * lo[2]];
     for v in &mut mesh.vertices {
         for i in 0..3 {
             v[i] = scale * v[i] + translation[i];
@@ -182,10 +160,7 @@ fn finish(
     name: String,
     normalization: Normalization,
 ) -> Result<Scene, ImportError> {
-    let topology = |source| ImportError::Topology {
-        path: name.clone(),
-        source,
-    };
+    let topology = |source| ImportError::Topology { path: name.clone(), source };
     let (_, components) = checked_parry_mesh(&mesh, TriMeshFlags::empty()).map_err(topology)?;
     // A whole mesh wound inside-out (common in exporters) is turned outward; nested shells
     // (a hollow solid's inner wall, with negative volume of its own) are left as they are.
@@ -206,93 +181,56 @@ fn finish(
     mesh.obstacles = obstacles;
     let top = mesh.vertex_bounds().map_or(0.0, |(_, hi)| hi[2]);
     let ceiling = (1.25 * top).max(top + 0.1);
-    let stem = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("mesh")
-        .to_owned();
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh").to_owned();
     Ok(Scene {
         name: stem,
         mesh,
         bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, ceiling)),
         metres_per_unit: 1.0 / normalization.scale,
-        source: SceneSource::Imported {
-            path: name,
-            normalization,
-        },
+        source: SceneSource::Imported { path: name, normalization },
     })
 }
 
 /// Makes vertices with bit-identical coordinates one vertex (STL and multi-object OBJ
-/// files repeat them), keeping the first occurrence's order.
+/// files repeat them) and drops vertices no triangle uses, numbering vertices in order
+/// of first use.
+/// Indices must be in range (checked before).
 fn merge_duplicate_vertices(mesh: &mut TriangleMesh) {
     let mut first: std::collections::HashMap<[u32; 3], u32> = std::collections::HashMap::new();
-    let mut vertices = Vec::with_capacity(mesh.vertices.len());
-    let remap: Vec<u32> = mesh
-        .vertices
-        .iter()
-        .map(|v| {
-            // +0.0 and -0.0 are the same point.
-            let key = v.map(|c| (c + 0.0).to_bits());
-            *first.entry(key).or_insert_with(|| {
-                vertices.push(*v);
-                (vertices.len() - 1) as u32
-            })
-        })
-        .collect();
+    let mut vertices = Vec::new();
     for t in &mut mesh.triangles {
         for i in t.iter_mut() {
-            // Out-of-range indices stay out of range, for the topology check to report.
-            if let Some(&j) = remap.get(*i as usize) {
-                *i = j;
-            } else {
-                *i = u32::MAX;
-            }
+            let Some(v) = mesh.vertices.get(*i as usize) else { continue };
+            // +0.0 and -0.0 are the same point.
+            let key = v.map(|c| (c + 0.0).to_bits());
+            *i = *first.entry(key).or_insert_with(|| {
+                vertices.push(*v);
+                (vertices.len() - 1) as u32
+            });
         }
     }
     mesh.vertices = vertices;
 }
 
 fn open(path: &Path, name: &str) -> Result<BufReader<std::fs::File>, ImportError> {
-    std::fs::File::open(path)
-        .map(BufReader::new)
-        .map_err(|source| ImportError::Io {
-            path: name.to_owned(),
-            source,
-        })
+    std::fs::File::open(path).map(BufReader::new).map_err(|source| ImportError::Io { path: name.to_owned(), source })
 }
 
 fn parse_error(name: &str, format: &'static str, reason: impl std::fmt::Display) -> ImportError {
-    ImportError::Parse {
-        path: name.to_owned(),
-        format,
-        reason: reason.to_string(),
-    }
+    ImportError::Parse { path: name.to_owned(), format, reason: reason.to_string() }
 }
 
 fn read_obj(path: &Path, name: &str) -> Result<TriangleMesh, ImportError> {
-    let options = tobj::LoadOptions {
-        triangulate: true,
-        ignore_points: true,
-        ignore_lines: true,
-        ..Default::default()
-    };
+    let options =
+        tobj::LoadOptions { triangulate: true, ignore_points: true, ignore_lines: true, ..Default::default() };
     let mut reader = open(path, name)?;
     // Materials are irrelevant to geometry: a missing .mtl is no error.
-    let (models, _) = tobj::load_obj_buf(&mut reader, &options, |_| {
-        Err(tobj::LoadError::GenericFailure)
-    })
-    .map_err(|e| parse_error(name, "OBJ", e))?;
+    let (models, _) = tobj::load_obj_buf(&mut reader, &options, |_| Err(tobj::LoadError::GenericFailure))
+        .map_err(|e| parse_error(name, "OBJ", e))?;
     let mut mesh = TriangleMesh::default();
     for model in models {
         let base = mesh.vertices.len() as u32;
-        mesh.vertices.extend(
-            model
-                .mesh
-                .positions
-                .chunks_exact(3)
-                .map(|c| [c[0], c[1], c[2]]),
-        );
+        mesh.vertices.extend(model.mesh.positions.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
         for t in model.mesh.indices.chunks_exact(3) {
             mesh.triangles.push([base + t[0], base + t[1], base + t[2]]);
         }
@@ -301,10 +239,7 @@ fn read_obj(path: &Path, name: &str) -> Result<TriangleMesh, ImportError> {
 }
 
 fn read_stl(path: &Path, name: &str) -> Result<TriangleMesh, ImportError> {
-    let mut file = std::fs::File::open(path).map_err(|source| ImportError::Io {
-        path: name.to_owned(),
-        source,
-    })?;
+    let mut file = std::fs::File::open(path).map_err(|source| ImportError::Io { path: name.to_owned(), source })?;
     let stl = stl_io::read_stl(&mut file).map_err(|e| parse_error(name, "STL", e))?;
     let index = |i: usize| u32::try_from(i).unwrap_or(u32::MAX);
     Ok(TriangleMesh {
@@ -318,16 +253,9 @@ fn read_ply(path: &Path, name: &str) -> Result<TriangleMesh, ImportError> {
     use ply_rs_bw::ply::Property;
     let mut reader = open(path, name)?;
     let mut bytes = Vec::new();
-    reader
-        .read_to_end(&mut bytes)
-        .map_err(|source| ImportError::Io {
-            path: name.to_owned(),
-            source,
-        })?;
+    reader.read_to_end(&mut bytes).map_err(|source| ImportError::Io { path: name.to_owned(), source })?;
     let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
-    let ply = parser
-        .read_ply(&mut bytes.as_slice())
-        .map_err(|e| parse_error(name, "PLY", e))?;
+    let ply = parser.read_ply(&mut bytes.as_slice()).map_err(|e| parse_error(name, "PLY", e))?;
     let scalar = |p: Option<&Property>| -> Option<f32> {
         match p? {
             Property::Float(v) => Some(*v),
@@ -357,33 +285,20 @@ fn read_ply(path: &Path, name: &str) -> Result<TriangleMesh, ImportError> {
     for (k, v) in ply.payload.get("vertex").into_iter().flatten().enumerate() {
         let coords = [scalar(v.get("x")), scalar(v.get("y")), scalar(v.get("z"))];
         let [Some(x), Some(y), Some(z)] = coords else {
-            return Err(parse_error(
-                name,
-                "PLY",
-                format!("vertex {k} lacks numeric x, y, z"),
-            ));
+            return Err(parse_error(name, "PLY", format!("vertex {k} lacks numeric x, y, z")));
         };
         mesh.vertices.push([x, y, z]);
     }
     for (k, f) in ply.payload.get("face").into_iter().flatten().enumerate() {
         let Some(polygon) = list(f.get("vertex_indices").or_else(|| f.get("vertex_index"))) else {
-            return Err(parse_error(
-                name,
-                "PLY",
-                format!("face {k} lacks a vertex_indices list"),
-            ));
+            return Err(parse_error(name, "PLY", format!("face {k} lacks a vertex_indices list")));
         };
         if polygon.len() < 3 {
-            return Err(parse_error(
-                name,
-                "PLY",
-                format!("face {k} has {} vertices", polygon.len()),
-            ));
+            return Err(parse_error(name, "PLY", format!("face {k} has {} vertices", polygon.len())));
         }
         // Fan triangulation: exact for the convex polygons PLY files hold.
         for i in 1..polygon.len() - 1 {
-            mesh.triangles
-                .push([polygon[0], polygon[i], polygon[i + 1]]);
+            mesh.triangles.push([polygon[0], polygon[i], polygon[i + 1]]);
         }
         if mesh.triangles.len() > MAX_MESH_TRIANGLES {
             return Err(ImportError::TooLarge {

@@ -28,11 +28,7 @@ impl TriangleMesh {
             .iter()
             .map(|t| {
                 let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
-                let cross = [
-                    b[1] * c[2] - b[2] * c[1],
-                    b[2] * c[0] - b[0] * c[2],
-                    b[0] * c[1] - b[1] * c[0],
-                ];
+                let cross = [b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]];
                 (a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]) / 6.0
             })
             .sum()
@@ -41,17 +37,13 @@ impl TriangleMesh {
     /// Axis-aligned bounds `(min, max)` of the vertices; `None` without vertices.
     pub fn vertex_bounds(&self) -> Option<([f32; 3], [f32; 3])> {
         let first = *self.vertices.first()?;
-        Some(
-            self.vertices
-                .iter()
-                .fold((first, first), |(mut lo, mut hi), v| {
-                    for i in 0..3 {
-                        lo[i] = lo[i].min(v[i]);
-                        hi[i] = hi[i].max(v[i]);
-                    }
-                    (lo, hi)
-                }),
-        )
+        Some(self.vertices.iter().fold((first, first), |(mut lo, mut hi), v| {
+            for i in 0..3 {
+                lo[i] = lo[i].min(v[i]);
+                hi[i] = hi[i].max(v[i]);
+            }
+            (lo, hi)
+        }))
     }
 }
 
@@ -77,11 +69,7 @@ pub struct Placement {
 impl Placement {
     fn apply(&self, local: [f32; 3]) -> [f32; 3] {
         let (s, c) = (libm::sinf(self.yaw_rad), libm::cosf(self.yaw_rad));
-        [
-            self.x + c * local[0] - s * local[1],
-            self.y + s * local[0] + c * local[1],
-            self.base_z + local[2],
-        ]
+        [self.x + c * local[0] - s * local[1], self.y + s * local[0] + c * local[1], self.base_z + local[2]]
     }
 }
 
@@ -112,9 +100,7 @@ impl MeshBuilder {
         let n = ring.len();
         for j in 0..n {
             let (a, b) = (ring[j], ring[(j + 1) % n]);
-            self.mesh
-                .triangles
-                .push(if upward { [pole, a, b] } else { [pole, b, a] });
+            self.mesh.triangles.push(if upward { [pole, a, b] } else { [pole, b, a] });
         }
     }
 
@@ -131,14 +117,7 @@ impl MeshBuilder {
     /// A superellipsoid ("rounded box" for small `exponent`) with half extents
     /// `half_nu` standing at `at`: `n_lon` vertices per ring, `n_lat - 1` rings and two
     /// poles, so `n_lon * (n_lat - 1) + 2` vertices.
-    pub fn superellipsoid(
-        &mut self,
-        at: Placement,
-        half_nu: [f32; 3],
-        exponent: f32,
-        n_lon: usize,
-        n_lat: usize,
-    ) {
+    pub fn superellipsoid(&mut self, at: Placement, half_nu: [f32; 3], exponent: f32, n_lon: usize, n_lat: usize) {
         let first = self.mesh.triangles.len();
         let local = |lat: f32, lon: f32| {
             let cl = signed_pow(libm::cosf(lat), exponent);
@@ -236,8 +215,7 @@ impl MeshBuilder {
                             ijk[v] = j + dj;
                             vertex(self, ijk)
                         };
-                        let (p00, p10, p11, p01) =
-                            (corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1));
+                        let (p00, p10, p11, p01) = (corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1));
                         if side == 0 {
                             self.mesh.triangles.push([p00, p11, p10]);
                             self.mesh.triangles.push([p00, p01, p11]);

@@ -138,11 +138,7 @@ impl Scene {
     /// Writes the obstacles as a Wavefront OBJ (one `o` group per obstacle, scene frame,
     /// nu), with every coordinate printed so that it reads back to the same `f32`.
     pub fn write_obj(&self, out: &mut impl Write) -> std::io::Result<()> {
-        writeln!(
-            out,
-            "# ntm scene '{}' (scene frame: z up, normalized units)",
-            self.name
-        )?;
+        writeln!(out, "# ntm scene '{}' (scene frame: z up, normalized units)", self.name)?;
         writeln!(out, "# fingerprint {}", self.fingerprint())?;
         writeln!(out, "# flyable volume {:?}", self.bounds.to_array())?;
         for v in &self.mesh.vertices {
@@ -164,9 +160,6 @@ impl Scene {
             self.write_obj(&mut f)?;
             f.flush()
         };
-        write().map_err(|source| SceneError::Write {
-            path: path.display().to_string(),
-            source,
-        })
+        write().map_err(|source| SceneError::Write { path: path.display().to_string(), source })
     }
 }

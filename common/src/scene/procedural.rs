@@ -21,10 +21,7 @@ use crate::frame::{Bounds, Point};
 const LINTEL_GAP_NU: f32 = 0.012;
 
 fn flyable(ceiling_nu: f32) -> Bounds {
-    Bounds::new(
-        Point::new(-1.0, -1.0, 0.0),
-        Point::new(1.0, 1.0, ceiling_nu),
-    )
+    Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, ceiling_nu))
 }
 
 /// One trilithon centred on the ring of radius `radius_nu` at `angle_rad`, its long
@@ -47,12 +44,7 @@ fn trilithon(b: &mut MeshBuilder, rng: &mut ChaCha8Rng, radius_nu: f32, angle_ra
         };
         b.superellipsoid(at, [0.045, 0.03, half_height], 0.3, 24, 20);
     }
-    let lintel = Placement {
-        x: cx,
-        y: cy,
-        base_z: top + LINTEL_GAP_NU,
-        yaw_rad: yaw,
-    };
+    let lintel = Placement { x: cx, y: cy, base_z: top + LINTEL_GAP_NU, yaw_rad: yaw };
     b.superellipsoid(lintel, [half_spacing + 0.055, 0.028, 0.022], 0.3, 24, 20);
 }
 
@@ -93,17 +85,13 @@ pub(super) fn ice_forest() -> Scene {
             continue;
         }
         let height = rng.gen_range(0.35..0.9);
-        let profile: Vec<(f32, f32)> = if placed.len() % 2 == 0 {
+        let profile: Vec<(f32, f32)> = if placed.len().is_multiple_of(2) {
             // An ice spike: a cone whose flanks wobble.
             (0..RINGS)
                 .map(|k| {
                     let f = k as f32 / (RINGS - 1) as f32;
                     let wobble = 1.0 + 0.08 * libm::sinf(9.0 * f + x * 13.0);
-                    let radius = if k + 1 == RINGS {
-                        0.0
-                    } else {
-                        r * libm::powf(1.0 - f, 0.8) * wobble
-                    };
+                    let radius = if k + 1 == RINGS { 0.0 } else { r * libm::powf(1.0 - f, 0.8) * wobble };
                     (radius, height * f)
                 })
                 .collect()
@@ -118,12 +106,7 @@ pub(super) fn ice_forest() -> Scene {
             }));
             p
         };
-        let at = Placement {
-            x,
-            y,
-            base_z: 0.0,
-            yaw_rad: 0.0,
-        };
+        let at = Placement { x, y, base_z: 0.0, yaw_rad: 0.0 };
         b.revolution(at, &profile, 26);
         placed.push((x, y, r));
     }
@@ -150,27 +133,14 @@ pub(super) fn building_forest() -> Scene {
                 continue;
             }
             let half: [f32; 2] = [rng.gen_range(0.025..0.06), rng.gen_range(0.025..0.06)];
-            let height: f32 = if rng.gen_bool(0.2) {
-                rng.gen_range(0.5..0.8)
-            } else {
-                rng.gen_range(0.12..0.45)
-            };
-            let yaw = if rng.gen_bool(0.35) {
-                rng.gen_range(0.0..std::f32::consts::FRAC_PI_2)
-            } else {
-                0.0
-            };
+            let height: f32 = if rng.gen_bool(0.2) { rng.gen_range(0.5..0.8) } else { rng.gen_range(0.12..0.45) };
+            let yaw = if rng.gen_bool(0.35) { rng.gen_range(0.0..std::f32::consts::FRAC_PI_2) } else { 0.0 };
             let circumradius = libm::sqrtf(half[0] * half[0] + half[1] * half[1]);
             let jitter = (CELL_NU / 2.0 - circumradius - 0.02).max(0.0);
             let x = -0.95 + CELL_NU * (i as f32 + 0.5) + rng.gen_range(-1.0..=1.0) * jitter;
             let y = -0.95 + CELL_NU * (j as f32 + 0.5) + rng.gen_range(-1.0..=1.0) * jitter;
             let cells = |len: f32| ((len / WINDOW_NU).round() as usize).max(1);
-            let at = Placement {
-                x,
-                y,
-                base_z: 0.0,
-                yaw_rad: yaw,
-            };
+            let at = Placement { x, y, base_z: 0.0, yaw_rad: yaw };
             b.lattice_box(
                 at,
                 [half[0], half[1], height / 2.0],

@@ -28,9 +28,7 @@ pub struct FleetKeys {
 impl FleetKeys {
     /// The keys of `fleet`.
     pub fn new(fleet: &Id) -> Self {
-        Self {
-            root: format!("{KEY_PREFIX}/{fleet}"),
-        }
+        Self { root: format!("{KEY_PREFIX}/{fleet}") }
     }
 
     /// `ntm/v1/<fleet>/agent/<agent>/intent`

@@ -59,9 +59,6 @@ pub fn rows<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<[f64; 4]>, D::Error> 
 
 /// `deserialize_with` for a `Vec<Vec<[f64; 4]>>` field (one trajectory per agent).
 pub fn fleet_rows<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<[f64; 4]>>, D::Error> {
-    Vec::<Vec<[Num; 4]>>::deserialize(d).map(|v| {
-        v.into_iter()
-            .map(|t| t.into_iter().map(|a| a.map(|n| n.0)).collect())
-            .collect()
-    })
+    Vec::<Vec<[Num; 4]>>::deserialize(d)
+        .map(|v| v.into_iter().map(|t| t.into_iter().map(|a| a.map(|n| n.0)).collect()).collect())
 }

@@ -30,8 +30,7 @@ impl TryFrom<String> for Id {
     fn try_from(s: String) -> Result<Self, InvalidId> {
         let ok = !s.is_empty()
             && s.len() <= MAX_ID_LEN
-            && s.bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+            && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
         if ok { Ok(Self(s)) } else { Err(InvalidId(s)) }
     }
 }
@@ -64,20 +63,12 @@ impl std::fmt::Display for Id {
 
 /// Trajectory rows `[t_s, x, y, z]` of a domain trajectory (times relative to its time base).
 pub fn to_rows(trajectory: &Trajectory) -> Vec<[f64; 4]> {
-    trajectory
-        .waypoints()
-        .iter()
-        .map(|w| w.to_array().map(f64::from))
-        .collect()
+    trajectory.waypoints().iter().map(|w| w.to_array().map(f64::from)).collect()
 }
 
 /// The domain trajectory of validated rows.
 pub fn from_rows(rows: &[[f64; 4]]) -> Result<Trajectory, TrajectoryError> {
-    Trajectory::new(
-        rows.iter()
-            .map(|r| Waypoint::from_array(r.map(|c| c as f32)))
-            .collect(),
-    )
+    Trajectory::new(rows.iter().map(|r| Waypoint::from_array(r.map(|c| c as f32))).collect())
 }
 
 /// A position `[x, y, z]` (nu) as a domain point.
@@ -91,13 +82,7 @@ pub fn from_point(p: &Point) -> [f64; 3] {
 }
 
 fn check_finite(field: &str, values: &[f64]) -> Result<(), WireError> {
-    if values.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(WireError::NonFinite {
-            field: field.to_owned(),
-        })
-    }
+    if values.iter().all(|v| v.is_finite()) { Ok(()) } else { Err(WireError::NonFinite { field: field.to_owned() }) }
 }
 
 fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireError> {
@@ -105,43 +90,26 @@ fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireErr
     if bounds.contains(&to_point(p)) {
         return Ok(());
     }
-    let detail = format!(
-        "{p:?} is outside the flyable volume {:?}",
-        bounds.to_array()
-    );
-    Err(WireError::OutOfBounds {
-        field: field.to_owned(),
-        detail,
-    })
+    let detail = format!("{p:?} is outside the flyable volume {:?}", bounds.to_array());
+    Err(WireError::OutOfBounds { field: field.to_owned(), detail })
 }
 
 fn check_len(field: &str, len: usize, min: usize, max: usize) -> Result<(), WireError> {
     if (min..=max).contains(&len) {
         return Ok(());
     }
-    Err(WireError::WrongLength {
-        field: field.to_owned(),
-        detail: format!("{len}, expected {min} to {max}"),
-    })
+    Err(WireError::WrongLength { field: field.to_owned(), detail: format!("{len}, expected {min} to {max}") })
 }
 
 /// Rows: `min_rows..=MAX_WAYPOINTS` of them, finite, in bounds, strictly increasing times.
-fn check_rows(
-    field: &str,
-    rows: &[[f64; 4]],
-    min_rows: usize,
-    bounds: &Bounds,
-) -> Result<(), WireError> {
+fn check_rows(field: &str, rows: &[[f64; 4]], min_rows: usize, bounds: &Bounds) -> Result<(), WireError> {
     check_len(field, rows.len(), min_rows, MAX_WAYPOINTS)?;
     for (i, r) in rows.iter().enumerate() {
         check_finite(&format!("{field}[{i}]"), r)?;
         check_point(&format!("{field}[{i}]"), &[r[1], r[2], r[3]], bounds)?;
         // Compared as the f32 the domain keeps, so that what passes here converts.
         if i > 0 && (r[0] as f32) <= (rows[i - 1][0] as f32) {
-            return Err(WireError::NonIncreasingTime {
-                field: field.to_owned(),
-                index: i,
-            });
+            return Err(WireError::NonIncreasingTime { field: field.to_owned(), index: i });
         }
     }
     Ok(())
@@ -227,12 +195,8 @@ pub struct Plan {
 impl WireMessage for Plan {
     const KIND: &'static str = "plan";
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
-        let inconsistent = |detail: &str| {
-            Err(WireError::Inconsistent {
-                message: Self::KIND,
-                detail: detail.to_owned(),
-            })
-        };
+        let inconsistent =
+            |detail: &str| Err(WireError::Inconsistent { message: Self::KIND, detail: detail.to_owned() });
         check_finite("time_base_s", &[self.time_base_s])?;
         if self.valid != (self.action == PlanAction::Follow) {
             return inconsistent("valid must be true exactly when action is follow");
@@ -242,9 +206,7 @@ impl WireMessage for Plan {
         }
         match self.action {
             PlanAction::Follow => check_rows("trajectory", &self.trajectory, 2, &limits.bounds),
-            PlanAction::Hold | PlanAction::KeepLast => {
-                check_len("trajectory", self.trajectory.len(), 0, 0)
-            }
+            PlanAction::Hold | PlanAction::KeepLast => check_len("trajectory", self.trajectory.len(), 0, 0),
         }
     }
 }
@@ -350,10 +312,7 @@ impl WireMessage for CoordinatorStatus {
         for (field, rate) in [("ecr_after", self.ecr_after), ("icr_after", self.icr_after)] {
             check_finite(field, &[rate])?;
             if !(0.0..=1.0).contains(&rate) {
-                return Err(WireError::OutOfBounds {
-                    field: field.into(),
-                    detail: format!("{rate} is not in [0, 1]"),
-                });
+                return Err(WireError::OutOfBounds { field: field.into(), detail: format!("{rate} is not in [0, 1]") });
             }
         }
         Ok(())
@@ -428,12 +387,7 @@ impl WireMessage for PlanRequest {
     const KIND: &'static str = "plan request";
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_len("starts", self.starts.len(), 1, MAX_REQUEST_AGENTS)?;
-        check_len(
-            "goals",
-            self.goals.len(),
-            self.starts.len(),
-            self.starts.len(),
-        )?;
+        check_len("goals", self.goals.len(), self.starts.len(), self.starts.len())?;
         for (i, (s, g)) in self.starts.iter().zip(&self.goals).enumerate() {
             check_point(&format!("starts[{i}]"), s, &limits.bounds)?;
             check_point(&format!("goals[{i}]"), g, &limits.bounds)?;
@@ -462,18 +416,8 @@ pub struct PlanReply {
 impl WireMessage for PlanReply {
     const KIND: &'static str = "plan reply";
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
-        check_len(
-            "trajectories",
-            self.trajectories.len(),
-            1,
-            MAX_REQUEST_AGENTS,
-        )?;
-        check_len(
-            "valid",
-            self.valid.len(),
-            self.trajectories.len(),
-            self.trajectories.len(),
-        )?;
+        check_len("trajectories", self.trajectories.len(), 1, MAX_REQUEST_AGENTS)?;
+        check_len("valid", self.valid.len(), self.trajectories.len(), self.trajectories.len())?;
         check_finite("latency_ms", &[self.latency_ms])?;
         for (i, rows) in self.trajectories.iter().enumerate() {
             check_rows(&format!("trajectories[{i}]"), rows, 2, &limits.bounds)?;

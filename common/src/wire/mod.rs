@@ -147,10 +147,8 @@ pub trait WireMessage: serde::Serialize + serde::de::DeserializeOwned {
 /// Encodes `msg` as CBOR (see the module doc).
 pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, WireError> {
     let mut out = Vec::new();
-    ciborium::ser::into_writer(msg, &mut out).map_err(|e| WireError::Encode {
-        message: M::KIND,
-        detail: e.to_string(),
-    })?;
+    ciborium::ser::into_writer(msg, &mut out)
+        .map_err(|e| WireError::Encode { message: M::KIND, detail: e.to_string() })?;
     Ok(out)
 }
 
@@ -159,22 +157,14 @@ pub fn decode<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<M, WireEr
     if bytes.len() > MAX_PAYLOAD_BYTES {
         return Err(WireError::TooLarge { bytes: bytes.len() });
     }
-    let malformed = |detail: String| WireError::Malformed {
-        message: M::KIND,
-        detail,
-    };
-    let value: ciborium::Value = ciborium::de::from_reader_with_recursion_limit(bytes, MAX_NESTING)
-        .map_err(|e| malformed(e.to_string()))?;
+    let malformed = |detail: String| WireError::Malformed { message: M::KIND, detail };
+    let value: ciborium::Value =
+        ciborium::de::from_reader_with_recursion_limit(bytes, MAX_NESTING).map_err(|e| malformed(e.to_string()))?;
     let ciborium::Value::Map(entries) = &value else {
         return Err(malformed("not a CBOR map".into()));
     };
-    let version = entries
-        .iter()
-        .find_map(|(k, v)| (k.as_text() == Some("v")).then_some(v));
-    match version
-        .and_then(ciborium::Value::as_integer)
-        .map(i128::from)
-    {
+    let version = entries.iter().find_map(|(k, v)| (k.as_text() == Some("v")).then_some(v));
+    match version.and_then(ciborium::Value::as_integer).map(i128::from) {
         Some(v) if v == i128::from(WIRE_VERSION) => {}
         got => return Err(WireError::UnsupportedVersion { got }),
     }

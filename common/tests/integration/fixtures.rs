@@ -3,32 +3,14 @@ use ntm_common::scene::{MeshBuilder, Placement, TriangleMesh};
 /// The cube `[-h, h]³` shifted by `(x, y, z)`, `cells` per edge.
 pub fn cube(x: f32, y: f32, z: f32, h: f32, cells: usize) -> TriangleMesh {
     let mut b = MeshBuilder::default();
-    b.lattice_box(
-        Placement {
-            x,
-            y,
-            base_z: z - h,
-            yaw_rad: 0.0,
-        },
-        [h, h, h],
-        [cells; 3],
-    );
+    b.lattice_box(Placement { x, y, base_z: z - h, yaw_rad: 0.0 }, [h, h, h], [cells; 3]);
     b.finish()
 }
 
 /// A thin wall: the box `[-0.005, 0.005] × [-0.5, 0.5] × [0, 0.5]`.
 pub fn wall() -> TriangleMesh {
     let mut b = MeshBuilder::default();
-    b.lattice_box(
-        Placement {
-            x: 0.0,
-            y: 0.0,
-            base_z: 0.0,
-            yaw_rad: 0.0,
-        },
-        [0.005, 0.5, 0.25],
-        [1, 1, 1],
-    );
+    b.lattice_box(Placement { x: 0.0, y: 0.0, base_z: 0.0, yaw_rad: 0.0 }, [0.005, 0.5, 0.25], [1, 1, 1]);
     b.finish()
 }
 

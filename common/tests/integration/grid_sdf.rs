@@ -7,11 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::fixtures::cube;
 
 fn random_in(b: &Bounds, rng: &mut ChaCha8Rng) -> Point {
-    Point::new(
-        rng.gen_range(b.min.x..b.max.x),
-        rng.gen_range(b.min.y..b.max.y),
-        rng.gen_range(b.min.z..b.max.z),
-    )
+    Point::new(rng.gen_range(b.min.x..b.max.x), rng.gen_range(b.min.y..b.max.y), rng.gen_range(b.min.z..b.max.z))
 }
 
 #[test]
@@ -26,16 +22,9 @@ fn error_against_the_exact_sdf_stays_within_the_proven_bound() {
         let p = random_in(&region, &mut rng);
         worst = worst.max((grid.distance(&p) - exact.distance(&p)).abs());
     }
-    assert!(
-        worst <= grid.error_bound_nu() + 1e-5,
-        "worst {worst} > bound {}",
-        grid.error_bound_nu()
-    );
+    assert!(worst <= grid.error_bound_nu() + 1e-5, "worst {worst} > bound {}", grid.error_bound_nu());
     // The bound is not vacuous here: edges and corners make the error of order h.
-    assert!(
-        worst > 0.05 * grid.spacing_nu(),
-        "worst {worst}: the sample misses the hard places"
-    );
+    assert!(worst > 0.05 * grid.spacing_nu(), "worst {worst}: the sample misses the hard places");
 }
 
 #[test]
@@ -70,8 +59,7 @@ fn gradient_is_the_derivative_of_the_interpolant() {
         let p = random_in(&region.shrunk(0.01), &mut rng);
         // Central differences are exact for a trilinear function unless they cross a cell face.
         let cell = |x: f32, o: f32| ((x - o) / grid.spacing_nu()).floor();
-        let crosses =
-            (0..3).any(|a| cell(p[a] - eps, region.min[a]) != cell(p[a] + eps, region.min[a]));
+        let crosses = (0..3).any(|a| cell(p[a] - eps, region.min[a]) != cell(p[a] + eps, region.min[a]));
         if crosses {
             continue;
         }
@@ -82,11 +70,7 @@ fn gradient_is_the_derivative_of_the_interpolant() {
             hi[a] += eps;
             lo[a] -= eps;
             let fd = (grid.distance(&hi) - grid.distance(&lo)) / (2.0 * eps);
-            assert!(
-                (fd - g[a]).abs() < 2e-2,
-                "{p:?} axis {a}: fd {fd} vs {}",
-                g[a]
-            );
+            assert!((fd - g[a]).abs() < 2e-2, "{p:?} axis {a}: fd {fd} vs {}", g[a]);
         }
     }
 }
@@ -107,21 +91,9 @@ fn refuses_bad_grids() {
     let exact = ExactSdf::new(&cube(0.0, 0.0, 0.0, 0.5, 1)).expect("cube");
     let region = Bounds::new(Point::new(-1.0, -1.0, -1.0), Point::new(1.0, 1.0, 1.0));
     for spacing in [0.0, -0.1, f32::NAN, f32::INFINITY] {
-        assert!(
-            matches!(
-                GridSdf::build(&exact, &region, spacing),
-                Err(GridError::Invalid { .. })
-            ),
-            "{spacing}"
-        );
+        assert!(matches!(GridSdf::build(&exact, &region, spacing), Err(GridError::Invalid { .. })), "{spacing}");
     }
-    assert!(matches!(
-        GridSdf::build(&exact, &region, 1e-4),
-        Err(GridError::TooLarge { .. })
-    ));
+    assert!(matches!(GridSdf::build(&exact, &region, 1e-4), Err(GridError::TooLarge { .. })));
     let empty = Bounds::new(Point::new(0.0, 0.0, 0.0), Point::new(0.0, 1.0, 1.0));
-    assert!(matches!(
-        GridSdf::build(&exact, &empty, 0.1),
-        Err(GridError::Invalid { .. })
-    ));
+    assert!(matches!(GridSdf::build(&exact, &empty, 0.1), Err(GridError::Invalid { .. })));
 }

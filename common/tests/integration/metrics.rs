@@ -1,6 +1,4 @@
-use ntm_common::metrics::{
-    CheckMode, Thresholds, check_fleet, closest_approach_nu, evaluate, pair_collides,
-};
+use ntm_common::metrics::{CheckMode, Thresholds, check_fleet, closest_approach_nu, evaluate, pair_collides};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory};
 
 use crate::fixtures::wall;
@@ -28,18 +26,10 @@ fn agents_crossing_between_waypoints_are_caught_only_by_the_continuous_check() {
 fn closest_approach_known_answers() {
     // Parallel at 0.1 nu: the gap never changes.
     let a = t(&[[0.0, 0.0, 0.0, 0.5], [2.0, 1.0, 0.0, 0.5]]);
-    let b = t(&[
-        [0.0, 0.0, 0.1, 0.5],
-        [1.0, 0.5, 0.1, 0.5],
-        [2.0, 1.0, 0.1, 0.5],
-    ]);
+    let b = t(&[[0.0, 0.0, 0.1, 0.5], [1.0, 0.5, 0.1, 0.5], [2.0, 1.0, 0.1, 0.5]]);
     assert!((closest_approach_nu(&a, &b).expect("overlap") - 0.1).abs() < 1e-6);
     // Head-on along x with a 0.03 offset in y, meeting at t = 1 between unequal breakpoints.
-    let c = t(&[
-        [0.0, -0.5, 0.0, 0.5],
-        [0.7, -0.15, 0.0, 0.5],
-        [2.0, 0.5, 0.0, 0.5],
-    ]);
+    let c = t(&[[0.0, -0.5, 0.0, 0.5], [0.7, -0.15, 0.0, 0.5], [2.0, 0.5, 0.0, 0.5]]);
     let d = t(&[[0.0, 0.5, 0.03, 0.5], [2.0, -0.5, 0.03, 0.5]]);
     assert!((closest_approach_nu(&c, &d).expect("overlap") - 0.03).abs() < 1e-6);
     // Disjoint time spans never meet.
@@ -49,25 +39,12 @@ fn closest_approach_known_answers() {
 
 #[test]
 fn waypoint_mode_uses_the_time_threshold() {
-    let th = Thresholds {
-        inter_time_s: 0.1,
-        ..Thresholds::default()
-    };
+    let th = Thresholds { inter_time_s: 0.1, ..Thresholds::default() };
     let a = t(&[[0.0, 0.0, 0.0, 0.5], [1.0, 0.5, 0.0, 0.5]]);
     let same_place_later = t(&[[1.0, 0.0, 0.0, 0.5], [2.0, -0.5, 0.0, 0.5]]);
     let same_place_soon = t(&[[0.05, 0.0, 0.01, 0.5], [2.0, -0.5, 0.0, 0.5]]);
-    assert!(!pair_collides(
-        &a,
-        &same_place_later,
-        &th,
-        CheckMode::Waypoints
-    ));
-    assert!(pair_collides(
-        &a,
-        &same_place_soon,
-        &th,
-        CheckMode::Waypoints
-    ));
+    assert!(!pair_collides(&a, &same_place_later, &th, CheckMode::Waypoints));
+    assert!(pair_collides(&a, &same_place_soon, &th, CheckMode::Waypoints));
 }
 
 #[test]
@@ -76,9 +53,7 @@ fn a_segment_through_a_thin_wall_is_caught_only_by_the_continuous_check() {
     let through = t(&[[0.0, -0.3, 0.0, 0.2], [1.0, 0.3, 0.0, 0.2]]);
     let beside = t(&[[0.0, -0.3, 0.7, 0.2], [1.0, 0.3, 0.7, 0.2]]);
     let th = Thresholds::default();
-    let fleet = Fleet {
-        trajectories: vec![through, beside],
-    };
+    let fleet = Fleet { trajectories: vec![through, beside] };
     let waypoints = check_fleet(&fleet, &sdf, &volume(), &th, CheckMode::Waypoints);
     let continuous = check_fleet(&fleet, &sdf, &volume(), &th, CheckMode::Continuous);
     assert_eq!(waypoints.env, vec![false, false]);
@@ -89,14 +64,9 @@ fn a_segment_through_a_thin_wall_is_caught_only_by_the_continuous_check() {
 #[test]
 fn leaving_the_flyable_volume_is_an_environment_collision() {
     let sdf = ExactSdf::new(&wall()).expect("wall");
-    let under = Fleet {
-        trajectories: vec![t(&[[0.0, 0.5, 0.0, 0.2], [1.0, 0.6, 0.0, -0.01]])],
-    };
+    let under = Fleet { trajectories: vec![t(&[[0.0, 0.5, 0.0, 0.2], [1.0, 0.6, 0.0, -0.01]])] };
     for mode in [CheckMode::Waypoints, CheckMode::Continuous] {
-        assert_eq!(
-            check_fleet(&under, &sdf, &volume(), &Thresholds::default(), mode).env,
-            vec![true]
-        );
+        assert_eq!(check_fleet(&under, &sdf, &volume(), &Thresholds::default(), mode).env, vec![true]);
     }
 }
 
@@ -113,18 +83,9 @@ fn rates_and_travel_distance_over_fleets() {
         ],
     };
     // Fleet 2: one clean agent.
-    let f2 = Fleet {
-        trajectories: vec![t(&[[0.0, 0.5, -0.5, 0.5], [1.0, 0.9, -0.5, 0.5]])],
-    };
+    let f2 = Fleet { trajectories: vec![t(&[[0.0, 0.5, -0.5, 0.5], [1.0, 0.9, -0.5, 0.5]])] };
     let fleets = [f1, f2];
-    let c = evaluate(
-        &fleets,
-        &sdf,
-        &volume(),
-        &th,
-        CheckMode::Continuous,
-        Some(0.25),
-    );
+    let c = evaluate(&fleets, &sdf, &volume(), &th, CheckMode::Continuous, Some(0.25));
     assert_eq!(c.trajectories, 4);
     assert_eq!((c.ecr, c.icr, c.colliding_pairs), (0.25, 0.5, 1));
     assert!((c.td_nu - (0.6 + 0.6 + 0.6 + 0.4) / 4.0).abs() < 1e-6);

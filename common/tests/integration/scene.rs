@@ -13,11 +13,9 @@ fn builtin(name: &str) -> Scene {
 #[test]
 fn builtin_scenes_match_the_papers_table_1() {
     // (name, obstacles, paper's vertex count)
-    for (name, obstacles, paper_vertices) in [
-        ("stonehenge", 24, 10995),
-        ("ice_forest", 25, 10692),
-        ("building_forest", 60, 20846),
-    ] {
+    for (name, obstacles, paper_vertices) in
+        [("stonehenge", 24, 10995), ("ice_forest", 25, 10692), ("building_forest", 60, 20846)]
+    {
         let s = builtin(name);
         assert_eq!(s.obstacle_count(), obstacles, "{name}");
         let ratio = s.mesh.vertices.len() as f64 / paper_vertices as f64;
@@ -50,8 +48,7 @@ fn builtin_scenes_are_constants() {
 
 const GOLDEN_STONEHENGE: &str = "7e0db7ccf3d3fec4317441bfeabd1fa4c9592ea7baac6e3ab3824bdbbaed3528";
 const GOLDEN_ICE_FOREST: &str = "25fb9f38309b2978d9dbdfa375b5623f75eceaacce50c5f67533bbe085ed7b6b";
-const GOLDEN_BUILDING_FOREST: &str =
-    "58da3423c6ee7b5a05974fce4434fa087e3e975c6468be4034b169b613e1c8f5";
+const GOLDEN_BUILDING_FOREST: &str = "58da3423c6ee7b5a05974fce4434fa087e3e975c6468be4034b169b613e1c8f5";
 
 #[test]
 fn obstacles_are_closed_outward_disjoint_and_inside_the_flyable_volume() {
@@ -69,20 +66,10 @@ fn obstacles_are_closed_outward_disjoint_and_inside_the_flyable_volume() {
                     triangles: tris,
                     obstacles: vec![],
                 };
-                assert!(
-                    s.mesh.signed_volume(r.clone()) > 0.0,
-                    "{name}: an obstacle is inside-out"
-                );
-                let used: Vec<[f32; 3]> = one
-                    .triangles
-                    .iter()
-                    .flatten()
-                    .map(|&i| s.mesh.vertices[i as usize])
-                    .collect();
-                let sub = ntm_common::scene::TriangleMesh {
-                    vertices: used,
-                    ..Default::default()
-                };
+                assert!(s.mesh.signed_volume(r.clone()) > 0.0, "{name}: an obstacle is inside-out");
+                let used: Vec<[f32; 3]> =
+                    one.triangles.iter().flatten().map(|&i| s.mesh.vertices[i as usize]).collect();
+                let sub = ntm_common::scene::TriangleMesh { vertices: used, ..Default::default() };
                 let (lo, hi) = sub.vertex_bounds().expect("vertices");
                 (ExactSdf::new(&one).expect("closed obstacle"), lo, hi)
             })
@@ -101,10 +88,7 @@ fn obstacles_are_closed_outward_disjoint_and_inside_the_flyable_volume() {
                 for t in &s.mesh.triangles[range.start as usize..range.end as usize] {
                     for &i in t {
                         let d = sdf_b.distance(&Point::from(s.mesh.vertices[i as usize]));
-                        assert!(
-                            d > 0.0,
-                            "{name}: obstacle {a} touches obstacle {b} (d = {d})"
-                        );
+                        assert!(d > 0.0, "{name}: obstacle {a} touches obstacle {b} (d = {d})");
                     }
                 }
             }
@@ -114,16 +98,10 @@ fn obstacles_are_closed_outward_disjoint_and_inside_the_flyable_volume() {
 
 #[test]
 fn load_resolves_names_then_paths() {
-    assert_eq!(
-        Scene::load("stonehenge").expect("builtin").name,
-        "stonehenge"
-    );
+    assert_eq!(Scene::load("stonehenge").expect("builtin").name, "stonehenge");
     let err = Scene::load("no/such/scene.obj").expect_err("unknown");
     assert!(matches!(err, SceneError::Unknown(_)), "{err}");
-    assert!(
-        err.to_string().contains("building_forest"),
-        "the error lists the built-ins: {err}"
-    );
+    assert!(err.to_string().contains("building_forest"), "the error lists the built-ins: {err}");
 }
 
 #[test]
@@ -136,12 +114,7 @@ fn exported_obj_reimports_to_the_same_geometry_and_reports_its_normalization() {
     assert_eq!(back.mesh.triangles.len(), s.mesh.triangles.len());
     assert_eq!(back.mesh.vertices.len(), s.mesh.vertices.len());
     assert_eq!(back.obstacle_count(), s.obstacle_count());
-    let SceneSource::Imported {
-        normalization: n, ..
-    } = back.source
-    else {
-        panic!("imported")
-    };
+    let SceneSource::Imported { normalization: n, .. } = back.source else { panic!("imported") };
     // Every original vertex, mapped by the reported transform, is a reimported vertex.
     let mapped = |v: [f32; 3]| [0, 1, 2].map(|i| n.scale * v[i] + n.translation[i]);
     let mut got: Vec<[f32; 3]> = back.mesh.vertices.clone();
@@ -163,9 +136,7 @@ fn exported_obj_reimports_to_the_same_geometry_and_reports_its_normalization() {
 
 fn write(dir: &tempfile::TempDir, name: &str, bytes: &[u8]) -> String {
     let path = dir.path().join(name);
-    std::fs::File::create(&path)
-        .and_then(|mut f| f.write_all(bytes))
-        .expect("write");
+    std::fs::File::create(&path).and_then(|mut f| f.write_all(bytes)).expect("write");
     path.to_str().expect("utf-8").to_owned()
 }
 
@@ -201,22 +172,13 @@ fn stl_and_ply_cubes_import_with_the_right_sign() {
     for t in &c.triangles {
         ply += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
     }
-    for path in [
-        write(&dir, "cube.stl", &stl),
-        write(&dir, "cube.PLY", ply.as_bytes()),
-    ] {
+    for path in [write(&dir, "cube.stl", &stl), write(&dir, "cube.PLY", ply.as_bytes())] {
         let s = Scene::load(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
         assert_eq!(s.obstacle_count(), 1, "{path}");
         let sdf = ExactSdf::new(&s.mesh).expect("sdf");
         // Normalized: the cube spans [-0.9, 0.9]² × [0, 1.8].
-        assert!(
-            (sdf.distance(&Point::new(0.0, 0.0, 0.9)) + 0.9).abs() < 1e-5,
-            "{path}"
-        );
-        assert!(
-            (sdf.distance(&Point::new(0.0, 0.0, 2.0)) - 0.2).abs() < 1e-5,
-            "{path}"
-        );
+        assert!((sdf.distance(&Point::new(0.0, 0.0, 0.9)) + 0.9).abs() < 1e-5, "{path}");
+        assert!((sdf.distance(&Point::new(0.0, 0.0, 2.0)) - 0.2).abs() < 1e-5, "{path}");
     }
 }
 
@@ -250,25 +212,13 @@ fn bad_mesh_files_give_clear_errors() {
     let cases: Vec<(String, &str)> = vec![
         (write(&dir, "empty.obj", b""), "empty"),
         (write(&dir, "comments.obj", b"# nothing\n"), "empty"),
-        (
-            write(&dir, "garbage.obj", b"v 1 2 three\nf 1 2 3\n"),
-            "not a valid OBJ",
-        ),
+        (write(&dir, "garbage.obj", b"v 1 2 three\nf 1 2 3\n"), "not a valid OBJ"),
         (write(&dir, "nan.obj", nan.as_bytes()), "non-finite"),
-        (
-            write(&dir, "huge.obj", b"v 1e30 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n"),
-            "non-finite or absurd",
-        ),
+        (write(&dir, "huge.obj", b"v 1e30 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n"), "non-finite or absurd"),
         (write(&dir, "flat.obj", flat.as_bytes()), "degenerate"),
         (write(&dir, "open.obj", open_cube.as_bytes()), "not closed"),
-        (
-            write(&dir, "index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"),
-            "not a valid OBJ",
-        ),
-        (
-            write(&dir, "truncated.stl", &truncated_stl),
-            "not a valid STL",
-        ),
+        (write(&dir, "index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"), "not a valid OBJ"),
+        (write(&dir, "truncated.stl", &truncated_stl), "not a valid STL"),
         (
             write(
                 &dir,
@@ -277,10 +227,7 @@ fn bad_mesh_files_give_clear_errors() {
             ),
             "not a valid PLY",
         ),
-        (
-            write(&dir, "mesh.fbx", b"whatever"),
-            "unsupported mesh format",
-        ),
+        (write(&dir, "mesh.fbx", b"whatever"), "unsupported mesh format"),
     ];
     for (path, expected) in cases {
         let e = import_err(&path);
@@ -292,20 +239,8 @@ fn bad_mesh_files_give_clear_errors() {
     let dir_as_file = dir.path().join("sub.obj");
     std::fs::create_dir(&dir_as_file).expect("mkdir");
     let e = import_err(dir_as_file.to_str().expect("utf-8"));
-    assert!(
-        e.to_string().contains("cannot read") || e.to_string().contains("not a valid"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("cannot read") || e.to_string().contains("not a valid"), "{e}");
     // The topology error is typed.
     let e = import_err(&write(&dir, "open2.obj", open_cube.as_bytes()));
-    assert!(
-        matches!(
-            e,
-            ImportError::Topology {
-                source: TopologyError::NotClosed { .. },
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert!(matches!(e, ImportError::Topology { source: TopologyError::NotClosed { .. }, .. }), "{e:?}");
 }

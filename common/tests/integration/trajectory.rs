@@ -23,18 +23,12 @@ fn line_proposal_is_the_papers_eq_2() {
 #[test]
 fn invalid_waypoints_are_refused() {
     let ok = Waypoint::new(0.0, 0.0, 0.0, 0.0);
-    assert_eq!(
-        Trajectory::new(vec![ok]),
-        Err(TrajectoryError::TooShort { len: 1 })
-    );
+    assert_eq!(Trajectory::new(vec![ok]), Err(TrajectoryError::TooShort { len: 1 }));
     assert_eq!(
         Trajectory::new(vec![ok, Waypoint::new(1.0, f32::NAN, 0.0, 0.0)]),
         Err(TrajectoryError::NonFinite { index: 1 })
     );
-    assert!(matches!(
-        Trajectory::new(vec![ok, ok]),
-        Err(TrajectoryError::NonIncreasingTime { index: 1, .. })
-    ));
+    assert!(matches!(Trajectory::new(vec![ok, ok]), Err(TrajectoryError::NonIncreasingTime { index: 1, .. })));
     assert!(matches!(
         Trajectory::line(Point::origin(), Point::origin(), 2, 0.0),
         Err(TrajectoryError::NonIncreasingTime { .. })
@@ -44,23 +38,12 @@ fn invalid_waypoints_are_refused() {
 
 #[test]
 fn length_interpolation_and_resampling() {
-    let t = Trajectory::from_arrays(&[
-        [0.0, 0.0, 0.0, 0.0],
-        [1.0, 0.3, 0.0, 0.0],
-        [3.0, 0.3, 0.4, 0.0],
-    ])
-    .expect("t");
+    let t = Trajectory::from_arrays(&[[0.0, 0.0, 0.0, 0.0], [1.0, 0.3, 0.0, 0.0], [3.0, 0.3, 0.4, 0.0]]).expect("t");
     assert!((t.length_nu() - 0.7).abs() < 1e-6);
     assert!(close(&t.position_at(0.5), &Point::new(0.15, 0.0, 0.0)));
     assert!(close(&t.position_at(2.0), &Point::new(0.3, 0.2, 0.0)));
-    assert!(
-        close(&t.position_at(-1.0), &Point::origin()),
-        "clamped before the start"
-    );
-    assert!(
-        close(&t.position_at(9.0), &Point::new(0.3, 0.4, 0.0)),
-        "clamped after the end"
-    );
+    assert!(close(&t.position_at(-1.0), &Point::origin()), "clamped before the start");
+    assert!(close(&t.position_at(9.0), &Point::new(0.3, 0.4, 0.0)), "clamped after the end");
     let r = t.resampled(6).expect("resampled");
     assert_eq!(r.waypoints().len(), 7);
     assert_eq!((r.first().t_s, r.last().t_s), (0.0, 3.0));
@@ -71,18 +54,11 @@ fn length_interpolation_and_resampling() {
 
 #[test]
 fn along_path_spaces_waypoints_equally_in_arc_length() {
-    let path = [
-        Point::new(0.0, 0.0, 0.0),
-        Point::new(0.3, 0.0, 0.0),
-        Point::new(0.3, 0.3, 0.0),
-    ];
+    let path = [Point::new(0.0, 0.0, 0.0), Point::new(0.3, 0.0, 0.0), Point::new(0.3, 0.3, 0.0)];
     let t = Trajectory::along_path(&path, 6, 2.0, 6.0).expect("t");
     let w = t.waypoints();
     for j in 0..w.len() - 1 {
-        assert!(
-            ((w[j + 1].position - w[j].position).norm() - 0.1).abs() < 1e-6,
-            "segment {j}"
-        );
+        assert!(((w[j + 1].position - w[j].position).norm() - 0.1).abs() < 1e-6, "segment {j}");
         assert_eq!(w[j].t_s, 2.0 + j as f32);
     }
     assert!(close(&w[3].position, &path[1]));
@@ -92,14 +68,6 @@ fn along_path_spaces_waypoints_equally_in_arc_length() {
 #[test]
 fn bounds_check_names_the_first_waypoint_outside() {
     let bounds = Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0));
-    let t = Trajectory::from_arrays(&[
-        [0.0, 0.0, 0.0, 0.5],
-        [1.0, 0.5, 0.0, -0.1],
-        [2.0, 2.0, 0.0, 0.5],
-    ])
-    .expect("t");
-    assert!(matches!(
-        t.check_in(&bounds),
-        Err(TrajectoryError::OutOfBounds { index: 1, .. })
-    ));
+    let t = Trajectory::from_arrays(&[[0.0, 0.0, 0.0, 0.5], [1.0, 0.5, 0.0, -0.1], [2.0, 2.0, 0.0, 0.5]]).expect("t");
+    assert!(matches!(t.check_in(&bounds), Err(TrajectoryError::OutOfBounds { index: 1, .. })));
 }

@@ -1,15 +1,13 @@
 use ntm_common::wire::{
-    AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits,
-    Plan, PlanAction, PlanReply, PlanRequest, Planner, RejectReason, Rejection, WIRE_VERSION,
-    WireError, WireMessage, decode, encode, from_rows, to_rows,
+    AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,
+    PlanReply, PlanRequest, Planner, RejectReason, Rejection, WIRE_VERSION, WireError, WireMessage, decode, encode,
+    from_rows, to_rows,
 };
 use ntm_common::{Bounds, Point, Trajectory};
 use proptest::prelude::*;
 
 fn limits() -> Limits {
-    Limits {
-        bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0)),
-    }
+    Limits { bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0)) }
 }
 
 fn id(s: &str) -> Id {
@@ -39,11 +37,7 @@ fn plan() -> Plan {
         valid: true,
         keep_seq: None,
         time_base_s: 12.5,
-        trajectory: vec![
-            [0.0, -0.5, 0.25, 0.5],
-            [1.0, 0.0, 0.0, 0.5],
-            [2.0, 0.75, -0.5, 0.25],
-        ],
+        trajectory: vec![[0.0, -0.5, 0.25, 0.5], [1.0, 0.0, 0.0, 0.5], [2.0, 0.75, -0.5, 0.25]],
     }
 }
 
@@ -52,28 +46,23 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 fn unhex(s: &str) -> Vec<u8> {
-    (0..s.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex"))
-        .collect()
+    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex")).collect()
 }
 
 /// The golden encodings. WIRE.md quotes the first two; a change here is a wire change.
 const GOLDEN_INTENT: &str = "a7617601656167656e746764726f6e652d3763736571036b74696d655f626173655f73f94a4065737461727483f9b800f93400f9380064676f616c83f93a00f9b800f934006a7472616a6563746f72798284f90000f9b800f93400f9380084f94000f93a00f9b800f93400";
 const GOLDEN_PLAN: &str = "aa617601656167656e746764726f6e652d3765726f756e64182a63736571096a696e74656e745f7365710366616374696f6e66666f6c6c6f776576616c6964f5686b6565705f736571f66b74696d655f626173655f73f94a406a7472616a6563746f72798384f90000f9b800f93400f9380084f93c00f90000f90000f9380084f94000f93a00f9b800f93400";
 
+/// The same intent as Python's `cbor2.dumps` writes it (float64 everywhere).
+const PYTHON_CBOR2_INTENT: &str = "a7617601656167656e746764726f6e652d3763736571036b74696d655f626173655f73fb402900000000000065737461727483fbbfe0000000000000fb3fd0000000000000fb3fe000000000000064676f616c83fb3fe8000000000000fbbfe0000000000000fb3fd00000000000006a7472616a6563746f72798284fb0000000000000000fbbfe0000000000000fb3fd0000000000000fb3fe000000000000084fb4000000000000000fb3fe8000000000000fbbfe0000000000000fb3fd0000000000000";
+
 #[test]
 fn golden_bytes_both_ways() {
-    for (msg_hex, bytes) in [
-        (GOLDEN_INTENT, encode(&intent())),
-        (GOLDEN_PLAN, encode(&plan())),
-    ] {
+    assert_eq!(decode::<AgentIntent>(&unhex(PYTHON_CBOR2_INTENT), &limits()), Ok(intent()));
+    for (msg_hex, bytes) in [(GOLDEN_INTENT, encode(&intent())), (GOLDEN_PLAN, encode(&plan()))] {
         assert_eq!(hex(&bytes.expect("encode")), msg_hex);
     }
-    assert_eq!(
-        decode::<AgentIntent>(&unhex(GOLDEN_INTENT), &limits()),
-        Ok(intent())
-    );
+    assert_eq!(decode::<AgentIntent>(&unhex(GOLDEN_INTENT), &limits()), Ok(intent()));
     assert_eq!(decode::<Plan>(&unhex(GOLDEN_PLAN), &limits()), Ok(plan()));
 }
 
@@ -92,14 +81,8 @@ fn payloads_of_generic_encoders_decode() {
                 row([V::Integer(2.into()), f(0.75), f(-0.5), f(0.25)]),
             ]),
         ),
-        (
-            V::Text("goal".into()),
-            V::Array(vec![f(0.75), f(-0.5), f(0.25)]),
-        ),
-        (
-            V::Text("start".into()),
-            V::Array(vec![f(-0.5), f(0.25), f(0.5)]),
-        ),
+        (V::Text("goal".into()), V::Array(vec![f(0.75), f(-0.5), f(0.25)])),
+        (V::Text("start".into()), V::Array(vec![f(-0.5), f(0.25), f(0.5)])),
         (V::Text("time_base_s".into()), f(12.5)),
         (V::Text("seq".into()), V::Integer(3.into())),
         (V::Text("agent".into()), V::Text("drone-7".into())),
@@ -138,34 +121,13 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
         decode::<AgentIntent>(&encode(&m).expect("encode"), &limits())
     };
     let reason = |r: Result<AgentIntent, WireError>| r.expect_err("rejected").reason();
-    assert_eq!(
-        reason(with(&|m| m.start[1] = f64::NAN)),
-        RejectReason::NonFinite
-    );
-    assert_eq!(
-        reason(with(&|m| m.time_base_s = f64::INFINITY)),
-        RejectReason::NonFinite
-    );
-    assert_eq!(
-        reason(with(&|m| m.goal[2] = -0.1)),
-        RejectReason::OutOfBounds
-    );
-    assert_eq!(
-        reason(with(&|m| m.trajectory[1][1] = 3.0)),
-        RejectReason::OutOfBounds
-    );
-    assert_eq!(
-        reason(with(&|m| m.trajectory.truncate(1))),
-        RejectReason::WrongLength
-    );
-    assert_eq!(
-        reason(with(&|m| m.trajectory = vec![[0.0, 0.0, 0.0, 0.5]; 2000])),
-        RejectReason::WrongLength
-    );
-    assert_eq!(
-        reason(with(&|m| m.trajectory[1][0] = 0.0)),
-        RejectReason::NonIncreasingTime
-    );
+    assert_eq!(reason(with(&|m| m.start[1] = f64::NAN)), RejectReason::NonFinite);
+    assert_eq!(reason(with(&|m| m.time_base_s = f64::INFINITY)), RejectReason::NonFinite);
+    assert_eq!(reason(with(&|m| m.goal[2] = -0.1)), RejectReason::OutOfBounds);
+    assert_eq!(reason(with(&|m| m.trajectory[1][1] = 3.0)), RejectReason::OutOfBounds);
+    assert_eq!(reason(with(&|m| m.trajectory.truncate(1))), RejectReason::WrongLength);
+    assert_eq!(reason(with(&|m| m.trajectory = vec![[0.0, 0.0, 0.0, 0.5]; 2000])), RejectReason::WrongLength);
+    assert_eq!(reason(with(&|m| m.trajectory[1][0] = 0.0)), RejectReason::NonIncreasingTime);
     assert_eq!(reason(with(&|m| m.v = 2)), RejectReason::UnsupportedVersion);
 
     let raw = |bytes: Vec<u8>| decode::<AgentIntent>(&bytes, &limits()).expect_err("rejected");
@@ -175,39 +137,14 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
         })),
         WireError::UnsupportedVersion { got: None }
     );
-    assert_eq!(
-        raw(reencode(set("v", ciborium::Value::Text("1".into())))).reason(),
-        RejectReason::UnsupportedVersion
-    );
-    assert_eq!(
-        raw(reencode(set("agent", ciborium::Value::Text("a/b".into())))).reason(),
-        RejectReason::Malformed
-    );
-    assert_eq!(
-        raw(reencode(set("agent", ciborium::Value::Text(String::new())))).reason(),
-        RejectReason::Malformed
-    );
-    assert_eq!(
-        raw(reencode(set("start", ciborium::Value::Array(vec![])))).reason(),
-        RejectReason::Malformed
-    );
-    assert_eq!(
-        raw(reencode(set("seq", ciborium::Value::Integer((-1).into())))).reason(),
-        RejectReason::Malformed
-    );
-    assert_eq!(
-        raw(b"\xff\x00garbage".to_vec()).reason(),
-        RejectReason::Malformed
-    );
-    assert_eq!(
-        raw(vec![0x82, 0x01, 0x02]).reason(),
-        RejectReason::Malformed,
-        "an array, not a map"
-    );
-    assert_eq!(
-        raw(vec![0; ntm_common::wire::MAX_PAYLOAD_BYTES + 1]).reason(),
-        RejectReason::TooLarge
-    );
+    assert_eq!(raw(reencode(set("v", ciborium::Value::Text("1".into())))).reason(), RejectReason::UnsupportedVersion);
+    assert_eq!(raw(reencode(set("agent", ciborium::Value::Text("a/b".into())))).reason(), RejectReason::Malformed);
+    assert_eq!(raw(reencode(set("agent", ciborium::Value::Text(String::new())))).reason(), RejectReason::Malformed);
+    assert_eq!(raw(reencode(set("start", ciborium::Value::Array(vec![])))).reason(), RejectReason::Malformed);
+    assert_eq!(raw(reencode(set("seq", ciborium::Value::Integer((-1).into())))).reason(), RejectReason::Malformed);
+    assert_eq!(raw(b"\xff\x00garbage".to_vec()).reason(), RejectReason::Malformed);
+    assert_eq!(raw(vec![0x82, 0x01, 0x02]).reason(), RejectReason::Malformed, "an array, not a map");
+    assert_eq!(raw(vec![0; ntm_common::wire::MAX_PAYLOAD_BYTES + 1]).reason(), RejectReason::TooLarge);
     let err = raw(reencode(set(
         "goal",
         ciborium::Value::Array(vec![
@@ -216,10 +153,7 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
             ciborium::Value::Float(-1.0),
         ]),
     )));
-    assert!(
-        err.to_string().contains("goal") && err.to_string().contains("outside"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("goal") && err.to_string().contains("outside"), "{err}");
 }
 
 #[test]
@@ -227,9 +161,7 @@ fn plans_must_be_consistent() {
     let check = |f: &dyn Fn(&mut Plan)| {
         let mut p = plan();
         f(&mut p);
-        decode::<Plan>(&encode(&p).expect("encode"), &limits())
-            .map(|_| ())
-            .map_err(|e| e.reason())
+        decode::<Plan>(&encode(&p).expect("encode"), &limits()).map(|_| ()).map_err(|e| e.reason())
     };
     assert_eq!(check(&|_| {}), Ok(()));
     assert_eq!(check(&|p| p.valid = false), Err(RejectReason::Inconsistent));
@@ -311,11 +243,7 @@ fn every_message_round_trips() {
         reason: RejectReason::InsideObstacle,
         detail: "start".into(),
     });
-    round(PlanRequest {
-        v: 1,
-        starts: vec![[0.0, 0.0, 0.5]],
-        goals: vec![[0.5, 0.5, 0.5]],
-    });
+    round(PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]], goals: vec![[0.5, 0.5, 0.5]] });
     round(PlanReply {
         v: 1,
         planner: Planner::Ntm,
@@ -323,11 +251,7 @@ fn every_message_round_trips() {
         valid: vec![true],
         latency_ms: 1.5,
     });
-    let bad = PlanRequest {
-        v: 1,
-        starts: vec![[0.0, 0.0, 0.5]; 2],
-        goals: vec![[0.5, 0.5, 0.5]],
-    };
+    let bad = PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]; 2], goals: vec![[0.5, 0.5, 0.5]] };
     assert_eq!(
         decode::<PlanRequest>(&encode(&bad).expect("encode"), &limits()).map_err(|e| e.reason()),
         Err(RejectReason::WrongLength)
@@ -339,8 +263,7 @@ fn rows_convert_to_domain_trajectories() {
     let t = from_rows(&intent().trajectory).expect("trajectory");
     assert_eq!(t.waypoints().len(), 2);
     assert_eq!(to_rows(&t), intent().trajectory);
-    let line = Trajectory::line(Point::new(0.0, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), 4, 4.0)
-        .expect("line");
+    let line = Trajectory::line(Point::new(0.0, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), 4, 4.0).expect("line");
     assert_eq!(from_rows(&to_rows(&line)), Ok(line));
 }
 
@@ -354,19 +277,11 @@ fn key_expressions() {
     assert_eq!(keys.intents(), "ntm/v1/default/agent/*/intent");
     assert_eq!(keys.status(), "ntm/v1/default/coordinator/status");
     assert_eq!(keys.rejections(), "ntm/v1/default/coordinator/rejection");
-    assert_eq!(
-        keys.plan_service(),
-        "ntm/v1/default/coordinator/plan_service"
-    );
+    assert_eq!(keys.plan_service(), "ntm/v1/default/coordinator/plan_service");
     assert_eq!(keys.agent_alive(&a), "ntm/v1/default/alive/agent/drone-7");
     assert_eq!(keys.coordinator_alive(), "ntm/v1/default/alive/coordinator");
     assert_eq!(keys.everything(), "ntm/v1/default/**");
-    for key in [
-        keys.intent(&a),
-        keys.state(&a),
-        keys.plan(&a),
-        keys.agent_alive(&a),
-    ] {
+    for key in [keys.intent(&a), keys.state(&a), keys.plan(&a), keys.agent_alive(&a)] {
         assert_eq!(keys.agent_of(&key), Some(a.clone()), "{key}");
     }
     assert_eq!(keys.agent_of("ntm/v1/default/agent/$bad/intent"), None);

@@ -1,0 +1,38 @@
+//! `ntm`: the offline tools of ntm. `main` parses the arguments and dispatches; each
+//! command family lives in its own module. Exit codes: 0 success, 1 failure (the error
+//! is printed with its causes), 2 bad usage (clap's).
+
+mod scene;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// The offline tools of ntm: scenes now; datasets, training and evaluation to come.
+#[derive(Debug, Parser)]
+#[command(name = "ntm", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Scenes: list the built-ins, describe, export, query the signed distance, render.
+    #[command(subcommand)]
+    Scene(scene::SceneCommand),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Scene(cmd) => scene::run(cmd),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ntm: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,132 @@
+//! The `ntm` command line, run as a user would.
+//!
+//! One module per command family; every test runs the real binary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn ntm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ntm")).args(args).output().expect("run ntm")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// `ntm scene …`
+mod scene {
+    use ntm_common::{ExactSdf, Point, Scene};
+
+    use super::*;
+
+    #[test]
+    fn list_and_info() {
+        let o = ntm(&["scene", "list"]);
+        assert!(o.status.success());
+        let out = stdout(&o);
+        for name in ["stonehenge", "ice_forest", "building_forest"] {
+            assert!(out.contains(name), "{out}");
+        }
+        let o = ntm(&["scene", "info", "--env", "building_forest", "--json"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let info: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert_eq!(info["obstacles"], 60);
+        let scene = Scene::builtin("building_forest").expect("scene");
+        assert_eq!(info["vertices"], scene.mesh.vertices.len());
+        assert_eq!(info["fingerprint"], scene.fingerprint());
+        let o = ntm(&["scene", "info", "--env", "stonehenge"]);
+        assert!(stdout(&o).contains("obstacles    24"), "{}", stdout(&o));
+    }
+
+    #[test]
+    fn sdf_matches_the_library_and_keeps_the_line_order() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let points = [[0.0f32, 0.0, 0.2], [0.27, 0.1, 0.1], [-0.9, 0.9, 0.9], [0.5, -0.25, 0.0]];
+        let csv: String = points.iter().map(|p| format!("{},{},{}\n", p[0], p[1], p[2])).collect();
+        let (input, output) = (dir.path().join("in.csv"), dir.path().join("out.csv"));
+        std::fs::write(&input, format!("x,y,z\n{csv}")).expect("write");
+        let o = ntm(&["scene", "sdf", "--env", "stonehenge", "--points", path(&input), "--out", path(&output)]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = std::fs::read_to_string(&output).expect("output");
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some("sdf"), "a header in, a header out");
+        let sdf = ExactSdf::new(&Scene::builtin("stonehenge").expect("scene").mesh).expect("sdf");
+        let got: Vec<f32> = lines.map(|l| l.parse().expect("number")).collect();
+        assert_eq!(got.len(), points.len());
+        for (p, d) in points.iter().zip(&got) {
+            assert_eq!(*d, sdf.distance(&Point::from(*p)));
+        }
+        assert!(got[1] < 0.0, "the second point is inside a standing stone");
+    }
+
+    #[test]
+    fn bad_csv_is_a_clear_error_and_writes_nothing() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let cases = [
+            ("0,0,0.5\n0.1,0.2\n", "line 2: expected 3 fields"),
+            ("0,0,0.5\n0.1,zero,0.3\n", "line 2: \"zero\" is not a number"),
+            ("NaN,0,0.5\n", "line 1: \"NaN\" is not a finite number"),
+            ("0,0,inf\n", "is not a finite number"),
+            ("0,0,0,0\n", "expected 3 fields"),
+        ];
+        for (k, (content, expected)) in cases.iter().enumerate() {
+            let (input, output) = (dir.path().join(format!("in{k}.csv")), dir.path().join(format!("out{k}.csv")));
+            std::fs::write(&input, content).expect("write");
+            let o = ntm(&["scene", "sdf", "--env", "ice_forest", "--points", path(&input), "--out", path(&output)]);
+            assert_eq!(o.status.code(), Some(1), "{content:?}");
+            assert!(stderr(&o).contains(expected), "{content:?}: {}", stderr(&o));
+            assert!(!output.exists(), "no output on failure");
+        }
+        let o = ntm(&["scene", "sdf", "--env", "ice_forest", "--points", "/no/such.csv", "--out", "/tmp/x.csv"]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("cannot open /no/such.csv"), "{}", stderr(&o));
+    }
+
+    #[test]
+    fn export_then_use_the_file_as_env() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let obj = dir.path().join("bf.obj");
+        let o = ntm(&["scene", "export", "--env", "building_forest", "--out", path(&obj)]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = ntm(&["scene", "info", "--env", path(&obj), "--json"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let info: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert_eq!(info["obstacles"], 60);
+        assert_eq!(info["source"]["kind"], "imported");
+        assert!(info["source"]["normalization"]["scale"].as_f64().expect("scale") > 0.0);
+    }
+
+    #[test]
+    fn render_writes_a_png() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let png = dir.path().join("scene.png");
+        let o = ntm(&["scene", "render", "--env", "ice_forest", "--out", path(&png)]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let bytes = std::fs::read(&png).expect("png");
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(bytes.len() > 20_000, "a real picture, not a blank: {} bytes", bytes.len());
+    }
+
+    #[test]
+    fn unknown_scenes_and_bad_meshes_are_clear_errors() {
+        let o = ntm(&["scene", "info", "--env", "atlantis"]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("unknown scene 'atlantis'"), "{}", stderr(&o));
+        let dir = tempfile::tempdir().expect("tempdir");
+        let bad = dir.path().join("open.obj");
+        std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\n").expect("write");
+        let o = ntm(&["scene", "render", "--env", path(&bad), "--out", path(&dir.path().join("x.png"))]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("not closed"), "{}", stderr(&o));
+        let o = ntm(&["scene", "info"]);
+        assert_eq!(o.status.code(), Some(2), "usage errors exit 2");
+    }
+}
