@@ -78,10 +78,12 @@ pub fn env_collides(
     }
 }
 
-/// Walks the segment `a → b`: at a point of signed distance `d`, every point within
+/// Whether the segment `a → b` comes closer than `safety_distance_nu` to an obstacle.
+///
+/// Walks the segment: at a point of signed distance `d`, every point within
 /// `d - S` is at least `S` from obstacles (the SDF is 1-Lipschitz), so the walk may skip
 /// that far; elsewhere it steps `S / 2`.
-fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu: f32) -> bool {
+pub fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu: f32) -> bool {
     let ab = b - a;
     let len = ab.norm();
     let min_step = (safety_distance_nu / 2.0).max(MIN_STEP_NU);

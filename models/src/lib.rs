@@ -1,12 +1,18 @@
 //! The offline tools of ntm and the home of the `ntm` command line.
 //!
 //! # Layout
+//! - [`grid`]: the occupancy grid every search runs on (SDF with a safety margin).
+//! - [`search`]: A* with shortcutting, prioritized space-time A*, ECBS.
+//! - [`optimizer`]: the trajectory optimizer (Alg. 2), shared by data generation,
+//!   inference and the coordinator.
 //! - [`render`]: pictures of scenes (top and perspective views), optionally with
 //!   trajectories drawn over them.
 //! - `src/bin/ntm/`: the `ntm` binary: `main.rs` parses arguments and dispatches;
 //!   `scene.rs` holds the `ntm scene ...` commands.
 //!
-//! Search (A*, ECBS), the trajectory optimizer, dataset generation and the Neural
-//! Trajectory Model join this crate in their own issues.
+//! The Neural Trajectory Model joins this crate in its own issue.
 
+pub mod grid;
+pub mod optimizer;
 pub mod render;
+pub mod search;

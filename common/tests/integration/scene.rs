@@ -237,7 +237,9 @@ fn bad_mesh_files_give_clear_errors() {
     }
     // An absurdly large file is refused before it is read (a sparse file: no disk used).
     let huge = dir.path().join("huge.stl");
-    std::fs::File::create(&huge).and_then(|f| f.set_len(ntm_common::scene::MAX_MESH_FILE_BYTES + 1)).expect("sparse file");
+    std::fs::File::create(&huge)
+        .and_then(|f| f.set_len(ntm_common::scene::MAX_MESH_FILE_BYTES + 1))
+        .expect("sparse file");
     let e = import_err(huge.to_str().expect("utf-8"));
     assert!(matches!(e, ImportError::TooLarge { .. }), "{e}");
     // A file that cannot be opened at all.

@@ -1,6 +1,5 @@
-//! The `ntm` command line, run as a user would.
-//!
-//! One module per command family; every test runs the real binary.
+//! The `ntm` command line, run as a user would: one module per command family; every
+//! test runs the real binary.
 
 use std::path::Path;
 use std::process::{Command, Output};

@@ -1,0 +1,298 @@
+//! The trajectory optimizer (paper Alg. 2): gradient descent on a fleet's waypoints
+//! minimizing `J = λ_env l_env + λ_inter l_inter + λ_len l_len + λ_bounds l_bounds`,
+//! with analytic gradients, then the continuous safety checks.
+//!
+//! One API serves dataset generation, inference refinement and the coordinator:
+//! [`Optimizer::refine`] (one fleet) and [`Optimizer::refine_batch`] (many, in parallel).
+//!
+//! # The terms
+//! - `l_env` (eq. 4): `Σ max(0, S + m_env - sdf(p))²` over points sampled along every
+//!   segment (not only at waypoints, so that the continuous check passes), with the grid
+//!   SDF and its gradient.
+//! - `l_inter` (eq. 5): `Σ max(0, D + m_inter - d)²` over every pair of agents and every
+//!   common time interval, `d` the exact closest approach of their simultaneous linear
+//!   motion (the envelope theorem makes its gradient the gradient at the closest point).
+//! - `l_len` (eq. 6, adapted): `Σ |p_{j+1} - p_j|²`. Without a ground truth to compare
+//!   with, the performance term shortens the path; its squared form also spaces the
+//!   waypoints evenly (constant speed), the smoothness term the paper leaves open.
+//! - `l_bounds`: `Σ max(0, distance outside the flyable volume shrunk by S)²`.
+//!
+//! Squared hinges keep `J` continuously differentiable. The margins `m_env`, `m_inter`
+//! leave room for the grid SDF's error and for motion between samples.
+//!
+//! # What is optimized
+//! The positions of the interior waypoints: the first (the agent's current state) and the
+//! last (its goal) stay fixed, and so do the times, which all agents share — so they stay
+//! strictly increasing and inter-agent terms compare simultaneous positions. Steps are
+//! Adam-normalized gradient steps (Kingma & Ba 2015) of `learning_rate_nu`.
+
+use ntm_common::grid_sdf::GridSdf;
+use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet};
+use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory, Vector, Waypoint};
+use rayon::prelude::*;
+
+/// Why a fleet cannot be optimized.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum OptimizerError {
+    /// The fleet has no agents.
+    #[error("the fleet is empty")]
+    Empty,
+    /// A position became NaN or infinite (a non-finite input or SDF value).
+    #[error("the optimization produced a non-finite position")]
+    Diverged,
+    /// Agents do not share one time grid (same number of waypoints, same times).
+    #[error("agent {agent} does not share agent 0's waypoint times: resample the fleet to a common time grid first")]
+    TimeGridsDiffer {
+        /// The first agent that differs.
+        agent: usize,
+    },
+}
+
+/// Weights of the terms of `J`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Weights {
+    /// λ_env.
+    pub env: f32,
+    /// λ_inter.
+    pub inter: f32,
+    /// λ_len.
+    pub length: f32,
+    /// λ_bounds.
+    pub bounds: f32,
+}
+
+/// Optimizer settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OptimizerConfig {
+    /// The safety distances the result must keep.
+    pub thresholds: Thresholds,
+    /// Extra clearance `m_env` asked of obstacles (nu).
+    pub env_margin_nu: f32,
+    /// Extra separation `m_inter` asked between agents (nu).
+    pub inter_margin_nu: f32,
+    /// Term weights.
+    pub weights: Weights,
+    /// Points sampled per segment for `l_env`.
+    pub samples_per_segment: usize,
+    /// Adam step size (nu).
+    pub learning_rate_nu: f32,
+    /// Steps always taken before stopping on success (polish for ground truth).
+    pub min_steps: usize,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            thresholds: Thresholds::default(),
+            env_margin_nu: 0.01,
+            inter_margin_nu: 0.01,
+            weights: Weights { env: 100.0, inter: 100.0, length: 1.0, bounds: 100.0 },
+            samples_per_segment: 6,
+            learning_rate_nu: 0.003,
+            min_steps: 0,
+        }
+    }
+}
+
+/// The result of a refinement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Refined {
+    /// The refined fleet (the input's times, endpoints fixed).
+    pub fleet: Fleet,
+    /// The continuous checks of the result: per agent, the safety gate.
+    pub check: FleetCheck,
+    /// Gradient steps taken.
+    pub steps: usize,
+}
+
+/// The optimizer over one scene.
+#[derive(Debug)]
+pub struct Optimizer<'a> {
+    grid: &'a GridSdf,
+    exact: &'a ExactSdf,
+    bounds: Bounds,
+    cfg: OptimizerConfig,
+}
+
+/// Positions of a fleet: `[agent][waypoint]`, and the shared times.
+type Positions = Vec<Vec<Vector>>;
+
+/// `J`, the number of active (violated) hinge terms, and `∂J/∂p`.
+#[derive(Debug)]
+pub struct LossAndGradient {
+    /// The value of `J`.
+    pub loss: f32,
+    /// Hinge terms with a positive value (0: every margin-inflated constraint holds on the grid SDF).
+    pub active: usize,
+    /// `[agent][waypoint]` gradient (endpoints included; they are not moved).
+    pub gradient: Positions,
+}
+
+impl<'a> Optimizer<'a> {
+    /// An optimizer for a scene: `grid` for the gradients, `exact` for the final checks.
+    pub fn new(grid: &'a GridSdf, exact: &'a ExactSdf, bounds: Bounds, cfg: OptimizerConfig) -> Self {
+        Self { grid, exact, bounds, cfg }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &OptimizerConfig {
+        &self.cfg
+    }
+
+    /// The continuous checks alone (the safety gate of a fleet).
+    pub fn check(&self, fleet: &Fleet) -> FleetCheck {
+        check_fleet(fleet, self.exact, &self.bounds, &self.cfg.thresholds, CheckMode::Continuous)
+    }
+
+    /// Refines `fleet` for at most `max_steps` steps, stopping early (after
+    /// `min_steps`) once every agent passes the continuous checks.
+    pub fn refine(&self, fleet: &Fleet, max_steps: usize) -> Result<Refined, OptimizerError> {
+        let times = common_times(fleet)?;
+        let mut p: Positions =
+            fleet.trajectories.iter().map(|t| t.waypoints().iter().map(|w| w.position.coords).collect()).collect();
+        let mut m = zeros_like(&p);
+        let mut v = zeros_like(&p);
+        let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+        let mut steps = 0;
+        let mut check = None;
+        while steps < max_steps {
+            let lg = self.loss_and_gradient(&p);
+            if lg.active == 0 && steps >= self.cfg.min_steps {
+                let c = self.check(&to_fleet(&p, &times)?);
+                if c.all_valid() {
+                    check = Some(c);
+                    break;
+                }
+            }
+            steps += 1;
+            let (c1, c2) = (1.0 - b1.powi(steps as i32), 1.0 - b2.powi(steps as i32));
+            for (i, agent) in p.iter_mut().enumerate() {
+                let last = agent.len() - 1;
+                for j in 1..last {
+                    let g = lg.gradient[i][j];
+                    m[i][j] = m[i][j] * b1 + g * (1.0 - b1);
+                    v[i][j] = v[i][j] * b2 + g.component_mul(&g) * (1.0 - b2);
+                    let step = (m[i][j] / c1).component_div(&(v[i][j] / c2).map(|x| x.sqrt() + eps));
+                    agent[j] -= step * self.cfg.learning_rate_nu;
+                }
+            }
+        }
+        let fleet = to_fleet(&p, &times)?;
+        let check = check.unwrap_or_else(|| self.check(&fleet));
+        Ok(Refined { fleet, check, steps })
+    }
+
+    /// [`Self::refine`] on many fleets, in parallel; results in input order.
+    pub fn refine_batch(&self, fleets: &[Fleet], max_steps: usize) -> Vec<Result<Refined, OptimizerError>> {
+        fleets.par_iter().map(|f| self.refine(f, max_steps)).collect()
+    }
+
+    /// `J` and its gradient at positions `p` (`[agent][waypoint]`, nu).
+    pub fn loss_and_gradient(&self, p: &[Vec<Vector>]) -> LossAndGradient {
+        let cfg = &self.cfg;
+        let w = cfg.weights;
+        let mut grad = zeros_like(p);
+        let mut loss = 0.0f32;
+        let mut active = 0usize;
+        let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
+        let inter_target = cfg.thresholds.inter_distance_nu + cfg.inter_margin_nu;
+        let inner = self.bounds.shrunk(cfg.thresholds.safety_distance_nu);
+        let k = cfg.samples_per_segment.max(1);
+        for (i, agent) in p.iter().enumerate() {
+            for j in 0..agent.len() - 1 {
+                let (a, b) = (agent[j], agent[j + 1]);
+                // Environment, sampled along the segment (u = 0 … (k-1)/k; the end is the next segment's start).
+                let samples = if j + 2 == agent.len() { k + 1 } else { k };
+                for s in 0..samples {
+                    let u = s as f32 / k as f32;
+                    let q = a * (1.0 - u) + b * u;
+                    let (d, n) = self.grid.distance_and_gradient(&Point::from(q));
+                    let phi = env_target - d;
+                    if phi > 0.0 {
+                        active += 1;
+                        loss += w.env * phi * phi;
+                        let g = n * (-2.0 * w.env * phi);
+                        grad[i][j] += g * (1.0 - u);
+                        grad[i][j + 1] += g * u;
+                    }
+                }
+                // Length.
+                let ab = b - a;
+                loss += w.length * ab.norm_squared();
+                grad[i][j] -= ab * (2.0 * w.length);
+                grad[i][j + 1] += ab * (2.0 * w.length);
+            }
+            // Bounds.
+            for (j, q) in agent.iter().enumerate() {
+                for axis in 0..3 {
+                    let out = (inner.min[axis] - q[axis]).max(0.0) - (q[axis] - inner.max[axis]).max(0.0);
+                    if out != 0.0 {
+                        active += 1;
+                        loss += w.bounds * out * out;
+                        grad[i][j][axis] -= 2.0 * w.bounds * out;
+                    }
+                }
+            }
+        }
+        // Inter-agent: closest approach on every common interval.
+        for i in 0..p.len() {
+            for kk in i + 1..p.len() {
+                for j in 0..p[i].len() - 1 {
+                    let r0 = p[i][j] - p[kk][j];
+                    let r1 = p[i][j + 1] - p[kk][j + 1];
+                    let dr = r1 - r0;
+                    let dd = dr.norm_squared();
+                    let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
+                    let r = r0 + dr * u;
+                    let d = r.norm();
+                    let psi = inter_target - d;
+                    if psi <= 0.0 {
+                        continue;
+                    }
+                    active += 1;
+                    loss += w.inter * psi * psi;
+                    // Coincident agents: push apart along a fixed, agent-dependent direction.
+                    let dir = if d > 1e-9 {
+                        r / d
+                    } else {
+                        Vector::new(1.0, (i as f32 - kk as f32).signum(), 0.0).normalize()
+                    };
+                    let g = dir * (-2.0 * w.inter * psi);
+                    grad[i][j] += g * (1.0 - u);
+                    grad[i][j + 1] += g * u;
+                    grad[kk][j] -= g * (1.0 - u);
+                    grad[kk][j + 1] -= g * u;
+                }
+            }
+        }
+        LossAndGradient { loss, active, gradient: grad }
+    }
+}
+
+fn zeros_like(p: &[Vec<Vector>]) -> Positions {
+    p.iter().map(|a| vec![Vector::zeros(); a.len()]).collect()
+}
+
+/// The shared waypoint times of a fleet, or which agent breaks the rule.
+fn common_times(fleet: &Fleet) -> Result<Vec<f32>, OptimizerError> {
+    let first = fleet.trajectories.first().ok_or(OptimizerError::Empty)?;
+    let times: Vec<f32> = first.waypoints().iter().map(|w| w.t_s).collect();
+    for (agent, t) in fleet.trajectories.iter().enumerate() {
+        if t.waypoints().len() != times.len() || t.waypoints().iter().zip(&times).any(|(w, &s)| w.t_s != s) {
+            return Err(OptimizerError::TimeGridsDiffer { agent });
+        }
+    }
+    Ok(times)
+}
+
+fn to_fleet(p: &[Vec<Vector>], times: &[f32]) -> Result<Fleet, OptimizerError> {
+    let trajectories = p
+        .iter()
+        .map(|agent| {
+            let waypoints =
+                agent.iter().zip(times).map(|(q, &t_s)| Waypoint { t_s, position: Point::from(*q) }).collect();
+            Trajectory::new(waypoints).map_err(|_| OptimizerError::Diverged)
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(Fleet { trajectories })
+}

@@ -1,0 +1,8 @@
+//! Integration tests of `ntm-models`, one module per area.
+
+/// The `ntm` binary, run as a user would.
+mod cli;
+/// The trajectory optimizer: gradients and refinement.
+mod optimizer;
+/// A*, prioritized planning, ECBS: known answers and a brute-force optimum.
+mod search;
