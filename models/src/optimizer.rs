@@ -78,6 +78,9 @@ pub struct OptimizerConfig {
     pub learning_rate_nu: f32,
     /// Steps always taken before stopping on success (polish for ground truth).
     pub min_steps: usize,
+    /// Run the exact continuous checks every this many steps (0: only when no
+    /// margin-inflated constraint is violated on the grid SDF, and at the end).
+    pub check_every: usize,
 }
 
 impl Default for OptimizerConfig {
@@ -90,6 +93,7 @@ impl Default for OptimizerConfig {
             samples_per_segment: 6,
             learning_rate_nu: 0.003,
             min_steps: 0,
+            check_every: 10,
         }
     }
 }
@@ -145,7 +149,8 @@ impl<'a> Optimizer<'a> {
     }
 
     /// Refines `fleet` for at most `max_steps` steps, stopping early (after
-    /// `min_steps`) once every agent passes the continuous checks.
+    /// `min_steps`) once every agent passes the continuous checks, which run whenever
+    /// no margin-inflated constraint is violated and every `check_every` steps.
     pub fn refine(&self, fleet: &Fleet, max_steps: usize) -> Result<Refined, OptimizerError> {
         let times = common_times(fleet)?;
         let mut p: Positions =
@@ -157,7 +162,8 @@ impl<'a> Optimizer<'a> {
         let mut check = None;
         while steps < max_steps {
             let lg = self.loss_and_gradient(&p);
-            if lg.active == 0 && steps >= self.cfg.min_steps {
+            let due = lg.active == 0 || (self.cfg.check_every > 0 && steps % self.cfg.check_every == 0);
+            if due && steps >= self.cfg.min_steps {
                 let c = self.check(&to_fleet(&p, &times)?);
                 if c.all_valid() {
                     check = Some(c);
@@ -251,12 +257,9 @@ impl<'a> Optimizer<'a> {
                     }
                     active += 1;
                     loss += w.inter * psi * psi;
-                    // Coincident agents: push apart along a fixed, agent-dependent direction.
-                    let dir = if d > 1e-9 {
-                        r / d
-                    } else {
-                        Vector::new(1.0, (i as f32 - kk as f32).signum(), 0.0).normalize()
-                    };
+                    // At an exact meeting r/d is undefined: push apart across the relative
+                    // motion, the direction that opens a miss distance.
+                    let dir = if d > 1e-7 { r / d } else { miss_direction(&dr) };
                     let g = dir * (-2.0 * w.inter * psi);
                     grad[i][j] += g * (1.0 - u);
                     grad[i][j + 1] += g * u;
@@ -267,6 +270,14 @@ impl<'a> Optimizer<'a> {
         }
         LossAndGradient { loss, active, gradient: grad }
     }
+}
+
+/// A unit vector perpendicular to the relative motion `dr` (any, if `dr` is zero).
+fn miss_direction(dr: &Vector) -> Vector {
+    dr.cross(&Vector::z())
+        .try_normalize(1e-12)
+        .or_else(|| dr.cross(&Vector::x()).try_normalize(1e-12))
+        .unwrap_or_else(Vector::x)
 }
 
 fn zeros_like(p: &[Vec<Vector>]) -> Positions {
