@@ -1,6 +1,7 @@
 //! The offline tools of ntm and the home of the `ntm` command line.
 //!
 //! # Layout
+//! - [`dataset`]: ground-truth generation (Alg. 3), its on-disk format and reader.
 //! - [`grid`]: the occupancy grid every search runs on (SDF with a safety margin).
 //! - [`search`]: A* with shortcutting, prioritized space-time A*, ECBS.
 //! - [`optimizer`]: the trajectory optimizer (Alg. 2), shared by data generation,
@@ -12,6 +13,7 @@
 //!
 //! The Neural Trajectory Model joins this crate in its own issue.
 
+pub mod dataset;
 pub mod grid;
 pub mod optimizer;
 pub mod render;

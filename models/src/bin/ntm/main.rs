@@ -2,13 +2,14 @@
 //! command family lives in its own module. Exit codes: 0 success, 1 failure (the error
 //! is printed with its causes), 2 bad usage (clap's).
 
+mod generate;
 mod scene;
 
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-/// The offline tools of ntm: scenes now; datasets, training and evaluation to come.
+/// The offline tools of ntm: scenes and ground-truth datasets; training and evaluation to come.
 #[derive(Debug, Parser)]
 #[command(name = "ntm", version, about, long_about = None)]
 struct Cli {
@@ -21,12 +22,15 @@ enum Command {
     /// Scenes: list the built-ins, describe, export, query the signed distance, render.
     #[command(subcommand)]
     Scene(scene::SceneCommand),
+    /// Ground-truth datasets (Alg. 3): search proposals refined by the optimizer.
+    Generate(generate::GenerateArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Scene(cmd) => scene::run(cmd),
+        Command::Generate(args) => generate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -43,7 +43,7 @@ pub enum SceneCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Draw a scene (top and perspective views) to a PNG.
+    /// Draw a scene (top and perspective views) to a PNG, optionally with a fleet from a dataset.
     Render {
         /// A built-in scene name or a mesh file.
         #[arg(long)]
@@ -51,6 +51,12 @@ pub enum SceneCommand {
         /// The PNG file to write.
         #[arg(long)]
         out: PathBuf,
+        /// A dataset split (`DIR/test.safetensors`, ...) whose fleets to draw over the scene.
+        #[arg(long)]
+        trajectories: Option<PathBuf>,
+        /// Which fleet of `--trajectories` to draw.
+        #[arg(long, default_value_t = 0, requires = "trajectories")]
+        index: usize,
     },
 }
 
@@ -70,12 +76,33 @@ pub fn run(cmd: SceneCommand) -> anyhow::Result<()> {
             Ok(())
         }
         SceneCommand::Sdf { env, points, out } => sdf(&load(&env)?, &points, &out),
-        SceneCommand::Render { env, out } => {
-            ntm_models::render::render_png(&load(&env)?, &[], &out)?;
+        SceneCommand::Render { env, out, trajectories, index } => {
+            let fleet = match trajectories {
+                None => Vec::new(),
+                Some(path) => fleet_from_split(&path, index)?,
+            };
+            ntm_models::render::render_png(&load(&env)?, &fleet, &out)?;
             eprintln!("wrote {}", out.display());
             Ok(())
         }
     }
+}
+
+/// Fleet `index` of a dataset split file.
+fn fleet_from_split(path: &Path, index: usize) -> anyhow::Result<Vec<ntm_common::Trajectory>> {
+    let (dir, split) = match (path.parent(), path.file_stem().and_then(|s| s.to_str())) {
+        (Some(dir), Some(split)) => (dir, split),
+        _ => bail!("{}: expected DIR/<split>.safetensors", path.display()),
+    };
+    let data = ntm_models::dataset::read_split(dir, split)?;
+    let Some(instance) = data.instances.get(index) else {
+        bail!("{} holds {} fleets; --index {index} is out of range", path.display(), data.instances.len());
+    };
+    instance
+        .trajectories
+        .iter()
+        .map(|rows| ntm_common::Trajectory::from_arrays(rows).context("a stored trajectory is invalid"))
+        .collect()
 }
 
 fn load(env: &str) -> anyhow::Result<Scene> {

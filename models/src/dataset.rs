@@ -1,0 +1,548 @@
+//! Ground-truth datasets (paper Alg. 3): sample start/goal sets, propose trajectories by
+//! search, refine them with the optimizer, keep only fleets that pass the continuous
+//! environment and inter-agent checks, and count the rest by reason.
+//!
+//! # Determinism and resumption
+//! Attempt `k` draws from its own ChaCha8 stream (`seed`, stream `k`), so its outcome does
+//! not depend on threads or on other attempts. Attempts run in chunks of
+//! [`CHUNK_ATTEMPTS`] in parallel; each finished chunk is written to `DIR/.partial/`
+//! atomically (temporary file, then rename). The accepted fleets, in attempt order, fill
+//! train, then val, then test. A run killed at any point and restarted with the same
+//! arguments reloads the finished chunks and ends with the same bytes as an uninterrupted
+//! run; a restart with other arguments is refused.
+//!
+//! # On-disk format (see FORMATS.md)
+//! `DIR/{train,val,test}.safetensors` with float32 tensors `starts` `[M, N, 3]`, `goals`
+//! `[M, N, 3]`, `trajectories` `[M, N, T+1, 4]` (`[t_s, x, y, z]`, scene frame, nu), and
+//! one metadata entry `ntm` (JSON: scene, fingerprint, split); `DIR/meta.json` holds the
+//! whole configuration, counts and rejection counts.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use ntm_common::grid_sdf::GridSdf;
+use ntm_common::metrics::Thresholds;
+use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
+use ntm_common::{ExactSdf, Fleet, Point, Scene, Trajectory};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::grid::OccupancyGrid;
+use crate::optimizer::{Optimizer, OptimizerConfig};
+use crate::search::SpaceTimePath;
+use crate::search::astar::{PathQuery, plan_path, to_trajectory};
+use crate::search::prioritized::prioritized;
+
+/// Attempts per resumable chunk.
+pub const CHUNK_ATTEMPTS: usize = 64;
+/// The generator's version, recorded in every dataset; bump it when outputs change.
+pub const GENERATOR_VERSION: u32 = 1;
+/// The dataset splits, in the order they are filled.
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+
+/// Why generation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The output folder holds a run made with other arguments.
+    #[error("{path} holds a generation run with other arguments; delete it or choose another output folder")]
+    ConfigMismatch {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// A file is not what this generator writes.
+    #[error("{path}: corrupt or foreign file: {detail}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// The scene or its maps could not be prepared.
+    #[error("cannot prepare the scene: {0}")]
+    Scene(String),
+    /// Too many attempts were rejected.
+    #[error(
+        "gave up after {attempts} attempts with {accepted} of {wanted} fleets accepted (rejections: {rejections:?})"
+    )]
+    TooManyRejections {
+        /// Attempts made.
+        attempts: usize,
+        /// Fleets accepted.
+        accepted: usize,
+        /// Fleets wanted.
+        wanted: usize,
+        /// Rejections by reason.
+        rejections: BTreeMap<String, usize>,
+    },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
+    move |source| DatasetError::Io { path: path.to_owned(), source }
+}
+
+/// Fleets per split.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SplitCounts {
+    /// Training fleets.
+    pub train: usize,
+    /// Validation fleets.
+    pub val: usize,
+    /// Test fleets.
+    pub test: usize,
+}
+
+impl SplitCounts {
+    /// All fleets.
+    pub fn total(&self) -> usize {
+        self.train + self.val + self.test
+    }
+
+    fn as_array(&self) -> [usize; 3] {
+        [self.train, self.val, self.test]
+    }
+}
+
+/// Everything that determines a dataset's bytes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GenerationConfig {
+    /// The `--env` argument.
+    pub env: String,
+    /// The scene's fingerprint.
+    pub fingerprint: String,
+    /// Agents per fleet (N).
+    pub agents: usize,
+    /// Segments per trajectory (T); trajectories have T+1 waypoints.
+    pub segments: usize,
+    /// Time from the first to the last waypoint (s).
+    pub duration_s: f32,
+    /// The seed.
+    pub seed: u64,
+    /// Fleets per split.
+    pub counts: SplitCounts,
+    /// The checks every kept fleet passes (continuous).
+    pub thresholds: Thresholds,
+    /// Start/goal sampling.
+    pub sampling: FreeSpaceSpecConfig,
+    /// Edge of the search grid's cells (nu).
+    pub search_cell_nu: f32,
+    /// Spacing of the optimizer's SDF grid (nu).
+    pub sdf_grid_nu: f32,
+    /// A* expansions per agent.
+    pub max_expansions: usize,
+    /// Optimizer settings.
+    pub optimizer: OptimizerConfig,
+    /// Optimizer step budget per proposal.
+    pub optimizer_steps: usize,
+    /// Generator version.
+    pub generator_version: u32,
+}
+
+/// [`FreeSpaceSpec`] in serializable form.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FreeSpaceSpecConfig {
+    /// Minimum SDF and distance to the volume's faces (nu).
+    pub clearance_nu: f32,
+    /// Minimum start–start and goal–goal distance (nu).
+    pub min_separation_nu: f32,
+    /// Minimum start–goal distance (nu).
+    pub min_start_goal_nu: f32,
+}
+
+impl GenerationConfig {
+    /// The defaults for `scene` with `agents` per fleet.
+    pub fn new(env: &str, scene: &Scene, agents: usize, counts: SplitCounts, seed: u64) -> Self {
+        let thresholds = Thresholds::default();
+        Self {
+            env: env.to_owned(),
+            fingerprint: scene.fingerprint(),
+            agents,
+            segments: 32,
+            duration_s: 32.0,
+            seed,
+            counts,
+            thresholds,
+            sampling: FreeSpaceSpecConfig { clearance_nu: 0.05, min_separation_nu: 0.1, min_start_goal_nu: 0.5 },
+            search_cell_nu: 1.0 / 32.0,
+            sdf_grid_nu: 1.0 / 64.0,
+            max_expansions: 400_000,
+            optimizer: OptimizerConfig { thresholds, min_steps: 20, ..OptimizerConfig::default() },
+            optimizer_steps: 600,
+            generator_version: GENERATOR_VERSION,
+        }
+    }
+}
+
+/// One accepted fleet.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Instance {
+    /// Start per agent (nu).
+    pub starts: Vec<[f32; 3]>,
+    /// Goal per agent (nu).
+    pub goals: Vec<[f32; 3]>,
+    /// Trajectory per agent: T+1 rows `[t_s, x, y, z]`.
+    pub trajectories: Vec<Vec<[f32; 4]>>,
+}
+
+/// Why an attempt was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Rejection {
+    /// No start/goal set could be drawn.
+    Sampling,
+    /// A search found no path (or ran out of budget).
+    Search,
+    /// After refinement an agent still came too close to an obstacle.
+    Environment,
+    /// After refinement two agents still came too close.
+    InterAgent,
+}
+
+/// The outcome of one attempt.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Outcome {
+    /// Kept.
+    Accepted(Instance),
+    /// Rejected, and why.
+    Rejected(Rejection),
+}
+
+/// The scene and the maps one generation run shares across attempts.
+#[derive(Debug)]
+pub struct World {
+    /// The scene.
+    pub scene: Scene,
+    /// Its exact SDF (checks).
+    pub exact: ExactSdf,
+    /// Its SDF grid (optimizer gradients).
+    pub grid_sdf: GridSdf,
+    /// The search grid.
+    pub occupancy: OccupancyGrid,
+}
+
+impl World {
+    /// Builds the maps of `scene` for `cfg`.
+    pub fn new(scene: Scene, cfg: &GenerationConfig) -> Result<Self, DatasetError> {
+        let exact = ExactSdf::new(&scene.mesh).map_err(|e| DatasetError::Scene(e.to_string()))?;
+        let grid_sdf = GridSdf::build(&exact, &scene.bounds.grown(0.05), cfg.sdf_grid_nu)
+            .map_err(|e| DatasetError::Scene(e.to_string()))?;
+        let margin = OccupancyGrid::margin_for(cfg.thresholds.safety_distance_nu, cfg.search_cell_nu);
+        let occupancy = OccupancyGrid::from_sdf(&exact, &scene.bounds, cfg.search_cell_nu, margin)
+            .map_err(|e| DatasetError::Scene(e.to_string()))?;
+        Ok(Self { scene, exact, grid_sdf, occupancy })
+    }
+}
+
+/// Space-time grid paths as trajectories: the true start at t = 0, one cell per step,
+/// the true goal one step after arrival, everyone holding at the goal until the last
+/// arrives; then resampled to `segments + 1` equally spaced times over `duration_s`.
+pub fn spacetime_to_fleet(
+    grid: &OccupancyGrid,
+    paths: &[SpaceTimePath],
+    starts: &[Point],
+    goals: &[Point],
+    segments: usize,
+    duration_s: f32,
+) -> Result<Fleet, ntm_common::trajectory::TrajectoryError> {
+    let steps = paths.iter().map(|p| p.cells.len() + 1).max().unwrap_or(1) as f32;
+    let trajectories = paths
+        .iter()
+        .zip(starts.iter().zip(goals))
+        .map(|(p, (s, g))| {
+            let mut rows = vec![[0.0, s.x, s.y, s.z]];
+            for (t, &c) in p.cells.iter().enumerate() {
+                let q = grid.centre(c);
+                rows.push([(t + 1) as f32, q.x, q.y, q.z]);
+            }
+            let arrive = (p.cells.len() + 1) as f32;
+            rows.push([arrive, g.x, g.y, g.z]);
+            if arrive < steps {
+                rows.push([steps, g.x, g.y, g.z]);
+            }
+            let raw = Trajectory::from_arrays(&rows)?;
+            let scaled: Vec<[f32; 4]> = raw
+                .resampled(segments)?
+                .to_arrays()
+                .into_iter()
+                .map(|r| [r[0] * duration_s / steps, r[1], r[2], r[3]])
+                .collect();
+            Trajectory::from_arrays(&scaled)
+        })
+        .collect::<Result<_, _>>()?;
+    Ok(Fleet { trajectories })
+}
+
+/// Runs attempt `k` of the run `cfg` (deterministic in `(cfg, k)`).
+pub fn attempt(world: &World, cfg: &GenerationConfig, k: u64) -> Outcome {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    rng.set_stream(k);
+    let spec = FreeSpaceSpec {
+        clearance_nu: cfg.sampling.clearance_nu,
+        min_separation_nu: cfg.sampling.min_separation_nu,
+        min_start_goal_nu: cfg.sampling.min_start_goal_nu,
+        attempts_per_point: 10_000,
+    };
+    let Ok((starts, goals)) = sample_start_goal_sets(&world.exact, &world.scene.bounds, cfg.agents, &spec, &mut rng)
+    else {
+        return Outcome::Rejected(Rejection::Sampling);
+    };
+    let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
+    let safety = cfg.thresholds.safety_distance_nu;
+    let query = PathQuery {
+        safety_nu: safety,
+        shortcut_slack_nu: cfg.optimizer.env_margin_nu,
+        max_expansions: cfg.max_expansions,
+    };
+    // Independent A* paths first: the shortest proposals; the optimizer separates agents.
+    let independent: Option<Fleet> = starts
+        .iter()
+        .zip(&goals)
+        .map(|(s, g)| {
+            let path = plan_path(&world.occupancy, &world.exact, s, g, &query).ok()?;
+            to_trajectory(&path, cfg.segments, cfg.duration_s).ok()
+        })
+        .collect::<Option<Vec<_>>>()
+        .map(|trajectories| Fleet { trajectories });
+    let Some(proposal) = independent else {
+        return Outcome::Rejected(Rejection::Search);
+    };
+    let mut refined = match optimizer.refine(&proposal, cfg.optimizer_steps) {
+        Ok(r) => r,
+        Err(_) => return Outcome::Rejected(Rejection::Environment),
+    };
+    // Agents that still meet: prioritized space-time proposals, which already keep them apart.
+    if !refined.check.all_valid() && cfg.agents > 1 && refined.check.inter.iter().any(|&x| x) {
+        let cells: Option<(Vec<_>, Vec<_>)> = starts
+            .iter()
+            .zip(&goals)
+            .map(|(s, g)| {
+                Some((
+                    world.occupancy.entry_cell(s, &world.exact, safety)?,
+                    world.occupancy.entry_cell(g, &world.exact, safety)?,
+                ))
+            })
+            .collect::<Option<Vec<_>>>()
+            .map(|v| v.into_iter().unzip());
+        if let Some((sc, gc)) = cells
+            && let Ok(paths) = prioritized(&world.occupancy, &sc, &gc, cfg.max_expansions)
+            && let Ok(fleet) =
+                spacetime_to_fleet(&world.occupancy, &paths, &starts, &goals, cfg.segments, cfg.duration_s)
+            && let Ok(r) = optimizer.refine(&fleet, cfg.optimizer_steps)
+            && r.check.all_valid()
+        {
+            refined = r;
+        }
+    }
+    if !refined.check.all_valid() {
+        let inter = refined.check.inter.iter().any(|&x| x);
+        return Outcome::Rejected(if inter { Rejection::InterAgent } else { Rejection::Environment });
+    }
+    let p = |v: &Point| [v.x, v.y, v.z];
+    Outcome::Accepted(Instance {
+        starts: starts.iter().map(p).collect(),
+        goals: goals.iter().map(p).collect(),
+        trajectories: refined.fleet.trajectories.iter().map(Trajectory::to_arrays).collect(),
+    })
+}
+
+/// What a finished run reports (also `meta.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    /// The configuration.
+    pub config: GenerationConfig,
+    /// Attempts made until enough fleets were accepted.
+    pub attempts: usize,
+    /// Rejections among those attempts, by reason.
+    pub rejections: BTreeMap<String, usize>,
+    /// Fleets per split.
+    pub counts: SplitCounts,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
+    let tmp = path.with_extension("tmp");
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(io(path))
+}
+
+fn chunk_path(partial: &Path, c: usize) -> PathBuf {
+    partial.join(format!("chunk-{c:06}.cbor"))
+}
+
+/// Generates (or resumes, or confirms) the dataset of `cfg` in `out`; `progress` is told
+/// the number of fleets accepted so far after each chunk.
+pub fn generate(
+    world: &World,
+    cfg: &GenerationConfig,
+    out: &Path,
+    progress: &dyn Fn(usize),
+) -> Result<DatasetMeta, DatasetError> {
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let config_json = serde_json::to_vec_pretty(cfg).map_err(|e| DatasetError::Scene(e.to_string()))?;
+    let meta_path = out.join("meta.json");
+    if meta_path.exists() {
+        let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
+        let meta: DatasetMeta = serde_json::from_slice(&bytes)
+            .map_err(|e| DatasetError::Corrupt { path: meta_path.clone(), detail: e.to_string() })?;
+        if &meta.config != cfg {
+            return Err(DatasetError::ConfigMismatch { path: out.to_owned() });
+        }
+        let complete = SPLITS.iter().all(|s| out.join(format!("{s}.safetensors")).exists());
+        if complete && !out.join(".partial").exists() {
+            progress(meta.counts.total());
+            return Ok(meta);
+        }
+    }
+    let partial = out.join(".partial");
+    std::fs::create_dir_all(&partial).map_err(io(&partial))?;
+    let config_path = partial.join("config.json");
+    if config_path.exists() {
+        if std::fs::read(&config_path).map_err(io(&config_path))? != config_json {
+            return Err(DatasetError::ConfigMismatch { path: out.to_owned() });
+        }
+    } else {
+        write_atomic(&config_path, &config_json)?;
+    }
+    let wanted = cfg.counts.total();
+    let max_attempts = 50 * wanted + 10 * CHUNK_ATTEMPTS;
+    let mut accepted: Vec<Instance> = Vec::with_capacity(wanted);
+    let mut rejections: BTreeMap<String, usize> = BTreeMap::new();
+    let mut attempts = 0usize;
+    let mut chunk = 0usize;
+    while accepted.len() < wanted {
+        if attempts >= max_attempts {
+            return Err(DatasetError::TooManyRejections { attempts, accepted: accepted.len(), wanted, rejections });
+        }
+        let path = chunk_path(&partial, chunk);
+        let outcomes: Vec<Outcome> = if path.exists() {
+            let bytes = std::fs::read(&path).map_err(io(&path))?;
+            ciborium::de::from_reader(bytes.as_slice())
+                .map_err(|e| DatasetError::Corrupt { path: path.clone(), detail: e.to_string() })?
+        } else {
+            let first = (chunk * CHUNK_ATTEMPTS) as u64;
+            let outcomes: Vec<Outcome> =
+                (first..first + CHUNK_ATTEMPTS as u64).into_par_iter().map(|k| attempt(world, cfg, k)).collect();
+            let mut bytes = Vec::new();
+            ciborium::ser::into_writer(&outcomes, &mut bytes)
+                .map_err(|e| DatasetError::Corrupt { path: path.clone(), detail: e.to_string() })?;
+            write_atomic(&path, &bytes)?;
+            outcomes
+        };
+        for o in outcomes {
+            if accepted.len() == wanted {
+                break;
+            }
+            attempts += 1;
+            match o {
+                Outcome::Accepted(i) => accepted.push(i),
+                Outcome::Rejected(r) => {
+                    let name =
+                        serde_json::to_value(r).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+                    *rejections.entry(name).or_default() += 1;
+                }
+            }
+        }
+        progress(accepted.len());
+        chunk += 1;
+    }
+    let meta = DatasetMeta { config: cfg.clone(), attempts, rejections, counts: cfg.counts };
+    let mut rest = accepted.as_slice();
+    for (split, n) in SPLITS.iter().zip(cfg.counts.as_array()) {
+        let (mine, tail) = rest.split_at(n);
+        rest = tail;
+        let bytes = to_safetensors(mine, cfg, split)?;
+        write_atomic(&out.join(format!("{split}.safetensors")), &bytes)?;
+    }
+    let meta_json = serde_json::to_vec_pretty(&meta).map_err(|e| DatasetError::Scene(e.to_string()))?;
+    write_atomic(&meta_path, &meta_json)?;
+    std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
+    Ok(meta)
+}
+
+fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+fn to_safetensors(instances: &[Instance], cfg: &GenerationConfig, split: &str) -> Result<Vec<u8>, DatasetError> {
+    use safetensors::tensor::{Dtype, TensorView};
+    let (m, n, w) = (instances.len(), cfg.agents, cfg.segments + 1);
+    let starts = f32_bytes(instances.iter().flat_map(|i| i.starts.iter().flatten().copied()));
+    let goals = f32_bytes(instances.iter().flat_map(|i| i.goals.iter().flatten().copied()));
+    let trajectories = f32_bytes(instances.iter().flat_map(|i| i.trajectories.iter().flatten().flatten().copied()));
+    let err =
+        |e: safetensors::SafeTensorError| DatasetError::Corrupt { path: PathBuf::from(split), detail: e.to_string() };
+    let tensors = vec![
+        ("starts", TensorView::new(Dtype::F32, vec![m, n, 3], &starts).map_err(err)?),
+        ("goals", TensorView::new(Dtype::F32, vec![m, n, 3], &goals).map_err(err)?),
+        ("trajectories", TensorView::new(Dtype::F32, vec![m, n, w, 4], &trajectories).map_err(err)?),
+    ];
+    // One metadata entry: safetensors writes its metadata map in hash order, so several
+    // entries would make the bytes differ from run to run.
+    let info = serde_json::json!({ "scene": cfg.env, "fingerprint": cfg.fingerprint, "split": split, "agents": n, "segments": cfg.segments, "seed": cfg.seed, "generator_version": cfg.generator_version });
+    let metadata = std::collections::HashMap::from([("ntm".to_owned(), info.to_string())]);
+    safetensors::tensor::serialize(tensors, Some(metadata)).map_err(err)
+}
+
+/// One split read back: `[M][N]` starts and goals, `[M][N]` trajectories.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Split {
+    /// Fleets.
+    pub instances: Vec<Instance>,
+    /// The `ntm` metadata entry.
+    pub info: serde_json::Value,
+}
+
+/// Reads `DIR/<split>.safetensors`.
+pub fn read_split(dir: &Path, split: &str) -> Result<Split, DatasetError> {
+    let path = dir.join(format!("{split}.safetensors"));
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    let corrupt = |detail: String| DatasetError::Corrupt { path: path.clone(), detail };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let info: serde_json::Value = header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("ntm"))
+        .and_then(|s| serde_json::from_str(s).ok())
+        .ok_or_else(|| corrupt("no ntm metadata".into()))?;
+    let tensor = |name: &str| -> Result<(Vec<usize>, Vec<f32>), DatasetError> {
+        let t = st.tensor(name).map_err(|e| corrupt(format!("{name}: {e}")))?;
+        if t.dtype() != safetensors::Dtype::F32 {
+            return Err(corrupt(format!("{name} is not float32")));
+        }
+        let values = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        Ok((t.shape().to_vec(), values))
+    };
+    let (ss, starts) = tensor("starts")?;
+    let (gs, goals) = tensor("goals")?;
+    let (ts, trajectories) = tensor("trajectories")?;
+    let [m, n, 3] = ss[..] else { return Err(corrupt(format!("starts has shape {ss:?}"))) };
+    if gs != ss || ts.len() != 4 || ts[0] != m || ts[1] != n || ts[3] != 4 {
+        return Err(corrupt(format!("inconsistent shapes {ss:?} {gs:?} {ts:?}")));
+    }
+    let w = ts[2];
+    let instances = (0..m)
+        .map(|i| Instance {
+            starts: (0..n).map(|a| [0, 1, 2].map(|c| starts[(i * n + a) * 3 + c])).collect(),
+            goals: (0..n).map(|a| [0, 1, 2].map(|c| goals[(i * n + a) * 3 + c])).collect(),
+            trajectories: (0..n)
+                .map(|a| (0..w).map(|j| [0, 1, 2, 3].map(|c| trajectories[((i * n + a) * w + j) * 4 + c])).collect())
+                .collect(),
+        })
+        .collect();
+    Ok(Split { instances, info })
+}

@@ -1,0 +1,125 @@
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use ntm_common::metrics::{CheckMode, check_fleet};
+use ntm_common::{Fleet, Scene, Trajectory};
+use ntm_models::dataset::{DatasetError, GenerationConfig, SPLITS, SplitCounts, World, generate, read_split};
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .expect("dir")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.is_file())
+        .map(|p| (p.file_name().expect("name").to_string_lossy().into_owned(), std::fs::read(&p).expect("read")))
+        .collect();
+    out.sort();
+    out
+}
+
+fn small(seed: u64) -> (World, GenerationConfig) {
+    let scene = Scene::builtin("stonehenge").expect("scene");
+    let cfg = GenerationConfig::new("stonehenge", &scene, 3, SplitCounts { train: 100, val: 20, test: 20 }, seed);
+    (World::new(scene, &cfg).expect("world"), cfg)
+}
+
+#[test]
+fn same_seed_same_bytes_whatever_the_thread_count() {
+    let (world, cfg) = small(3);
+    let dirs = [tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp")];
+    for (threads, dir) in [1, 2].iter().zip(&dirs) {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(*threads).build().expect("pool");
+        pool.install(|| generate(&world, &cfg, dir.path(), &|_| {})).expect("generate");
+    }
+    let (a, b) = (files(dirs[0].path()), files(dirs[1].path()));
+    assert_eq!(
+        a.iter().map(|f| f.0.as_str()).collect::<Vec<_>>(),
+        ["meta.json", "test.safetensors", "train.safetensors", "val.safetensors"]
+    );
+    assert!(a == b, "1 and 2 threads wrote different bytes");
+    // Another seed, other fleets.
+    let (world, other) = small(4);
+    let dir = tempfile::tempdir().expect("tmp");
+    generate(&world, &other, dir.path(), &|_| {}).expect("generate");
+    assert_ne!(files(dir.path())[2].1, a[2].1);
+}
+
+#[test]
+fn every_fleet_starts_and_ends_right_and_passes_the_continuous_checks() {
+    let (world, cfg) = small(5);
+    let dir = tempfile::tempdir().expect("tmp");
+    let meta = generate(&world, &cfg, dir.path(), &|_| {}).expect("generate");
+    assert_eq!(meta.counts, cfg.counts);
+    assert!(meta.attempts >= cfg.counts.total());
+    for (split, n) in SPLITS.iter().zip([100, 20, 20]) {
+        let data = read_split(dir.path(), split).expect("read");
+        assert_eq!(data.instances.len(), n);
+        assert_eq!(data.info["fingerprint"], cfg.fingerprint);
+        assert_eq!(data.info["split"], *split);
+        for inst in &data.instances {
+            let trajectories: Vec<Trajectory> =
+                inst.trajectories.iter().map(|r| Trajectory::from_arrays(r).expect("valid")).collect();
+            for (t, (s, g)) in trajectories.iter().zip(inst.starts.iter().zip(&inst.goals)) {
+                assert_eq!(t.waypoints().len(), 33);
+                assert_eq!(t.first().position.coords.as_slice(), s);
+                assert_eq!(t.last().position.coords.as_slice(), g);
+            }
+            let check = check_fleet(
+                &Fleet { trajectories },
+                &world.exact,
+                &world.scene.bounds,
+                &cfg.thresholds,
+                CheckMode::Continuous,
+            );
+            assert!(check.all_valid(), "{check:?}");
+        }
+    }
+    // A second call finds the finished dataset and changes nothing.
+    let before = files(dir.path());
+    generate(&world, &cfg, dir.path(), &|_| {}).expect("again");
+    assert!(files(dir.path()) == before);
+}
+
+#[test]
+fn other_arguments_in_the_same_folder_are_refused_and_corrupt_files_reported() {
+    let (world, cfg) = small(6);
+    let dir = tempfile::tempdir().expect("tmp");
+    generate(&world, &cfg, dir.path(), &|_| {}).expect("generate");
+    let other = GenerationConfig { seed: 7, ..cfg.clone() };
+    assert!(matches!(generate(&world, &other, dir.path(), &|_| {}), Err(DatasetError::ConfigMismatch { .. })));
+    std::fs::write(dir.path().join("val.safetensors"), b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}").expect("write");
+    assert!(matches!(read_split(dir.path(), "val"), Err(DatasetError::Corrupt { .. })));
+    std::fs::write(dir.path().join("test.safetensors"), b"\x01").expect("write");
+    assert!(matches!(read_split(dir.path(), "test"), Err(DatasetError::Corrupt { .. })));
+}
+
+fn ntm_generate(out: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ntm"));
+    c.args(["generate", "--env", "stonehenge", "--agents", "4", "--count", "1600", "--seed", "11", "--out"]).arg(out);
+    c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    c
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_bytes() {
+    let (killed, clean) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let mut child = ntm_generate(killed.path()).spawn().expect("spawn");
+    let marker = killed.path().join(".partial").join("chunk-000002.cbor");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !marker.exists() {
+        assert!(Instant::now() < deadline, "no chunk written in time");
+        assert!(child.try_wait().expect("wait").is_none(), "the run ended before it could be killed");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().expect("kill");
+    child.wait().expect("reap");
+    assert!(!killed.path().join("meta.json").exists(), "killed before the end");
+    // A write cut short leaves a temporary file behind.
+    std::fs::write(killed.path().join(".partial").join("chunk-000099.tmp"), b"half a chunk").expect("write");
+    assert!(ntm_generate(killed.path()).status().expect("resume").success());
+    assert!(ntm_generate(clean.path()).status().expect("clean run").success());
+    let (a, b) = (files(killed.path()), files(clean.path()));
+    assert_eq!(a.len(), 4);
+    assert!(a == b, "the resumed run differs from the uninterrupted one");
+    assert!(!killed.path().join(".partial").exists());
+}
