@@ -103,6 +103,11 @@ impl GridSdf {
         Bounds::new(self.origin, self.origin + far)
     }
 
+    /// The sample values, `x` fastest then `y` then `z`, starting at [`Self::region`]'s `min`.
+    pub fn samples(&self) -> &[f32] {
+        &self.values
+    }
+
     /// The guaranteed bound `(√3 / 2) h` on `|grid - exact|` inside the region (nu).
     pub fn error_bound_nu(&self) -> f32 {
         0.5 * 3.0f32.sqrt() * self.spacing_nu

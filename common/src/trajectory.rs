@@ -103,7 +103,9 @@ impl Trajectory {
         let waypoints = (0..=segments)
             .map(|j| {
                 let f = j as f32 / t;
-                Waypoint { t_s: duration_s * f, position: start + (goal - start) * f }
+                // The ends exactly: `start + (goal - start) * 1` need not round to `goal`.
+                let position = if j == segments { goal } else { start + (goal - start) * f };
+                Waypoint { t_s: duration_s * f, position }
             })
             .collect();
         Self::new(waypoints)

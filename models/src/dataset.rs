@@ -368,7 +368,8 @@ pub struct DatasetMeta {
     pub counts: SplitCounts,
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
+/// Writes bytes to `path` atomically (temporary file, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     let tmp = path.with_extension("tmp");
     let write = || -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
@@ -478,21 +479,40 @@ fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
 }
 
 fn to_safetensors(instances: &[Instance], cfg: &GenerationConfig, split: &str) -> Result<Vec<u8>, DatasetError> {
+    // One metadata entry: safetensors writes its metadata map in hash order, so several
+    // entries would make the bytes differ from run to run.
+    let info = serde_json::json!({ "scene": cfg.env, "fingerprint": cfg.fingerprint, "split": split, "agents": cfg.agents, "segments": cfg.segments, "seed": cfg.seed, "generator_version": cfg.generator_version });
+    fleets_to_safetensors(instances, cfg.segments + 1, &[], &info)
+}
+
+/// Fleets in the dataset format (see the module doc), with optional extra float32 tensors
+/// (name, shape, values) and the `ntm` metadata entry `info`. All fleets must have the
+/// same agent count and `waypoints` rows per trajectory.
+pub fn fleets_to_safetensors(
+    instances: &[Instance],
+    waypoints: usize,
+    extra: &[(&str, Vec<usize>, Vec<f32>)],
+    info: &serde_json::Value,
+) -> Result<Vec<u8>, DatasetError> {
     use safetensors::tensor::{Dtype, TensorView};
-    let (m, n, w) = (instances.len(), cfg.agents, cfg.segments + 1);
+    let m = instances.len();
+    let n = instances.first().map_or(0, |i| i.starts.len());
     let starts = f32_bytes(instances.iter().flat_map(|i| i.starts.iter().flatten().copied()));
     let goals = f32_bytes(instances.iter().flat_map(|i| i.goals.iter().flatten().copied()));
     let trajectories = f32_bytes(instances.iter().flat_map(|i| i.trajectories.iter().flatten().flatten().copied()));
-    let err =
-        |e: safetensors::SafeTensorError| DatasetError::Corrupt { path: PathBuf::from(split), detail: e.to_string() };
-    let tensors = vec![
+    let extra_bytes: Vec<Vec<u8>> = extra.iter().map(|(_, _, v)| f32_bytes(v.iter().copied())).collect();
+    let err = |e: safetensors::SafeTensorError| DatasetError::Corrupt {
+        path: PathBuf::from("<in memory>"),
+        detail: e.to_string(),
+    };
+    let mut tensors = vec![
         ("starts", TensorView::new(Dtype::F32, vec![m, n, 3], &starts).map_err(err)?),
         ("goals", TensorView::new(Dtype::F32, vec![m, n, 3], &goals).map_err(err)?),
-        ("trajectories", TensorView::new(Dtype::F32, vec![m, n, w, 4], &trajectories).map_err(err)?),
+        ("trajectories", TensorView::new(Dtype::F32, vec![m, n, waypoints, 4], &trajectories).map_err(err)?),
     ];
-    // One metadata entry: safetensors writes its metadata map in hash order, so several
-    // entries would make the bytes differ from run to run.
-    let info = serde_json::json!({ "scene": cfg.env, "fingerprint": cfg.fingerprint, "split": split, "agents": n, "segments": cfg.segments, "seed": cfg.seed, "generator_version": cfg.generator_version });
+    for ((name, shape, _), bytes) in extra.iter().zip(&extra_bytes) {
+        tensors.push((name, TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(err)?));
+    }
     let metadata = std::collections::HashMap::from([("ntm".to_owned(), info.to_string())]);
     safetensors::tensor::serialize(tensors, Some(metadata)).map_err(err)
 }

@@ -11,10 +11,11 @@
 //! - `src/bin/ntm/`: the `ntm` binary: `main.rs` parses arguments and dispatches;
 //!   `scene.rs` holds the `ntm scene ...` commands.
 //!
-//! The Neural Trajectory Model joins this crate in its own issue.
+//! - [`ntm`]: the Neural Trajectory Model: networks, training, inference, checkpoints.
 
 pub mod dataset;
 pub mod grid;
+pub mod ntm;
 pub mod optimizer;
 pub mod render;
 pub mod search;

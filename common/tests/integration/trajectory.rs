@@ -15,6 +15,7 @@ fn line_proposal_is_the_papers_eq_2() {
         assert_eq!(w.t_s, j as f32);
     }
     assert!((t.length_nu() - (g - s).norm()).abs() < 1e-6);
+    assert_eq!((t.first().position, t.last().position), (s, g), "the ends are exact");
     let fleet = Fleet::lines(&[s, g], &[g, s], 8, 1.0).expect("fleet");
     assert_eq!(fleet.len(), 2);
     assert!(close(&fleet.trajectories[1].last().position, &s));

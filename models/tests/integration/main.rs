@@ -8,3 +8,6 @@ mod dataset;
 mod optimizer;
 /// A*, prioritized planning, ECBS: known answers and a brute-force optimum.
 mod search;
+
+/// The Neural Trajectory Model: gradients, checkpoints, inference invariants, training.
+mod ntm;

@@ -3,6 +3,7 @@
 //! is printed with its causes), 2 bad usage (clap's).
 
 mod generate;
+mod model;
 mod scene;
 
 use std::process::ExitCode;
@@ -24,6 +25,12 @@ enum Command {
     Scene(scene::SceneCommand),
     /// Ground-truth datasets (Alg. 3): search proposals refined by the optimizer.
     Generate(generate::GenerateArgs),
+    /// Train a Neural Trajectory Model on a dataset.
+    Train(model::TrainArgs),
+    /// Plan random queries with a model (Alg. 1), optionally refined; dataset format out.
+    Plan(model::PlanArgs),
+    /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined.
+    Eval(model::EvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +38,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Scene(cmd) => scene::run(cmd),
         Command::Generate(args) => generate::run(args),
+        Command::Train(args) => model::train_cmd(args),
+        Command::Plan(args) => model::plan_cmd(args),
+        Command::Eval(args) => model::eval_cmd(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,342 @@
+//! The Neural Trajectory Model's networks (paper §III-B), in one file.
+//!
+//! Both variants map `N` input trajectories (straight lines for planning, given
+//! trajectories for coordination) of `W = T + 1` waypoints to `N` trajectories with the
+//! same endpoints and times: the network predicts displacements of the interior waypoints.
+//!
+//! - [`Variant::AgentToken`] (ours, designed for cost): one token per agent — the
+//!   sinusoidal embedding of its whole input trajectory (waypoint order is the positional
+//!   code) projected to `d` — so attention across agents costs `N²` not `(N·W)²`; the head
+//!   decodes each token into the agent's `(W - 2) × 3` displacements.
+//! - [`Variant::FullAttention`] (paper-faithful): one token per waypoint — the sinusoidal
+//!   embedding of its 4D coordinate plus a learned positional embedding of its index —
+//!   with full attention over all `N · W` tokens and a per-token head.
+//!
+//! Padded agents are masked out of attention (keys) and ignored by the caller.
+
+use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, linear};
+use serde::{Deserialize, Serialize};
+
+/// Which network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// One token per agent, attention across agents.
+    AgentToken,
+    /// One token per waypoint, full attention (the paper's).
+    FullAttention,
+}
+
+/// Hyperparameters, stored beside the weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// The network.
+    pub variant: Variant,
+    /// Width of the tokens.
+    pub d_model: usize,
+    /// Transformer blocks.
+    pub layers: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Hidden width of the feed-forward layers, as a multiple of `d_model`.
+    pub ff_mult: usize,
+    /// Sinusoidal frequencies per coordinate (`sin, cos (2^k π x)`, `k < F`).
+    pub fourier_freqs: usize,
+    /// Waypoints per trajectory (`T + 1`).
+    pub waypoints: usize,
+    /// Duration of the trajectories (s), to normalize time for the 4D embedding.
+    pub duration_s: f32,
+    /// Scale of the predicted displacements (nu).
+    pub output_scale_nu: f32,
+    /// Whether each waypoint's embedding also carries the scene's signed distance around
+    /// it ([`CONTEXT_PER_WAYPOINT`] values, see [`sdf_context`]).
+    pub sdf_context: bool,
+}
+
+/// Context values per waypoint: the SDF at the point and at the 6 points
+/// [`CONTEXT_STEP_NU`] away along ±x, ±y, ±z.
+pub const CONTEXT_PER_WAYPOINT: usize = 7;
+/// Stencil step of the context (nu).
+pub const CONTEXT_STEP_NU: f32 = 0.04;
+/// Context values are `sdf / CONTEXT_SCALE_NU`, clamped to ±1.
+const CONTEXT_SCALE_NU: f32 = 0.1;
+
+/// The scene context of waypoints: for each `[x, y, z]` of `positions` (flat, nu), the
+/// [`CONTEXT_PER_WAYPOINT`] scaled SDF values of its stencil (see [`ModelConfig::sdf_context`]).
+/// This is the "perception embedding" the paper leaves to future work, in its simplest
+/// form: it lets the network see where a proposal meets an obstacle instead of memorizing
+/// the scene from trajectories alone.
+pub fn sdf_context(grid: &ntm_common::grid_sdf::GridSdf, positions: &[f32]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(positions.len() / 3 * CONTEXT_PER_WAYPOINT);
+    let h = CONTEXT_STEP_NU;
+    let offsets =
+        [[0.0, 0.0, 0.0], [h, 0.0, 0.0], [-h, 0.0, 0.0], [0.0, h, 0.0], [0.0, -h, 0.0], [0.0, 0.0, h], [0.0, 0.0, -h]];
+    for p in positions.chunks_exact(3) {
+        for o in &offsets {
+            let q = ntm_common::Point::new(p[0] + o[0], p[1] + o[1], p[2] + o[2]);
+            out.push((grid.distance(&q) / CONTEXT_SCALE_NU).clamp(-1.0, 1.0));
+        }
+    }
+    out
+}
+
+impl ModelConfig {
+    /// The default of ours: d = 96, 3 blocks, 4 heads.
+    pub fn agent_token(waypoints: usize, duration_s: f32) -> Self {
+        Self {
+            variant: Variant::AgentToken,
+            d_model: 96,
+            layers: 3,
+            heads: 4,
+            ff_mult: 2,
+            fourier_freqs: 6,
+            waypoints,
+            duration_s,
+            output_scale_nu: 0.1,
+            sdf_context: true,
+        }
+    }
+
+    /// The paper-faithful variant: d = 128, 4 blocks, 8 heads, full attention.
+    pub fn full_attention(waypoints: usize, duration_s: f32) -> Self {
+        Self {
+            variant: Variant::FullAttention,
+            d_model: 128,
+            layers: 4,
+            heads: 8,
+            sdf_context: false,
+            ..Self::agent_token(waypoints, duration_s)
+        }
+    }
+
+    /// Features of one coordinate after the sinusoidal embedding.
+    fn per_coordinate(&self) -> usize {
+        1 + 2 * self.fourier_freqs
+    }
+
+    /// Context values per waypoint the network expects (0 without context).
+    pub fn context_width(&self) -> usize {
+        if self.sdf_context { CONTEXT_PER_WAYPOINT } else { 0 }
+    }
+}
+
+/// `[x, sin(2^k π x), cos(2^k π x)]` for `k < F`, on the last axis.
+fn fourier(x: &Tensor, freqs: usize) -> Result<Tensor> {
+    let dev = x.device();
+    let f: Vec<f32> = (0..freqs).map(|k| std::f32::consts::PI * (1u32 << k) as f32).collect();
+    let f = Tensor::from_vec(f, freqs, dev)?;
+    let scaled = x.unsqueeze(D::Minus1)?.broadcast_mul(&f)?;
+    let mut shape = x.dims().to_vec();
+    let last = shape.len() - 1;
+    shape[last] *= 2 * freqs;
+    let sc = Tensor::cat(&[scaled.sin()?, scaled.cos()?], D::Minus1)?.reshape(shape)?;
+    Tensor::cat(&[x.clone(), sc], D::Minus1)
+}
+
+/// Layer normalization from differentiable primitives: candle's fused `LayerNorm` has no
+/// backward pass, which would silently cut every layer below it out of training.
+struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+fn layer_norm(d: usize, vb: VarBuilder) -> Result<LayerNorm> {
+    Ok(LayerNorm { weight: vb.get(d, "weight")?, bias: vb.get(d, "bias")? })
+}
+
+impl LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let centred = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
+        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+        centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
+    }
+}
+
+struct Block {
+    ln1: LayerNorm,
+    qkv: Linear,
+    out: Linear,
+    ln2: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+    heads: usize,
+}
+
+impl Block {
+    fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.d_model;
+        Ok(Self {
+            ln1: layer_norm(d, vb.pp("ln1"))?,
+            qkv: linear(d, 3 * d, vb.pp("qkv"))?,
+            out: linear(d, d, vb.pp("out"))?,
+            ln2: layer_norm(d, vb.pp("ln2"))?,
+            ff1: linear(d, cfg.ff_mult * d, vb.pp("ff1"))?,
+            ff2: linear(cfg.ff_mult * d, d, vb.pp("ff2"))?,
+            heads: cfg.heads,
+        })
+    }
+
+    /// `x`: `[B, L, d]`; `mask`: `[B, 1, 1, L]`, 0 for real tokens and -1e9 for padding.
+    fn forward(&self, x: &Tensor, mask: &Tensor) -> Result<Tensor> {
+        let (b, l, d) = x.dims3()?;
+        let hd = d / self.heads;
+        let qkv = self.qkv.forward(&self.ln1.forward(x)?)?.reshape((b, l, 3, self.heads, hd))?;
+        let q = qkv.narrow(2, 0, 1)?.squeeze(2)?.transpose(1, 2)?.contiguous()?;
+        let k = qkv.narrow(2, 1, 1)?.squeeze(2)?.transpose(1, 2)?.contiguous()?;
+        let v = qkv.narrow(2, 2, 1)?.squeeze(2)?.transpose(1, 2)?.contiguous()?;
+        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?.broadcast_add(mask)?;
+        // The composed softmax: its fused sibling is not differentiable.
+        let att = candle_nn::ops::softmax(&scores, D::Minus1)?.matmul(&v)?;
+        let att = att.transpose(1, 2)?.reshape((b, l, d))?;
+        let x = (x + self.out.forward(&att)?)?;
+        let h = self.ff2.forward(&self.ff1.forward(&self.ln2.forward(&x)?)?.gelu()?)?;
+        x + h
+    }
+}
+
+/// A Neural Trajectory Model network (either variant).
+pub struct Network {
+    cfg: ModelConfig,
+    embed: Linear,
+    pos: Option<Tensor>,
+    blocks: Vec<Block>,
+    ln_f: LayerNorm,
+    head: Linear,
+    /// Agent-token variant: the hidden layer of the per-waypoint head.
+    head_hidden: Option<Linear>,
+}
+
+impl std::fmt::Debug for Network {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Network").field("cfg", &self.cfg).finish_non_exhaustive()
+    }
+}
+
+impl Network {
+    /// Builds the network; `vb.pp(...)` paths are the checkpoint keys.
+    pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.d_model;
+        let w = cfg.waypoints;
+        let per_waypoint = 3 * cfg.per_coordinate() + cfg.context_width();
+        let (embed_in, head_in, pos, head_hidden) = match cfg.variant {
+            Variant::AgentToken => (
+                w * per_waypoint,
+                2 * d,
+                None,
+                Some(linear(d + per_waypoint + 2 * cfg.fourier_freqs, 2 * d, vb.pp("head_hidden"))?),
+            ),
+            Variant::FullAttention => {
+                (4 * cfg.per_coordinate() + cfg.context_width(), d, Some(vb.get((w, d), "pos")?), None)
+            }
+        };
+        Ok(Self {
+            cfg: cfg.clone(),
+            embed: linear(embed_in, d, vb.pp("embed"))?,
+            pos,
+            blocks: (0..cfg.layers).map(|i| Block::new(cfg, vb.pp(format!("block{i}")))).collect::<Result<_>>()?,
+            ln_f: layer_norm(d, vb.pp("ln_f"))?,
+            head: linear(head_in, 3, vb.pp("head"))?,
+            head_hidden,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    /// `x`: `[B, N, W, 3]` input positions (nu); `context`: `[B, N, W, C]` from
+    /// [`sdf_context`] when the configuration asks for it; `valid`: `[B, N]` 1 for real
+    /// agents, 0 for padding. Returns `[B, N, W, 3]`: the same endpoints, displaced interior
+    /// waypoints.
+    pub fn forward(&self, x: &Tensor, context: Option<&Tensor>, valid: &Tensor) -> Result<Tensor> {
+        let (b, n, w, _) = x.dims4()?;
+        let cfg = &self.cfg;
+        let d = cfg.d_model;
+        let dev = x.device();
+        let key_mask = ((valid.to_dtype(DType::F32)? - 1.0)? * 1e9)?; // 0 valid, -1e9 padding
+        let with_context = |features: Tensor| -> Result<Tensor> {
+            match (cfg.sdf_context, context) {
+                (true, Some(c)) => Tensor::cat(&[features, c.clone()], D::Minus1),
+                (true, None) => Err(candle_core::Error::Msg("this model needs the SDF context of its inputs".into())),
+                (false, _) => Ok(features),
+            }
+        };
+        let delta = match cfg.variant {
+            Variant::AgentToken => {
+                let features = with_context(fourier(x, cfg.fourier_freqs)?)?;
+                let tokens = self.embed.forward(&features.reshape((b, n, ()))?)?;
+                let mask = key_mask.reshape((b, 1, 1, n))?;
+                let h = self.run_blocks(tokens, &mask)?;
+                // The head decodes each waypoint from its agent's token, its own features and
+                // the sinusoidal code of its index: local corrections need local inputs.
+                let t: Vec<f32> = (0..w).map(|j| j as f32 / (w - 1) as f32).collect();
+                let t = fourier(&Tensor::from_vec(t, (w, 1), dev)?, cfg.fourier_freqs)?.narrow(
+                    D::Minus1,
+                    1,
+                    2 * cfg.fourier_freqs,
+                )?;
+                let t = t.reshape((1, 1, w, 2 * cfg.fourier_freqs))?.broadcast_as((b, n, w, 2 * cfg.fourier_freqs))?;
+                let h = h.unsqueeze(2)?.broadcast_as((b, n, w, d))?;
+                let hidden = self.head_hidden.as_ref().ok_or_else(|| candle_core::Error::Msg("no head".into()))?;
+                let z = hidden.forward(&Tensor::cat(&[h, features, t], D::Minus1)?.contiguous()?)?.gelu()?;
+                self.head.forward(&z)?.narrow(2, 1, w - 2)?
+            }
+            Variant::FullAttention => {
+                let t: Vec<f32> = (0..w).map(|j| j as f32 / (w - 1) as f32).collect();
+                let t = Tensor::from_vec(t, (1, 1, w, 1), dev)?.broadcast_as((b, n, w, 1))?;
+                let coords = Tensor::cat(&[t, x.clone()], D::Minus1)?;
+                let pos = self.pos.as_ref().ok_or_else(|| candle_core::Error::Msg("no positional embedding".into()))?;
+                let tokens = self
+                    .embed
+                    .forward(&with_context(fourier(&coords, cfg.fourier_freqs)?)?.contiguous()?)?
+                    .broadcast_add(pos)?
+                    .reshape((b, n * w, d))?;
+                let mask = key_mask.unsqueeze(2)?.broadcast_as((b, n, w))?.reshape((b, 1, 1, n * w))?;
+                let h = self.run_blocks(tokens, &mask)?;
+                self.head.forward(&h)?.reshape((b, n, w, 3))?.narrow(2, 1, w - 2)?
+            }
+        };
+        let delta = (delta * f64::from(cfg.output_scale_nu))?;
+        let interior = (x.narrow(2, 1, w - 2)? + delta)?;
+        Tensor::cat(&[x.narrow(2, 0, 1)?, interior, x.narrow(2, w - 1, 1)?], 2)
+    }
+
+    fn run_blocks(&self, mut h: Tensor, mask: &Tensor) -> Result<Tensor> {
+        for block in &self.blocks {
+            h = block.forward(&h, mask)?;
+        }
+        self.ln_f.forward(&h)
+    }
+}
+
+/// Overwrites every variable of `varmap` from a ChaCha8 stream seeded by `seed`, in name
+/// order (candle's CPU generator cannot be seeded): uniform `±1/√fan_in` for weights,
+/// zeros for biases, ones for layer-norm gains, `N(0, 0.02)`-like for positional
+/// embeddings, and a head 100× smaller so that training starts from the input trajectories.
+pub fn seeded_init(varmap: &candle_nn::VarMap, seed: u64, device: &Device) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &data[name];
+        let shape = var.shape().clone();
+        let count = shape.elem_count();
+        let values: Vec<f32> = if name.ends_with(".bias") {
+            vec![0.0; count]
+        } else if name.contains(".ln") || name.starts_with("ln") || name.contains("ln_f") {
+            vec![1.0; count]
+        } else if name.ends_with("pos") {
+            (0..count).map(|_| rng.gen_range(-0.035f32..0.035)).collect()
+        } else {
+            let fan_in = *shape.dims().last().unwrap_or(&1) as f32;
+            let bound = 1.0 / fan_in.sqrt() * if name.starts_with("head") { 0.01 } else { 1.0 };
+            (0..count).map(|_| rng.gen_range(-bound..bound)).collect()
+        };
+        var.set(&Tensor::from_vec(values, shape, device)?)?;
+    }
+    Ok(())
+}

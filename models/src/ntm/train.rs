@@ -1,0 +1,451 @@
+//! Training (paper §III-C): `loss = λ1 l_gt + λ2 (l_sdist + l_bounds) + λ3 l_inter + λ4 l_dist`
+//! with AdamW, linear warm-up and cosine decay, validation each `val_every` epochs
+//! (continuous ECR / ICR / TD of the raw outputs on the val split), checkpoints with their
+//! optimizer state (resumable), deterministic by seed.
+//!
+//! - `l_gt` (eq. 3): L1 between predicted and ground-truth waypoints.
+//! - `l_sdist` (eq. 4): `max(0, S + m - sdf(p))` at waypoints and segment midpoints, with the
+//!   differentiable grid SDF; `l_bounds` the same hinge on the flyable volume's faces.
+//! - `l_inter` (eq. 5): `max(0, D + m - |p_i(t) - p_k(t)|)` for simultaneous waypoints.
+//! - `l_dist` (eq. 6): `max(0, d - d̂)`, the predicted length's excess over the ground
+//!   truth's (the paper's "better than the ground truth" read as a penalty on detours).
+//!
+//! Inputs are the straight lines of eq. (2), and for a share of the batches the ground
+//! truth displaced by smooth random offsets (zero at the endpoints), so that the same model
+//! also de-conflicts given trajectories (coordination mode). Agents are dropped at random
+//! (masked) so that one model serves 1 to `N` agents.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{D, DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use ntm_common::metrics::{CheckMode, Thresholds, check_fleet};
+use ntm_common::{Bounds, ExactSdf, Fleet, Trajectory};
+use rand::{Rng, SeedableRng, seq::SliceRandom};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::model::{ModelConfig, Network, sdf_context, seeded_init};
+use super::sdf_tensor::SdfTensor;
+use super::{CheckpointMeta, NtmError, lines_for};
+use crate::dataset::{Instance, Split};
+use ntm_common::grid_sdf::GridSdf;
+
+/// Training settings (all recorded in the checkpoint).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Passes over the training split.
+    pub epochs: usize,
+    /// Fleets per step.
+    pub batch_size: usize,
+    /// Peak learning rate.
+    pub learning_rate: f64,
+    /// Linear warm-up steps.
+    pub warmup_steps: usize,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// λ1..λ4: ground truth, environment (and bounds), inter-agent, distance.
+    pub lambdas: [f64; 4],
+    /// Extra clearance asked by the hinge losses (nu).
+    pub margin_nu: f32,
+    /// Share of batches whose inputs are perturbed ground truth instead of lines.
+    pub perturbed_share: f64,
+    /// Probability of masking out each agent (at least one stays).
+    pub agent_dropout: f64,
+    /// Validate every this many epochs (and at the end).
+    pub val_every: usize,
+    /// The seed of initialization, shuffling and augmentation.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 60,
+            batch_size: 32,
+            learning_rate: 2e-3,
+            warmup_steps: 200,
+            weight_decay: 1e-4,
+            lambdas: [1.0, 20.0, 10.0, 0.2],
+            margin_nu: 0.01,
+            perturbed_share: 0.3,
+            agent_dropout: 0.15,
+            val_every: 5,
+            seed: 0,
+        }
+    }
+}
+
+/// Raw-output quality on a split (continuous checks).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Quality {
+    /// Environment collision rate.
+    pub ecr: f64,
+    /// Inter-agent collision rate.
+    pub icr: f64,
+    /// Mean travel distance over the ground truth's.
+    pub td_ratio: f64,
+}
+
+/// One line of the training log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Mean training loss.
+    pub loss: f64,
+    /// Validation quality, on validation epochs.
+    pub val: Option<Quality>,
+    /// Seconds since the start of training (this process).
+    pub elapsed_s: f64,
+}
+
+/// AdamW whose moments can be saved (candle's keeps them private).
+struct AdamW {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: usize,
+    weight_decay: f64,
+}
+
+impl AdamW {
+    fn new(varmap: &VarMap, weight_decay: f64) -> candle_core::Result<Self> {
+        let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
+        let mut vars: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<candle_core::Result<_>>()?;
+        let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<candle_core::Result<_>>()?;
+        Ok(Self { vars, m, v, step: 0, weight_decay })
+    }
+
+    fn step(&mut self, grads: &candle_core::backprop::GradStore, lr: f64) -> candle_core::Result<()> {
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
+        self.step += 1;
+        let (c1, c2) = (1.0 - b1.powi(self.step as i32), 1.0 - b2.powi(self.step as i32));
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var) else { continue };
+            self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
+            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let update = ((&self.m[i] / c1)? / ((&self.v[i] / c2)?.sqrt()? + eps)?)?;
+            let decayed = (var.as_tensor() * (1.0 - lr * self.weight_decay))?;
+            var.set(&(decayed - (update * lr)?)?)?;
+        }
+        Ok(())
+    }
+
+    fn state(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            out.push((format!("adam.m.{name}"), self.m[i].clone()));
+            out.push((format!("adam.v.{name}"), self.v[i].clone()));
+        }
+        out
+    }
+
+    fn load_state(&mut self, tensors: &std::collections::HashMap<String, Tensor>, step: usize) -> Result<(), NtmError> {
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            let get = |k: String| {
+                tensors.get(&k).cloned().ok_or_else(|| NtmError::Checkpoint(format!("optimizer state lacks {k}")))
+            };
+            self.m[i] = get(format!("adam.m.{name}"))?;
+            self.v[i] = get(format!("adam.v.{name}"))?;
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+/// What training needs of the scene.
+#[derive(Debug)]
+pub struct TrainWorld<'a> {
+    /// Exact SDF, for validation.
+    pub exact: &'a ExactSdf,
+    /// Grid SDF, for the inputs' context.
+    pub grid: &'a GridSdf,
+    /// Differentiable grid SDF, for the losses.
+    pub sdf: &'a SdfTensor,
+    /// The flyable volume.
+    pub bounds: Bounds,
+    /// The thresholds of the metrics.
+    pub thresholds: Thresholds,
+}
+
+fn positions(rows: &[Vec<[f32; 4]>]) -> Vec<f32> {
+    rows.iter().flat_map(|t| t.iter().flat_map(|r| [r[1], r[2], r[3]])).collect()
+}
+
+/// Smooth random offsets, zero at both ends: `Σ_k a_k sin(π k j / (W-1))`, k = 1..3.
+fn perturb(rows: &[[f32; 4]], rng: &mut ChaCha8Rng) -> Vec<[f32; 4]> {
+    let w = rows.len();
+    let amps: Vec<[f32; 3]> = (0..3).map(|_| [0, 1, 2].map(|_| rng.gen_range(-0.06f32..0.06))).collect();
+    rows.iter()
+        .enumerate()
+        .map(|(j, r)| {
+            let mut out = *r;
+            for (k, a) in amps.iter().enumerate() {
+                let s = (std::f32::consts::PI * (k + 1) as f32 * j as f32 / (w - 1) as f32).sin();
+                for c in 0..3 {
+                    out[c + 1] += a[c] * s;
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+struct Batch {
+    input: Tensor,
+    context: Option<Tensor>,
+    gt: Tensor,
+    valid: Tensor,
+}
+
+#[allow(clippy::too_many_arguments)] // a private helper of the loop
+fn make_batch(
+    instances: &[&Instance],
+    cfg: &ModelConfig,
+    grid: &GridSdf,
+    perturbed: bool,
+    dropout: f64,
+    rng: &mut ChaCha8Rng,
+    dev: &Device,
+) -> candle_core::Result<Batch> {
+    let (w, duration_s) = (cfg.waypoints, cfg.duration_s);
+    let (b, n) = (instances.len(), instances[0].starts.len());
+    let mut input = Vec::with_capacity(b * n * w * 3);
+    let mut gt = Vec::with_capacity(b * n * w * 3);
+    let mut valid = Vec::with_capacity(b * n);
+    for inst in instances {
+        let rows: Vec<Vec<[f32; 4]>> = if perturbed {
+            inst.trajectories.iter().map(|t| perturb(t, rng)).collect()
+        } else {
+            lines_for(&inst.starts, &inst.goals, w - 1, duration_s).iter().map(Trajectory::to_arrays).collect()
+        };
+        input.extend(positions(&rows));
+        gt.extend(positions(&inst.trajectories));
+        let keep: Vec<f32> = (0..n).map(|_| if rng.gen_bool(dropout) { 0.0 } else { 1.0 }).collect();
+        let keep = if keep.iter().all(|&k| k == 0.0) {
+            (0..n).map(|i| if i == 0 { 1.0 } else { 0.0 }).collect()
+        } else {
+            keep
+        };
+        valid.extend(keep);
+    }
+    let context = if cfg.sdf_context {
+        let c = sdf_context(grid, &input);
+        Some(Tensor::from_vec(c, (b, n, w, cfg.context_width()), dev)?)
+    } else {
+        None
+    };
+    Ok(Batch {
+        context,
+        input: Tensor::from_vec(input, (b, n, w, 3), dev)?,
+        gt: Tensor::from_vec(gt, (b, n, w, 3), dev)?,
+        valid: Tensor::from_vec(valid, (b, n), dev)?,
+    })
+}
+
+/// The training loss of one batch (see the module doc).
+fn loss(net: &Network, batch: &Batch, world: &TrainWorld, cfg: &TrainConfig) -> candle_core::Result<Tensor> {
+    let pred = net.forward(&batch.input, batch.context.as_ref(), &batch.valid)?;
+    let (b, n, w, _) = pred.dims4()?;
+    let dev = pred.device();
+    let v4 = batch.valid.reshape((b, n, 1, 1))?;
+    let agents = batch.valid.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+    let l_gt = ((&pred - &batch.gt)?.abs()?.broadcast_mul(&v4)?.sum_all()? / (agents * (w * 3) as f64))?;
+    // Environment at waypoints and midpoints, and the volume's faces.
+    let mid = ((pred.narrow(2, 0, w - 1)? + pred.narrow(2, 1, w - 1)?)? * 0.5)?;
+    let points = Tensor::cat(&[&pred, &mid], 2)?;
+    let target = f64::from(world.thresholds.safety_distance_nu + cfg.margin_nu);
+    let sd = world.sdf.distance(&points)?;
+    let v3 = batch.valid.reshape((b, n, 1))?;
+    let l_env = ((target - sd)?.relu()?.broadcast_mul(&v3)?.sum_all()? / (agents * (2 * w - 1) as f64))?;
+    let s = f64::from(world.thresholds.safety_distance_nu);
+    let lo = Tensor::from_vec(world.bounds.min.coords.iter().map(|x| x + s as f32).collect::<Vec<_>>(), 3, dev)?;
+    let hi = Tensor::from_vec(world.bounds.max.coords.iter().map(|x| x - s as f32).collect::<Vec<_>>(), 3, dev)?;
+    let out = (pred.broadcast_sub(&hi)?.relu()? + lo.broadcast_sub(&pred)?.relu()?)?;
+    let l_bounds = (out.broadcast_mul(&v4)?.sum_all()? / (agents * w as f64))?;
+    // Inter-agent, simultaneous waypoints.
+    let diff = pred.unsqueeze(2)?.broadcast_sub(&pred.unsqueeze(1)?)?;
+    let dist = (diff.sqr()?.sum(D::Minus1)? + 1e-12)?.sqrt()?;
+    let eye = Tensor::eye(n, DType::F32, dev)?;
+    let pair = batch.valid.unsqueeze(2)?.broadcast_mul(&batch.valid.unsqueeze(1)?)?.broadcast_mul(&(1.0 - eye)?)?;
+    let pairs = pair.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+    let d_target = f64::from(world.thresholds.inter_distance_nu + cfg.margin_nu);
+    let l_inter = ((d_target - dist)?.relu()?.broadcast_mul(&pair.unsqueeze(3)?)?.sum_all()? / (pairs * w as f64))?;
+    // Length over the ground truth's.
+    let seg_len = |p: &Tensor| -> candle_core::Result<Tensor> {
+        ((p.narrow(2, 1, w - 1)? - p.narrow(2, 0, w - 1)?)?.sqr()?.sum(D::Minus1)? + 1e-12)?.sqrt()?.sum(D::Minus1)
+    };
+    let excess = (seg_len(&pred)? - seg_len(&batch.gt)?)?.relu()?;
+    let l_dist = (excess.broadcast_mul(&batch.valid)?.sum_all()? / agents)?;
+    let [a, e, i, d] = cfg.lambdas;
+    (((l_gt * a)? + ((l_env + l_bounds)? * e)?)? + (l_inter * i)?)? + (l_dist * d)?
+}
+
+/// Runs the network on every fleet of `instances` (lines in) and returns the raw outputs.
+pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Device) -> candle_core::Result<Vec<Fleet>> {
+    let cfg = net.config();
+    let w = cfg.waypoints;
+    let mut out = Vec::with_capacity(instances.len());
+    for chunk in instances.chunks(64) {
+        let refs: Vec<&Instance> = chunk.iter().collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let batch = make_batch(&refs, cfg, grid, false, 0.0, &mut rng, dev)?;
+        let flat: Vec<f32> =
+            net.forward(&batch.input, batch.context.as_ref(), &batch.valid)?.flatten_all()?.to_vec1()?;
+        let n = chunk[0].starts.len();
+        for (bi, inst) in chunk.iter().enumerate() {
+            let trajectories = (0..n)
+                .map(|a| {
+                    let rows: Vec<[f32; 4]> = (0..w)
+                        .map(|j| {
+                            let o = ((bi * n + a) * w + j) * 3;
+                            [inst.trajectories[a][j][0], flat[o], flat[o + 1], flat[o + 2]]
+                        })
+                        .collect();
+                    Trajectory::from_arrays(&rows).map_err(|e| candle_core::Error::Msg(e.to_string()))
+                })
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            out.push(Fleet { trajectories });
+        }
+    }
+    Ok(out)
+}
+
+/// ECR / ICR / TD ratio of `fleets` against `truth` (continuous checks, in parallel).
+pub fn quality(fleets: &[Fleet], truth: &[Instance], world: &TrainWorld) -> Quality {
+    let checks: Vec<_> = fleets
+        .par_iter()
+        .map(|f| check_fleet(f, world.exact, &world.bounds, &world.thresholds, CheckMode::Continuous))
+        .collect();
+    let total: usize = checks.iter().map(|c| c.env.len()).sum();
+    let env: usize = checks.iter().map(|c| c.env.iter().filter(|&&x| x).count()).sum();
+    let inter: usize = checks.iter().map(|c| c.inter.iter().filter(|&&x| x).count()).sum();
+    let len = |t: &Trajectory| f64::from(t.length_nu());
+    let pred_len: f64 = fleets.iter().flat_map(|f| &f.trajectories).map(len).sum();
+    let gt_len: f64 = truth
+        .iter()
+        .flat_map(|i| &i.trajectories)
+        .filter_map(|rows| Trajectory::from_arrays(rows).ok())
+        .map(|t| len(&t))
+        .sum();
+    let rate = |k: usize| k as f64 / total.max(1) as f64;
+    Quality { ecr: rate(env), icr: rate(inter), td_ratio: pred_len / gt_len.max(1e-12) }
+}
+
+/// Where a training run writes: `model.safetensors`, `model.json`, `train_state.safetensors`.
+pub fn checkpoint_paths(out: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    (out.join("model.safetensors"), out.join("model.json"), out.join("train_state.safetensors"))
+}
+
+/// Trains a model on `train`, validating on `val`, writing checkpoints to `out` after each
+/// validation; resumes from `out` if it holds a checkpoint of the same configuration.
+/// `log` sees every epoch; returning `false` stops training after the next checkpoint
+/// (a time budget, or a test's interruption).
+#[allow(clippy::too_many_arguments)] // one call site, every argument distinct
+pub fn train(
+    model_cfg: &ModelConfig,
+    cfg: &TrainConfig,
+    mut meta: CheckpointMeta,
+    world: &TrainWorld,
+    train_split: &Split,
+    val_split: &Split,
+    out: &Path,
+    log: &mut dyn FnMut(&EpochLog) -> bool,
+) -> Result<CheckpointMeta, NtmError> {
+    let dev = Device::Cpu;
+    std::fs::create_dir_all(out).map_err(|e| NtmError::Io(out.to_owned(), e))?;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let net = Network::new(model_cfg, vb)?;
+    seeded_init(&varmap, cfg.seed, &dev)?;
+    let mut opt = AdamW::new(&varmap, cfg.weight_decay)?;
+    let (weights_path, meta_path, state_path) = checkpoint_paths(out);
+    let mut start_epoch = 0;
+    if meta_path.exists() && state_path.exists() {
+        let previous = super::read_meta(&meta_path)?;
+        if previous.model != meta.model
+            || previous.train != meta.train
+            || previous.dataset_sha256 != meta.dataset_sha256
+        {
+            return Err(NtmError::Checkpoint(format!(
+                "{} holds a run with another configuration or dataset",
+                out.display()
+            )));
+        }
+        let state = candle_core::safetensors::load(&state_path, &dev)?;
+        for (name, var) in varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?.iter() {
+            let t = state.get(name).ok_or_else(|| NtmError::Checkpoint(format!("state lacks {name}")))?;
+            var.set(t)?;
+        }
+        opt.load_state(&state, previous.steps)?;
+        start_epoch = previous.epochs_done;
+        meta.log = previous.log;
+    }
+    let started = Instant::now();
+    let instances: Vec<&Instance> = train_split.instances.iter().collect();
+    let steps_per_epoch = instances.len().div_ceil(cfg.batch_size);
+    let total_steps = (steps_per_epoch * cfg.epochs).max(1);
+    for epoch in start_epoch..cfg.epochs {
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        rng.set_stream(1 + epoch as u64);
+        let mut order = instances.clone();
+        order.shuffle(&mut rng);
+        let mut sum = 0.0;
+        for chunk in order.chunks(cfg.batch_size) {
+            let perturbed = rng.gen_bool(cfg.perturbed_share);
+            let batch = make_batch(chunk, model_cfg, world.grid, perturbed, cfg.agent_dropout, &mut rng, &dev)?;
+            let l = loss(&net, &batch, world, cfg)?;
+            sum += f64::from(l.to_scalar::<f32>()?);
+            let step = opt.step + 1;
+            let lr = if step <= cfg.warmup_steps {
+                cfg.learning_rate * step as f64 / cfg.warmup_steps.max(1) as f64
+            } else {
+                let f = (step - cfg.warmup_steps) as f64 / (total_steps.saturating_sub(cfg.warmup_steps)).max(1) as f64;
+                cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * f.min(1.0)).cos()))
+            };
+            opt.step(&l.backward()?, lr)?;
+        }
+        let done = epoch + 1;
+        let mut validate = done % cfg.val_every.max(1) == 0 || done == cfg.epochs;
+        let val = if validate {
+            Some(quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world))
+        } else {
+            None
+        };
+        let entry = EpochLog {
+            epoch: done,
+            loss: sum / steps_per_epoch as f64,
+            val: val.clone(),
+            elapsed_s: started.elapsed().as_secs_f64(),
+        };
+        let go_on = log(&entry);
+        meta.log.push(entry);
+        if !go_on && !validate {
+            // Stopping: checkpoint this epoch even though it is not a validation epoch.
+            validate = true;
+        }
+        if validate {
+            meta.epochs_done = done;
+            meta.steps = opt.step;
+            meta.val = val;
+            let data = varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?;
+            let weights: BTreeMap<String, Tensor> =
+                data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+            drop(data);
+            super::write_checkpoint(&weights_path, &meta_path, &weights, &meta)?;
+            let mut state: BTreeMap<String, Tensor> = weights;
+            state.extend(opt.state());
+            super::write_tensors(&state_path, &state)?;
+        }
+        if !go_on {
+            break;
+        }
+    }
+    Ok(meta)
+}

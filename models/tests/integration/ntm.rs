@@ -1,0 +1,199 @@
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use ntm_common::grid_sdf::GridSdf;
+use ntm_common::metrics::{CheckMode, check_fleet};
+use ntm_common::{ExactSdf, Fleet, Point, Scene};
+use ntm_models::dataset::{GenerationConfig, SplitCounts, World, generate, read_split};
+use ntm_models::ntm::model::{ModelConfig, Network, seeded_init};
+use ntm_models::ntm::sdf_tensor::SdfTensor;
+use ntm_models::ntm::train::{TrainConfig, TrainWorld, train};
+use ntm_models::ntm::{CHECKPOINT_FORMAT, CONTEXT_GRID_NU, CheckpointMeta, Ntm, NtmError, plan_and_refine};
+use ntm_models::optimizer::{Optimizer, OptimizerConfig};
+
+#[test]
+fn every_parameter_of_both_variants_receives_a_gradient() {
+    for cfg in [
+        ModelConfig::agent_token(9, 8.0),
+        ModelConfig { d_model: 32, heads: 4, layers: 2, ..ModelConfig::full_attention(9, 8.0) },
+    ] {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let net = Network::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev)).expect("net");
+        seeded_init(&varmap, 0, &dev).expect("init");
+        let x = Tensor::rand(-1f32, 1f32, (2, 3, 9, 3), &dev).expect("x");
+        let context = Tensor::rand(-1f32, 1f32, (2, 3, 9, cfg.context_width()), &dev).expect("c");
+        let valid = Tensor::from_vec(vec![1f32, 1.0, 0.0, 1.0, 1.0, 1.0], (2, 3), &dev).expect("valid");
+        let y = net.forward(&x, cfg.sdf_context.then_some(&context), &valid).expect("forward");
+        // Endpoints are the inputs', exactly.
+        let ends = |t: &Tensor, j| {
+            t.narrow(2, j, 1).expect("narrow").flatten_all().expect("flat").to_vec1::<f32>().expect("vec")
+        };
+        assert_eq!(ends(&y, 0), ends(&x, 0));
+        assert_eq!(ends(&y, 8), ends(&x, 8));
+        let loss = (y - (x + 0.05).expect("target")).expect("diff").sqr().expect("sqr").mean_all().expect("mean");
+        let grads = loss.backward().expect("backward");
+        let data = varmap.data().lock().expect("lock");
+        assert!(data.len() > 10);
+        for (name, var) in data.iter() {
+            let g = grads.get(var).unwrap_or_else(|| panic!("{:?}: {name} gets no gradient", cfg.variant));
+            let norm = g.sqr().and_then(|s| s.sum_all()).and_then(|s| s.to_scalar::<f32>()).expect("norm");
+            assert!(norm > 0.0, "{:?}: {name} has a zero gradient", cfg.variant);
+        }
+    }
+}
+
+#[test]
+fn the_differentiable_sdf_matches_the_grid_sdf_and_its_gradient() {
+    let scene = Scene::builtin("stonehenge").expect("scene");
+    let exact = ExactSdf::new(&scene.mesh).expect("sdf");
+    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 32.0).expect("grid");
+    let sdf = SdfTensor::new(&grid, &Device::Cpu).expect("tensor");
+    let points: Vec<[f32; 3]> =
+        (0..50).map(|k| [-0.8 + 0.033 * k as f32, 0.61 - 0.011 * k as f32, 0.013 + 0.0091 * k as f32]).collect();
+    let var = candle_core::Var::from_vec(points.iter().flatten().copied().collect::<Vec<f32>>(), (50, 3), &Device::Cpu)
+        .expect("var");
+    let d = sdf.distance(var.as_tensor()).expect("distance");
+    let grads = d.sum_all().expect("sum").backward().expect("backward");
+    let g: Vec<f32> = grads.get(&var).expect("grad").flatten_all().expect("flat").to_vec1().expect("vec");
+    let values: Vec<f32> = d.to_vec1().expect("values");
+    for (k, p) in points.iter().enumerate() {
+        let (want, want_g) = grid.distance_and_gradient(&Point::from(*p));
+        assert!((values[k] - want).abs() < 1e-5, "{p:?}: {} vs {want}", values[k]);
+        for a in 0..3 {
+            assert!((g[3 * k + a] - want_g[a]).abs() < 1e-3, "{p:?} axis {a}: {} vs {}", g[3 * k + a], want_g[a]);
+        }
+    }
+}
+
+struct Fixture {
+    scene: Scene,
+    _dir: tempfile::TempDir,
+    data: std::path::PathBuf,
+}
+
+fn tiny_dataset() -> Fixture {
+    let scene = Scene::builtin("stonehenge").expect("scene");
+    let cfg = GenerationConfig::new("stonehenge", &scene, 3, SplitCounts { train: 48, val: 8, test: 8 }, 1);
+    let world = World::new(scene.clone(), &cfg).expect("world");
+    let dir = tempfile::tempdir().expect("tmp");
+    let data = dir.path().join("data");
+    generate(&world, &cfg, &data, &|_| {}).expect("generate");
+    Fixture { scene, _dir: dir, data }
+}
+
+/// Trains 2 epochs, stopping after `stop_after` of them (then a second call resumes).
+fn run_training(fx: &Fixture, out: &Path, stop_after: usize) -> CheckpointMeta {
+    let exact = ExactSdf::new(&fx.scene.mesh).expect("sdf");
+    let grid = GridSdf::build(&exact, &fx.scene.bounds.grown(0.05), CONTEXT_GRID_NU).expect("grid");
+    let sdf = SdfTensor::new(&grid, &Device::Cpu).expect("tensor");
+    let (train_split, val_split) =
+        (read_split(&fx.data, "train").expect("train"), read_split(&fx.data, "val").expect("val"));
+    let model = ModelConfig { d_model: 32, layers: 1, heads: 2, ..ModelConfig::agent_token(33, 32.0) };
+    let cfg = TrainConfig { epochs: 2, batch_size: 16, val_every: 1, warmup_steps: 2, ..TrainConfig::default() };
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT,
+        env: "stonehenge".into(),
+        fingerprint: fx.scene.fingerprint(),
+        agents: 3,
+        n_max: 6,
+        thresholds: Default::default(),
+        model: model.clone(),
+        train: cfg.clone(),
+        dataset_sha256: "test".into(),
+        dataset: fx.data.display().to_string(),
+        command: "test".into(),
+        epochs_done: 0,
+        steps: 0,
+        val: None,
+        log: vec![],
+    };
+    let world =
+        TrainWorld { exact: &exact, grid: &grid, sdf: &sdf, bounds: fx.scene.bounds, thresholds: Default::default() };
+    train(&model, &cfg, meta, &world, &train_split, &val_split, out, &mut |e| e.epoch < stop_after).expect("train")
+}
+
+fn weights(path: &Path) -> Vec<(String, Vec<f32>)> {
+    let mut t: Vec<(String, Vec<f32>)> = candle_core::safetensors::load(path, &Device::Cpu)
+        .expect("load")
+        .into_iter()
+        .map(|(k, v)| (k, v.flatten_all().expect("flat").to_vec1().expect("vec")))
+        .collect();
+    t.sort_by(|a, b| a.0.cmp(&b.0));
+    t
+}
+
+#[test]
+fn training_checkpoints_inference_and_the_gate() {
+    let fx = tiny_dataset();
+    let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    let full = run_training(&fx, a.path(), 2);
+    assert_eq!((full.epochs_done, full.log.len()), (2, 2));
+    assert!(full.val.is_some());
+    // Interrupted after one epoch, resumed: the same weights as the uninterrupted run.
+    let mut resumed_meta = run_training(&fx, b.path(), 1);
+    assert_eq!(resumed_meta.epochs_done, 1);
+    // A second call continues from the checkpoint.
+    resumed_meta = run_training(&fx, b.path(), 2);
+    assert_eq!(resumed_meta.epochs_done, 2);
+    assert!(
+        weights(&a.path().join("model.safetensors")) == weights(&b.path().join("model.safetensors")),
+        "resume changed the result"
+    );
+
+    // Inference: endpoints, times, 1 to n_max agents.
+    let model_path = a.path().join("model.safetensors");
+    let ntm = Ntm::load(&model_path, &fx.scene).expect("load");
+    let starts = [
+        Point::new(-0.8, -0.8, 0.1),
+        Point::new(0.8, -0.8, 0.3),
+        Point::new(0.0, 0.8, 0.2),
+        Point::new(-0.5, 0.5, 0.4),
+    ];
+    let goals =
+        [Point::new(0.8, 0.8, 0.3), Point::new(-0.8, 0.8, 0.1), Point::new(0.0, -0.8, 0.2), Point::new(0.5, -0.5, 0.1)];
+    for n in [1, 3, 4] {
+        let fleet = ntm.plan(&starts[..n], &goals[..n]).expect("plan");
+        assert_eq!(fleet.len(), n);
+        for (i, t) in fleet.trajectories.iter().enumerate() {
+            assert_eq!(t.waypoints().len(), 33);
+            assert_eq!((t.first().position, t.last().position), (starts[i], goals[i]));
+            assert_eq!((t.first().t_s, t.last().t_s), (0.0, 32.0));
+        }
+    }
+    let many: Vec<Point> = (0..7).map(|i| Point::new(-0.9 + 0.2 * i as f32, 0.0, 0.3)).collect();
+    assert!(matches!(ntm.plan(&many, &many), Err(NtmError::BadQuery(_))), "more than n_max agents");
+    // The gate reports exactly the continuous checks of the refined fleet.
+    let exact = ExactSdf::new(&fx.scene.mesh).expect("sdf");
+    let grid = GridSdf::build(&exact, &fx.scene.bounds.grown(0.05), CONTEXT_GRID_NU).expect("grid");
+    let optimizer = Optimizer::new(&grid, &exact, fx.scene.bounds, OptimizerConfig::default());
+    let lines = Fleet::lines(&starts, &goals, 32, 32.0).expect("lines");
+    for k in [0, 5] {
+        let p = plan_and_refine(&ntm, &optimizer, &lines, k).expect("plan");
+        assert!(p.steps <= k);
+        let recheck = check_fleet(&p.refined, &exact, &fx.scene.bounds, &Default::default(), CheckMode::Continuous);
+        assert_eq!(p.check, recheck);
+    }
+
+    // Bad checkpoints are clear errors.
+    let other = Scene::builtin("ice_forest").expect("scene");
+    assert!(matches!(Ntm::load(&model_path, &other), Err(NtmError::SceneMismatch { .. })));
+    let bytes = std::fs::read(&model_path).expect("read");
+    let broken = a.path().join("broken.safetensors");
+    std::fs::write(&broken, &bytes[..bytes.len() / 2]).expect("write");
+    std::fs::copy(a.path().join("model.json"), a.path().join("broken.json")).expect("copy");
+    assert!(matches!(Ntm::load(&broken, &fx.scene), Err(NtmError::Checkpoint(_))), "truncated");
+    let lonely = a.path().join("lonely.safetensors");
+    std::fs::write(&lonely, &bytes).expect("write");
+    assert!(matches!(Ntm::load(&lonely, &fx.scene), Err(NtmError::Io(..))), "no JSON beside it");
+    let mut meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.path().join("model.json")).expect("json")).expect("parse");
+    meta["model"]["d_model"] = 48.into();
+    std::fs::write(a.path().join("mismatch.json"), meta.to_string()).expect("write");
+    std::fs::write(a.path().join("mismatch.safetensors"), &bytes).expect("write");
+    assert!(
+        matches!(Ntm::load(&a.path().join("mismatch.safetensors"), &fx.scene), Err(NtmError::Checkpoint(_))),
+        "config mismatch"
+    );
+}
