@@ -39,7 +39,7 @@ use crate::search::prioritized::prioritized;
 /// Attempts per resumable chunk.
 pub const CHUNK_ATTEMPTS: usize = 64;
 /// The generator's version, recorded in every dataset; bump it when outputs change.
-pub const GENERATOR_VERSION: u32 = 1;
+pub const GENERATOR_VERSION: u32 = 2;
 /// The dataset splits, in the order they are filled.
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 
@@ -176,7 +176,9 @@ impl GenerationConfig {
             search_cell_nu: 1.0 / 32.0,
             sdf_grid_nu: 1.0 / 64.0,
             max_expansions: 400_000,
-            optimizer: OptimizerConfig { thresholds, min_steps: 20, ..OptimizerConfig::default() },
+            // A clearance buffer beyond S (shortcuts and the optimizer keep S + 0.03): ground
+            // truth that hugs obstacles at exactly S would teach a regression model to graze them.
+            optimizer: OptimizerConfig { thresholds, min_steps: 20, env_margin_nu: 0.03, ..OptimizerConfig::default() },
             optimizer_steps: 600,
             generator_version: GENERATOR_VERSION,
         }

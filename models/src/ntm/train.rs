@@ -70,7 +70,7 @@ impl Default for TrainConfig {
             warmup_steps: 200,
             weight_decay: 1e-4,
             lambdas: [1.0, 20.0, 10.0, 0.2],
-            margin_nu: 0.01,
+            margin_nu: 0.03,
             perturbed_share: 0.3,
             agent_dropout: 0.15,
             val_every: 5,

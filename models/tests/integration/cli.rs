@@ -129,3 +129,116 @@ mod scene {
         assert_eq!(o.status.code(), Some(2), "usage errors exit 2");
     }
 }
+
+/// `ntm generate`, `ntm train`, `ntm eval`, `ntm plan`
+mod pipeline {
+    use super::*;
+
+    #[test]
+    fn generate_train_eval_plan_end_to_end() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let data = dir.path().join("data");
+        let o = ntm(&[
+            "generate",
+            "--env",
+            "stonehenge",
+            "--agents",
+            "2",
+            "--count",
+            "40",
+            "--split",
+            "0.5,0.25,0.25",
+            "--seed",
+            "3",
+            "--out",
+            path(&data),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let meta: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(data.join("meta.json")).expect("meta")).expect("json");
+        assert_eq!(
+            (meta["counts"]["train"].as_u64(), meta["counts"]["val"].as_u64(), meta["counts"]["test"].as_u64()),
+            (Some(20), Some(10), Some(10))
+        );
+        let o = ntm(&[
+            "generate",
+            "--env",
+            "stonehenge",
+            "--agents",
+            "2",
+            "--count",
+            "40",
+            "--split",
+            "0.5,0.5,0.5",
+            "--out",
+            path(&dir.path().join("bad")),
+        ]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("sum to 1"), "{}", stderr(&o));
+
+        let model = dir.path().join("model");
+        let o = ntm(&["train", "--data", path(&data), "--out", path(&model), "--epochs", "1", "--n-max", "4"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let weights = model.join("model.safetensors");
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(model.join("model.json")).expect("json")).expect("parse");
+        assert_eq!(info["env"], "stonehenge");
+        assert_eq!(info["epochs_done"], 1);
+        assert!(info["command"].as_str().expect("command").contains("train"));
+        assert_eq!(info["dataset_sha256"].as_str().expect("hash").len(), 64);
+
+        let (report, out) = (dir.path().join("report.json"), dir.path().join("pred"));
+        let o = ntm(&[
+            "eval",
+            "--env",
+            "stonehenge",
+            "--model",
+            path(&weights),
+            "--data",
+            path(&data),
+            "--refine",
+            "3",
+            "--out",
+            path(&report),
+            "--write-trajectories",
+            path(&out),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).expect("report")).expect("json");
+        for part in ["raw", "refined"] {
+            for mode in ["waypoints", "continuous"] {
+                let ecr = r[part][mode]["ecr"].as_f64().expect("ecr");
+                assert!((0.0..=1.0).contains(&ecr));
+            }
+        }
+        assert_eq!(r["refined"]["collisions_among_valid"], 0);
+        assert_eq!(r["ground_truth"]["continuous"]["ecr"], 0.0);
+        let raw = ntm_models::dataset::read_split(&out, "raw").expect("raw");
+        let refined = ntm_models::dataset::read_split(&out, "refined").expect("refined");
+        assert_eq!((raw.instances.len(), refined.instances.len()), (10, 10));
+
+        let plan = dir.path().join("plan.safetensors");
+        let o = ntm(&[
+            "plan",
+            "--env",
+            "stonehenge",
+            "--model",
+            path(&weights),
+            "--agents",
+            "3",
+            "--seed",
+            "1",
+            "--refine",
+            "5",
+            "--out",
+            path(&plan),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("passed the safety gate"), "{}", stdout(&o));
+        let o = ntm(&["plan", "--env", "stonehenge", "--model", path(&weights), "--agents", "9", "--out", path(&plan)]);
+        assert_eq!(o.status.code(), Some(1), "more agents than the model's n_max");
+        let o = ntm(&["plan", "--env", "ice_forest", "--model", path(&weights), "--agents", "2", "--out", path(&plan)]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("trained on scene 'stonehenge'"), "{}", stderr(&o));
+    }
+}

@@ -21,7 +21,7 @@ pub struct GenerateArgs {
     #[arg(long, conflicts_with = "preset")]
     count: Option<usize>,
     /// Train, val and test fractions of --count.
-    #[arg(long, default_value = "0.8,0.1,0.1", value_delimiter = ',', num_args = 3)]
+    #[arg(long, default_value = "0.8,0.1,0.1", value_delimiter = ',')]
     split: Vec<f64>,
     /// `paper`: the sizes of the paper's Table 2 for this scene (one folder per agent count).
     #[arg(long, value_parser = ["paper"])]
@@ -47,7 +47,7 @@ fn paper_preset(env: &str) -> Option<Vec<(usize, SplitCounts)>> {
 
 fn split_counts(count: usize, fractions: &[f64]) -> anyhow::Result<SplitCounts> {
     let sum: f64 = fractions.iter().sum();
-    if fractions.len() != 3 || fractions.iter().any(|f| !f.is_finite() || *f < 0.0) || (sum - 1.0).abs() > 1e-6 {
+    if fractions.len() != 3 || fractions.iter().any(|f| !f.is_finite() || *f < 0.0) || (sum - 1.0).abs() > 1e-3 {
         bail!("--split needs three non-negative fractions that sum to 1, got {fractions:?}");
     }
     let val = (count as f64 * fractions[1]).round() as usize;

@@ -130,7 +130,7 @@ fn optimizer_for(
 ) -> anyhow::Result<(ExactSdf, GridSdf, OptimizerConfig)> {
     let exact = ExactSdf::new(&scene.mesh)?;
     let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), SDF_GRID_NU)?;
-    Ok((exact, grid, OptimizerConfig { thresholds, check_every: 1, ..OptimizerConfig::default() }))
+    Ok((exact, grid, OptimizerConfig::refinement(thresholds)))
 }
 
 fn instance_of(starts: &[Point], goals: &[Point], fleet: &Fleet) -> Instance {
