@@ -12,7 +12,6 @@ exports the scene's OBJ with `ntm scene export`, and checks every trajectory:
 Exits non-zero on the first violation class found, printing counts.
 """
 import json
-import struct
 import subprocess
 import sys
 import tempfile
@@ -20,32 +19,7 @@ from pathlib import Path
 
 import igl
 import numpy as np
-
-
-def read_safetensors(path):
-    raw = Path(path).read_bytes()
-    (n,) = struct.unpack("<Q", raw[:8])
-    header = json.loads(raw[8 : 8 + n])
-    data = raw[8 + n :]
-    out = {}
-    for name, info in header.items():
-        if name == "__metadata__":
-            continue
-        assert info["dtype"] == "F32", info
-        a, b = info["data_offsets"]
-        out[name] = np.frombuffer(data[a:b], dtype="<f4").reshape(info["shape"])
-    return out, header.get("__metadata__", {})
-
-
-def read_obj(path):
-    v, f = [], []
-    for line in Path(path).read_text().splitlines():
-        p = line.split()
-        if p and p[0] == "v":
-            v.append([float(x) for x in p[1:4]])
-        elif p and p[0] == "f":
-            f.append([int(x.split("/")[0]) - 1 for x in p[1:4]])
-    return np.array(v), np.array(f)
+from ntm_files import read_obj, read_safetensors
 
 
 def closest_approach(a0, a1, b0, b1):

@@ -13,17 +13,7 @@ from pathlib import Path
 
 import igl
 import numpy as np
-
-
-def read_obj(path):
-    v, f = [], []
-    for line in Path(path).read_text().splitlines():
-        parts = line.split()
-        if parts and parts[0] == "v":
-            v.append([float(x) for x in parts[1:4]])
-        elif parts and parts[0] == "f":
-            f.append([int(x.split("/")[0]) - 1 for x in parts[1:4]])
-    return np.array(v, dtype=np.float64), np.array(f, dtype=np.int64)
+from ntm_files import read_obj
 
 
 def main():

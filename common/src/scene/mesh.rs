@@ -114,6 +114,17 @@ impl MeshBuilder {
         }
     }
 
+    /// Closes stacked rings (bottom to top) into one obstacle: a fan to `bottom`, bands
+    /// between neighbouring rings, a fan to `top`.
+    fn close_rings(&mut self, first_triangle: usize, bottom: u32, rings: &[Vec<u32>], top: u32) {
+        self.fan(bottom, &rings[0], false);
+        for pair in rings.windows(2) {
+            self.band(&pair[0], &pair[1]);
+        }
+        self.fan(top, &rings[rings.len() - 1], true);
+        self.close_obstacle(first_triangle);
+    }
+
     /// A superellipsoid ("rounded box" for small `exponent`) with half extents
     /// `half_nu` standing at `at`: `n_lon` vertices per ring, `n_lat - 1` rings and two
     /// poles, so `n_lon * (n_lat - 1) + 2` vertices.
@@ -140,13 +151,7 @@ impl MeshBuilder {
             rings.push(ring);
         }
         let north = self.push_vertex(at.apply([0.0, 0.0, 2.0 * half_nu[2]]));
-        self.fan(south, &rings[0], false);
-        for k in 1..rings.len() {
-            let (lower, upper) = (rings[k - 1].clone(), rings[k].clone());
-            self.band(&lower, &upper);
-        }
-        self.fan(north, &rings[rings.len() - 1], true);
-        self.close_obstacle(first);
+        self.close_rings(first, south, &rings, north);
     }
 
     /// A solid of revolution about the vertical axis through `at`: `profile_nu` lists
@@ -177,13 +182,7 @@ impl MeshBuilder {
                 self.push_vertex(at.apply([0.0, 0.0, z]))
             }
         };
-        self.fan(bottom, &rings[0], false);
-        for k in 1..rings.len() {
-            let (lower, upper) = (rings[k - 1].clone(), rings[k].clone());
-            self.band(&lower, &upper);
-        }
-        self.fan(top, &rings[rings.len() - 1], true);
-        self.close_obstacle(first);
+        self.close_rings(first, bottom, &rings, top);
     }
 
     /// A box standing at `at` with half extents `half_nu` (x, y) and height
