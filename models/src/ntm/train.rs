@@ -427,13 +427,17 @@ pub fn train(
         let go_on = log(&entry);
         meta.log.push(entry);
         if !go_on && !validate {
-            // Stopping: checkpoint this epoch even though it is not a validation epoch.
+            // Stopping: validate and checkpoint this epoch even though it is not due.
             validate = true;
+            let q = quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world);
+            if let Some(last) = meta.log.last_mut() {
+                last.val = Some(q);
+            }
         }
         if validate {
             meta.epochs_done = done;
             meta.steps = opt.step;
-            meta.val = val;
+            meta.val = meta.log.last().and_then(|e| e.val.clone());
             let data = varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?;
             let weights: BTreeMap<String, Tensor> =
                 data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();

@@ -242,3 +242,33 @@ mod pipeline {
         assert!(stderr(&o).contains("trained on scene 'stonehenge'"), "{}", stderr(&o));
     }
 }
+
+/// The bundled weights.
+mod bundled {
+    use super::*;
+
+    #[test]
+    fn plan_loads_the_bundled_model_by_default_and_says_when_there_is_none() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let out = dir.path().join("plan.safetensors");
+        let o = ntm(&[
+            "plan",
+            "--env",
+            "building_forest",
+            "--agents",
+            "8",
+            "--seed",
+            "2",
+            "--refine",
+            "10",
+            "--out",
+            path(&out),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let data = ntm_models::dataset::read_split(dir.path(), "plan").expect("plan file");
+        assert_eq!(data.instances[0].trajectories.len(), 8);
+        let o = ntm(&["plan", "--env", "ice_forest", "--agents", "8", "--out", path(&out)]);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("no bundled weights for 'ice_forest'"), "{}", stderr(&o));
+    }
+}
