@@ -220,6 +220,12 @@ impl Ntm {
         &self.meta
     }
 
+    /// The scene's grid SDF the model reads its context from (built at load; the
+    /// optimizer can share it).
+    pub fn grid_sdf(&self) -> &ntm_common::grid_sdf::GridSdf {
+        &self.grid
+    }
+
     /// The network (for benchmarks and training tools).
     pub fn network(&self) -> &Network {
         &self.net

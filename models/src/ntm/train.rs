@@ -21,11 +21,10 @@ use std::time::Instant;
 
 use candle_core::{D, DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
-use ntm_common::metrics::{CheckMode, Thresholds, check_fleet};
+use ntm_common::metrics::{CheckMode, Thresholds, evaluate};
 use ntm_common::{Bounds, ExactSdf, Fleet, Trajectory};
 use rand::{Rng, SeedableRng, seq::SliceRandom};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::model::{ModelConfig, Network, sdf_context, seeded_init};
@@ -319,23 +318,15 @@ pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Devi
 
 /// ECR / ICR / TD ratio of `fleets` against `truth` (continuous checks, in parallel).
 pub fn quality(fleets: &[Fleet], truth: &[Instance], world: &TrainWorld) -> Quality {
-    let checks: Vec<_> = fleets
-        .par_iter()
-        .map(|f| check_fleet(f, world.exact, &world.bounds, &world.thresholds, CheckMode::Continuous))
-        .collect();
-    let total: usize = checks.iter().map(|c| c.env.len()).sum();
-    let env: usize = checks.iter().map(|c| c.env.iter().filter(|&&x| x).count()).sum();
-    let inter: usize = checks.iter().map(|c| c.inter.iter().filter(|&&x| x).count()).sum();
-    let len = |t: &Trajectory| f64::from(t.length_nu());
-    let pred_len: f64 = fleets.iter().flat_map(|f| &f.trajectories).map(len).sum();
-    let gt_len: f64 = truth
+    let truth: Vec<Fleet> = truth
         .iter()
-        .flat_map(|i| &i.trajectories)
-        .filter_map(|rows| Trajectory::from_arrays(rows).ok())
-        .map(|t| len(&t))
-        .sum();
-    let rate = |k: usize| k as f64 / total.max(1) as f64;
-    Quality { ecr: rate(env), icr: rate(inter), td_ratio: pred_len / gt_len.max(1e-12) }
+        .map(|i| Fleet {
+            trajectories: i.trajectories.iter().filter_map(|rows| Trajectory::from_arrays(rows).ok()).collect(),
+        })
+        .collect();
+    let m = |f: &[Fleet]| evaluate(f, world.exact, &world.bounds, &world.thresholds, CheckMode::Continuous, None);
+    let (pred, gt) = (m(fleets), m(&truth));
+    Quality { ecr: pred.ecr, icr: pred.icr, td_ratio: pred.td_nu / gt.td_nu.max(1e-12) }
 }
 
 /// Where a training run writes: `model.safetensors`, `model.json`, `train_state.safetensors`.

@@ -124,15 +124,6 @@ fn load_model(model: Option<&Path>, env: &str, scene: &Scene, agents: usize) -> 
     Ntm::load(&path, scene).with_context(|| format!("cannot load model {}", path.display()))
 }
 
-fn optimizer_for(
-    scene: &Scene,
-    thresholds: ntm_common::metrics::Thresholds,
-) -> anyhow::Result<(ExactSdf, GridSdf, OptimizerConfig)> {
-    let exact = ExactSdf::new(&scene.mesh)?;
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), SDF_GRID_NU)?;
-    Ok((exact, grid, OptimizerConfig::refinement(thresholds)))
-}
-
 fn instance_of(starts: &[Point], goals: &[Point], fleet: &Fleet) -> Instance {
     let p = |v: &Point| [v.x, v.y, v.z];
     Instance {
@@ -170,8 +161,9 @@ pub fn plan_cmd(args: PlanArgs) -> anyhow::Result<()> {
     if args.agents == 0 || args.agents > ntm.meta().n_max {
         bail!("--agents must be between 1 and {} for this model", ntm.meta().n_max);
     }
-    let (exact, grid, ocfg) = optimizer_for(&scene, ntm.meta().thresholds)?;
-    let optimizer = Optimizer::new(&grid, &exact, scene.bounds, ocfg);
+    let exact = ExactSdf::new(&scene.mesh)?;
+    let optimizer =
+        Optimizer::new(ntm.grid_sdf(), &exact, scene.bounds, OptimizerConfig::refinement(ntm.meta().thresholds));
     let spec = FreeSpaceSpec {
         clearance_nu: 0.05,
         min_separation_nu: 0.1,
@@ -236,8 +228,8 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
     }
     let ntm = load_model(args.model.as_deref(), &args.env, &scene, dm.config.agents)?;
     let th = ntm.meta().thresholds;
-    let (exact, grid, ocfg) = optimizer_for(&scene, th)?;
-    let optimizer = Optimizer::new(&grid, &exact, scene.bounds, ocfg);
+    let exact = ExactSdf::new(&scene.mesh)?;
+    let optimizer = Optimizer::new(ntm.grid_sdf(), &exact, scene.bounds, OptimizerConfig::refinement(th));
     let test = read_split(&args.data, "test")?;
     let w = ntm.meta().model.waypoints;
     let (mut raw, mut refined, mut valid) = (Vec::new(), Vec::new(), Vec::new());
