@@ -55,7 +55,12 @@ fn main() {
             for rep in 0..60 {
                 let t = Instant::now();
                 let context = cfg.sdf_context.then(|| {
-                    Tensor::from_vec(sdf_context(&grid, &flat), (1, n, 33, cfg.context_width()), &dev).expect("context")
+                    Tensor::from_vec(
+                        sdf_context(&grid, &flat, &cfg.context_steps_nu),
+                        (1, n, 33, cfg.context_width()),
+                        &dev,
+                    )
+                    .expect("context")
                 });
                 let x = Tensor::from_vec(flat.clone(), (1, n, 33, 3), &dev).expect("x");
                 let valid = Tensor::ones((1, n), DType::F32, &dev).expect("valid");

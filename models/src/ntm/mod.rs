@@ -250,7 +250,7 @@ impl Ntm {
             .collect();
         let context = match self.meta.model.sdf_context {
             true => Some(Tensor::from_vec(
-                model::sdf_context(&self.grid, &flat),
+                model::sdf_context(&self.grid, &flat, &self.meta.model.context_steps_nu),
                 (1, n, w, self.meta.model.context_width()),
                 &self.device,
             )?),

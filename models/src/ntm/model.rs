@@ -50,28 +50,38 @@ pub struct ModelConfig {
     /// Scale of the predicted displacements (nu).
     pub output_scale_nu: f32,
     /// Whether each waypoint's embedding also carries the scene's signed distance around
-    /// it ([`CONTEXT_PER_WAYPOINT`] values, see [`sdf_context`]).
+    /// it (see [`sdf_context`]).
     pub sdf_context: bool,
+    /// The stencil steps of the context (nu): the SDF at the waypoint and at ±step along
+    /// each axis, for every step. (Absent in older files: one step of 0.04 nu.)
+    #[serde(default = "default_context_steps")]
+    pub context_steps_nu: Vec<f32>,
 }
 
-/// Context values per waypoint: the SDF at the point and at the 6 points
-/// [`CONTEXT_STEP_NU`] away along ±x, ±y, ±z.
-pub const CONTEXT_PER_WAYPOINT: usize = 7;
-/// Stencil step of the context (nu).
-pub const CONTEXT_STEP_NU: f32 = 0.04;
+fn default_context_steps() -> Vec<f32> {
+    vec![0.04]
+}
+
 /// Context values are `sdf / CONTEXT_SCALE_NU`, clamped to ±1.
 const CONTEXT_SCALE_NU: f32 = 0.1;
 
 /// The scene context of waypoints: for each `[x, y, z]` of `positions` (flat, nu), the
-/// [`CONTEXT_PER_WAYPOINT`] scaled SDF values of its stencil (see [`ModelConfig::sdf_context`]).
-/// This is the "perception embedding" the paper leaves to future work, in its simplest
-/// form: it lets the network see where a proposal meets an obstacle instead of memorizing
-/// the scene from trajectories alone.
-pub fn sdf_context(grid: &ntm_common::grid_sdf::GridSdf, positions: &[f32]) -> Vec<f32> {
-    let mut out = Vec::with_capacity(positions.len() / 3 * CONTEXT_PER_WAYPOINT);
-    let h = CONTEXT_STEP_NU;
-    let offsets =
-        [[0.0, 0.0, 0.0], [h, 0.0, 0.0], [-h, 0.0, 0.0], [0.0, h, 0.0], [0.0, -h, 0.0], [0.0, 0.0, h], [0.0, 0.0, -h]];
+/// scaled SDF at the point and at `±step` along x, y and z for every step of `steps_nu`
+/// (`1 + 6 · steps` values). This is the "perception embedding" the paper leaves to future
+/// work, in its simplest form: it lets the network see where a proposal meets an obstacle
+/// instead of memorizing the scene from trajectories alone.
+pub fn sdf_context(grid: &ntm_common::grid_sdf::GridSdf, positions: &[f32], steps_nu: &[f32]) -> Vec<f32> {
+    let mut offsets = vec![[0.0f32; 3]];
+    for &h in steps_nu {
+        for axis in 0..3 {
+            for sign in [1.0, -1.0] {
+                let mut o = [0.0; 3];
+                o[axis] = sign * h;
+                offsets.push(o);
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(positions.len() / 3 * offsets.len());
     for p in positions.chunks_exact(3) {
         for o in &offsets {
             let q = ntm_common::Point::new(p[0] + o[0], p[1] + o[1], p[2] + o[2]);
@@ -95,6 +105,7 @@ impl ModelConfig {
             duration_s,
             output_scale_nu: 0.1,
             sdf_context: true,
+            context_steps_nu: vec![0.04, 0.12],
         }
     }
 
@@ -117,7 +128,7 @@ impl ModelConfig {
 
     /// Context values per waypoint the network expects (0 without context).
     pub fn context_width(&self) -> usize {
-        if self.sdf_context { CONTEXT_PER_WAYPOINT } else { 0 }
+        if self.sdf_context { 1 + 6 * self.context_steps_nu.len() } else { 0 }
     }
 }
 

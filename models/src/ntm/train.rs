@@ -235,7 +235,7 @@ fn make_batch(
         valid.extend(keep);
     }
     let context = if cfg.sdf_context {
-        let c = sdf_context(grid, &input);
+        let c = sdf_context(grid, &input, &cfg.context_steps_nu);
         Some(Tensor::from_vec(c, (b, n, w, cfg.context_width()), dev)?)
     } else {
         None
