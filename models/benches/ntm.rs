@@ -52,7 +52,10 @@ fn main() {
                 .flat_map(|t| t.waypoints().iter().flat_map(|w| [w.position.x, w.position.y, w.position.z]))
                 .collect();
             let mut samples = Vec::new();
-            for rep in 0..60 {
+            // The paper variant at 64 agents takes seconds a pass: fewer repetitions there.
+            let reps =
+                if n * 33 > 1000 && cfg.variant == ntm_models::ntm::model::Variant::FullAttention { 7 } else { 60 };
+            for rep in 0..reps {
                 let t = Instant::now();
                 let context = cfg.sdf_context.then(|| {
                     Tensor::from_vec(
@@ -72,7 +75,7 @@ fn main() {
                     .to_vec1()
                     .expect("vec");
                 std::hint::black_box(y);
-                if rep >= 10 {
+                if rep >= reps / 6 {
                     samples.push(t.elapsed().as_secs_f64());
                 }
             }
