@@ -3,6 +3,8 @@
 //! throughput at the paper's Building Forest size. Measurements, not tests:
 //! `cargo bench -p ntm-models --bench ground_truth` prints medians, spreads and ratios.
 
+mod support;
+
 use std::time::Instant;
 
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
@@ -15,18 +17,12 @@ use ntm_models::search::prioritized::prioritized;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// Median and 10th/90th percentiles of `samples` (seconds).
-fn summary(name: &str, mut samples: Vec<f64>) -> f64 {
-    samples.sort_by(f64::total_cmp);
-    let q = |f: f64| samples[((samples.len() - 1) as f64 * f).round() as usize];
-    println!(
-        "{name:<40} median {:>9.3} ms  p10 {:>9.3}  p90 {:>9.3}  (n = {})",
-        1e3 * q(0.5),
-        1e3 * q(0.1),
-        1e3 * q(0.9),
-        samples.len()
-    );
-    q(0.5)
+/// Prints the median and 10th/90th percentiles of `samples` (seconds) as ms; returns the median.
+fn summary(name: &str, samples: Vec<f64>) -> f64 {
+    let n = samples.len();
+    let (median, p10, p90) = support::percentiles(samples);
+    println!("{name:<40} median {:>9.3} ms  p10 {:>9.3}  p90 {:>9.3}  (n = {n})", 1e3 * median, 1e3 * p10, 1e3 * p90);
+    median
 }
 
 fn main() {

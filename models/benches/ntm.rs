@@ -4,6 +4,8 @@
 //! not depend on their values. For one core: `RAYON_NUM_THREADS=1 cargo bench -p
 //! ntm-models --bench ntm` (candle reads that variable; the bench prints what it got).
 
+mod support;
+
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
@@ -16,12 +18,6 @@ use ntm_models::ntm::model::{ModelConfig, Network, sdf_context, seeded_init};
 use ntm_models::search::ecbs::{EcbsConfig, ecbs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn median(mut v: Vec<f64>) -> (f64, f64, f64) {
-    v.sort_by(f64::total_cmp);
-    let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
-    (q(0.5), q(0.1), q(0.9))
-}
 
 fn main() {
     // One thread for everything rayon runs (the SDF context, candle's parallel kernels).
@@ -79,7 +75,7 @@ fn main() {
                     samples.push(t.elapsed().as_secs_f64());
                 }
             }
-            let (m, lo, hi) = median(samples);
+            let (m, lo, hi) = support::percentiles(samples);
             println!(
                 "{:<16?} {n:>3} agents: forward {:>8.3} ms median (p10 {:.3}, p90 {:.3})",
                 cfg.variant,
@@ -107,6 +103,6 @@ fn main() {
         let _ = ecbs(&occ, &s, &g, &EcbsConfig::default());
         samples.push(t.elapsed().as_secs_f64());
     }
-    let (m, _, _) = median(samples);
+    let (m, _, _) = support::percentiles(samples);
     println!("ECBS (w = 1.5), 8 agents: {:.3} ms median; ours / ECBS = {:.3}", 1e3 * m, ntm8 / m);
 }
