@@ -11,6 +11,9 @@
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
 //! - [`wire`]: versioned CBOR messages and the Zenoh key expressions: the whole contract.
+//! - [`stats`]: percentiles of measured samples (latencies, timings).
+//! - [`net`]: how ntm opens Zenoh sessions (shared CLI flags, json5 config files) and
+//!   declares its publishers and subscribers (reliability and congestion chosen once).
 //!
 //! Everything is deterministic: random draws take an explicit seed, the procedural
 //! scenes use `libm` so that they are the same bytes on every machine.
@@ -18,13 +21,15 @@
 pub mod frame;
 pub mod grid_sdf;
 pub mod metrics;
+pub mod net;
 pub mod sampling;
 pub mod scene;
 pub mod sdf;
+pub mod stats;
 pub mod trajectory;
 pub mod wire;
 
 pub use frame::{Bounds, Point, Vector};
 pub use scene::Scene;
 pub use sdf::ExactSdf;
-pub use trajectory::{Fleet, Trajectory, Waypoint};
+pub use trajectory::{Fleet, TimedTrajectory, Trajectory, Waypoint};

@@ -131,6 +131,15 @@ pub fn pair_collides(a: &Trajectory, b: &Trajectory, th: &Thresholds, mode: Chec
     }
 }
 
+/// The smallest norm of a gap that moves linearly from `r0` to `r1` (two agents that both
+/// move linearly over the same interval have such a gap: `r(u) = r0 + (r1 - r0) u`).
+pub fn linear_gap_min_nu(r0: &crate::Vector, r1: &crate::Vector) -> f32 {
+    let dr = r1 - r0;
+    let dd = dr.norm_squared();
+    let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
+    (r0 + dr * u).norm()
+}
+
 /// The smallest distance between two agents at the same time, over the overlap of their
 /// time spans, assuming linear motion between waypoints; `None` if the spans do not overlap.
 pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
@@ -147,12 +156,7 @@ pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
     let gap = |t: f32| a.position_at(t) - b.position_at(t);
     let mut best = gap(lo).norm();
     for w in times.windows(2) {
-        let (r0, r1) = (gap(w[0]), gap(w[1]));
-        // Both move linearly over [w0, w1], so their gap does too: r(u) = r0 + (r1 - r0) u.
-        let dr = r1 - r0;
-        let dd = dr.norm_squared();
-        let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
-        best = best.min((r0 + dr * u).norm());
+        best = best.min(linear_gap_min_nu(&gap(w[0]), &gap(w[1])));
     }
     Some(best)
 }

@@ -248,3 +248,61 @@ impl Fleet {
         self.trajectories.is_empty()
     }
 }
+
+/// Shortest time step kept between two waypoints when cutting a trajectory (s): rows
+/// closer to the cut than this are merged into it, so that times stay strictly increasing.
+const CUT_EPS_S: f32 = 1e-4;
+
+/// A trajectory on a fleet's mission clock: `trajectory`'s times are seconds after
+/// `time_base_s`. The coordinator and the simulator reason in mission time; the wire
+/// carries the same pair (`time_base_s` and rows).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimedTrajectory {
+    /// Mission-clock time (s) that `t_s = 0` of `trajectory` stands for.
+    pub time_base_s: f64,
+    /// The motion, times relative to `time_base_s`.
+    pub trajectory: Trajectory,
+}
+
+impl TimedTrajectory {
+    /// Hovering at `position` from mission time `t0_s` for `duration_s` (> 0).
+    pub fn hover(position: Point, t0_s: f64, duration_s: f32) -> Self {
+        let d = duration_s.max(CUT_EPS_S * 2.0);
+        let waypoints = vec![Waypoint { t_s: 0.0, position }, Waypoint { t_s: d, position }];
+        Self { time_base_s: t0_s, trajectory: Trajectory { waypoints } }
+    }
+
+    /// Mission time (s) of the first waypoint.
+    pub fn start_s(&self) -> f64 {
+        self.time_base_s + f64::from(self.trajectory.first().t_s)
+    }
+
+    /// Mission time (s) of the last waypoint.
+    pub fn end_s(&self) -> f64 {
+        self.time_base_s + f64::from(self.trajectory.last().t_s)
+    }
+
+    /// Position at mission time `t_s` (held at the ends outside the span).
+    pub fn position_at(&self, t_s: f64) -> Point {
+        self.trajectory.position_at((t_s - self.time_base_s) as f32)
+    }
+
+    /// The motion from mission time `t0_s` on, with times relative to `t0_s`: first the
+    /// position at `t0_s`, then the later waypoints, then (if the trajectory ends before
+    /// `until_s`) hovering at its last position until `until_s`. Always a valid trajectory.
+    pub fn remainder(&self, t0_s: f64, until_s: f64) -> Trajectory {
+        let mut waypoints = vec![Waypoint { t_s: 0.0, position: self.position_at(t0_s) }];
+        for w in self.trajectory.waypoints() {
+            let t_s = (self.time_base_s + f64::from(w.t_s) - t0_s) as f32;
+            if t_s > waypoints[waypoints.len() - 1].t_s + CUT_EPS_S {
+                waypoints.push(Waypoint { t_s, position: w.position });
+            }
+        }
+        let last = waypoints[waypoints.len() - 1];
+        let until = ((until_s - t0_s) as f32).max(CUT_EPS_S * 2.0);
+        if until > last.t_s + CUT_EPS_S || waypoints.len() < 2 {
+            waypoints.push(Waypoint { t_s: until.max(last.t_s + CUT_EPS_S * 2.0), position: last.position });
+        }
+        Trajectory { waypoints }
+    }
+}

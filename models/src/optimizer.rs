@@ -46,6 +46,14 @@ pub enum OptimizerError {
         /// The first agent that differs.
         agent: usize,
     },
+    /// The movable flags do not match the fleet.
+    #[error("{flags} movable flags for {agents} agents")]
+    Mask {
+        /// Flags given.
+        flags: usize,
+        /// Agents in the fleet.
+        agents: usize,
+    },
 }
 
 /// Weights of the terms of `J`.
@@ -172,6 +180,28 @@ impl<'a> Optimizer<'a> {
     /// `min_steps`) once every agent passes the continuous checks, which run whenever
     /// no margin-inflated constraint is violated and every `check_every` steps.
     pub fn refine(&self, fleet: &Fleet, max_steps: usize) -> Result<Refined, OptimizerError> {
+        self.refine_some(fleet, &vec![true; fleet.len()], max_steps)
+    }
+
+    /// [`Self::refine`] moving only the agents whose `movable` flag is set; the others are
+    /// constraints (the coordinator keeps agents that already fly safe plans fixed).
+    /// `movable` has one flag per agent.
+    pub fn refine_some(&self, fleet: &Fleet, movable: &[bool], max_steps: usize) -> Result<Refined, OptimizerError> {
+        self.refine_until(fleet, movable, max_steps, None)
+    }
+
+    /// [`Self::refine_some`] that also stops stepping at `deadline` (the coordinator's
+    /// rounds must finish before their plans take effect); the checks still run after it.
+    pub fn refine_until(
+        &self,
+        fleet: &Fleet,
+        movable: &[bool],
+        max_steps: usize,
+        deadline: Option<std::time::Instant>,
+    ) -> Result<Refined, OptimizerError> {
+        if movable.len() != fleet.len() {
+            return Err(OptimizerError::Mask { flags: movable.len(), agents: fleet.len() });
+        }
         let times = common_times(fleet)?;
         let mut p: Positions =
             fleet.trajectories.iter().map(|t| t.waypoints().iter().map(|w| w.position.coords).collect()).collect();
@@ -180,7 +210,7 @@ impl<'a> Optimizer<'a> {
         let (b1, b2, eps) = (0.9f32, 0.999f32, self.cfg.adam_eps);
         let mut steps = 0;
         let mut check = None;
-        while steps < max_steps {
+        while steps < max_steps && deadline.is_none_or(|d| std::time::Instant::now() < d) {
             let lg = self.loss_and_gradient(&p);
             let due = lg.active == 0 || (self.cfg.check_every > 0 && steps % self.cfg.check_every == 0);
             if due && steps >= self.cfg.min_steps {
@@ -192,7 +222,7 @@ impl<'a> Optimizer<'a> {
             }
             steps += 1;
             let (c1, c2) = (1.0 - b1.powi(steps as i32), 1.0 - b2.powi(steps as i32));
-            for (i, agent) in p.iter_mut().enumerate() {
+            for (i, agent) in p.iter_mut().enumerate().filter(|(i, _)| movable[*i]) {
                 let last = agent.len() - 1;
                 for j in 1..last {
                     let g = lg.gradient[i][j];

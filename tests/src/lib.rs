@@ -1,4 +1,133 @@
-//! Cross-crate tests of ntm. The tests live in `tests/`; this library is empty on purpose.
+//! Cross-crate tests of ntm and the in-process fabric they run on.
 //!
 //! # Layout
-//! - `tests/workspace.rs`: the workspace's shape (crate dependency direction).
+//! - this library: [`Fabric`] (a Zenoh router on `tcp/127.0.0.1:0`, multicast scouting
+//!   off, and client sessions joined to it), a coordinator run as a task
+//!   ([`RunningCoordinator`]), and [`within`], the deadline every await of a test gets.
+//! - `tests/integration/`: one test binary, one module per area (`workspace`: the crate
+//!   graph; `fabric`: coordinator and swarms end to end; `wire`: bad input on the wire).
+
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, anyhow};
+use ntm_common::net::{self, ZenohArgs};
+use ntm_common::wire::FleetKeys;
+use ntm_coordinator::planner::Planner;
+use ntm_coordinator::{CoordinatorConfig, RunSummary};
+use tokio_util::sync::CancellationToken;
+use zenoh::sample::SampleKind;
+
+/// Logs of the code under test, filtered by `RUST_LOG` (silent without it), through
+/// the test harness's capture.
+pub fn init_logging() {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "off".into()))
+        .with_test_writer()
+        .try_init();
+}
+
+/// Awaits `fut` for at most `limit`; the error names `what` was awaited.
+pub async fn within<T>(limit: Duration, what: &str, fut: impl Future<Output = T>) -> anyhow::Result<T> {
+    tokio::time::timeout(limit, fut).await.map_err(|_| anyhow!("timed out after {limit:?} waiting for {what}"))
+}
+
+/// A Zenoh router on loopback and the endpoint it listens on.
+#[derive(Debug)]
+pub struct Fabric {
+    router: zenoh::Session,
+    /// `tcp/127.0.0.1:<port>`, read back from the router.
+    pub endpoint: String,
+}
+
+impl Fabric {
+    /// Opens the router on `tcp/127.0.0.1:0` and reads back its port.
+    pub async fn start() -> anyhow::Result<Self> {
+        init_logging();
+        let router = net::open(&ZenohArgs::loopback("router", None, Some("tcp/127.0.0.1:0"))).await?;
+        let endpoint = router
+            .info()
+            .locators()
+            .await
+            .iter()
+            .map(ToString::to_string)
+            .find(|l| l.starts_with("tcp/127.0.0.1:"))
+            .context("the router reports no tcp/127.0.0.1 locator")?;
+        Ok(Self { router, endpoint })
+    }
+
+    /// A client session joined to the router.
+    pub async fn session(&self) -> anyhow::Result<zenoh::Session> {
+        Ok(net::open(&ZenohArgs::loopback("client", Some(&self.endpoint), None)).await?)
+    }
+
+    /// `n` client sessions.
+    pub async fn sessions(&self, n: usize) -> anyhow::Result<Vec<zenoh::Session>> {
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..n {
+            v.push(self.session().await?);
+        }
+        Ok(v)
+    }
+
+    /// Closes the router.
+    pub async fn close(self) -> anyhow::Result<()> {
+        self.router.close().await.map_err(|e| anyhow!("closing the router: {e}"))
+    }
+}
+
+/// A coordinator running as a task on its own session.
+#[derive(Debug)]
+pub struct RunningCoordinator {
+    shutdown: CancellationToken,
+    handle: tokio::task::JoinHandle<Result<RunSummary, ntm_coordinator::CoordinatorError>>,
+    session: zenoh::Session,
+}
+
+impl RunningCoordinator {
+    /// Starts a coordinator and returns once its liveliness token is visible on the fabric.
+    pub async fn start(fabric: &Fabric, config: CoordinatorConfig, planner: Arc<Planner>) -> anyhow::Result<Self> {
+        let keys = FleetKeys::new(&config.fleet);
+        let probe = fabric.session().await?;
+        let alive = probe
+            .liveliness()
+            .declare_subscriber(keys.coordinator_alive())
+            .history(true)
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let session = fabric.session().await?;
+        let shutdown = CancellationToken::new();
+        let handle = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
+        within(Duration::from_secs(30), "the coordinator's liveliness token", async {
+            while let Ok(s) = alive.recv_async().await {
+                if s.kind() == SampleKind::Put {
+                    return;
+                }
+            }
+        })
+        .await?;
+        probe.close().await.map_err(|e| anyhow!("{e}"))?;
+        Ok(Self { shutdown, handle, session })
+    }
+
+    /// Stops it (its token vanishes) and returns what it did.
+    pub async fn stop(self) -> anyhow::Result<RunSummary> {
+        self.shutdown.cancel();
+        let summary = within(Duration::from_secs(30), "the coordinator to stop", self.handle).await???;
+        self.session.close().await.map_err(|e| anyhow!("{e}"))?;
+        Ok(summary)
+    }
+}
+
+/// Zenoh's results (boxed errors) as `anyhow` results, for `?` in tests.
+pub trait Z<T> {
+    /// The result with its error as text.
+    fn z(self) -> anyhow::Result<T>;
+}
+
+impl<T, E: std::fmt::Display> Z<T> for Result<T, E> {
+    fn z(self) -> anyhow::Result<T> {
+        self.map_err(|e| anyhow!("{e}"))
+    }
+}

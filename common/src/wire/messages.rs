@@ -138,6 +138,10 @@ pub struct AgentIntent {
     /// `time_base_s`, nu): first row = its current state, last row = the goal.
     #[serde(deserialize_with = "lenient::rows")]
     pub trajectory: Vec<[f64; 4]>,
+    /// True while the agent waits on the ground at its start, outside the airspace (it is
+    /// no obstacle to others until a plan takes it up); absent means false (airborne).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub grounded: bool,
 }
 
 impl WireMessage for AgentIntent {
@@ -284,6 +288,9 @@ pub struct CoordinatorStatus {
     pub planner: Planner,
     /// Agents in the round.
     pub agents: u32,
+    /// Agents the round replanned (sent a plan); 0 for a round that only looked.
+    #[serde(default)]
+    pub planned: u32,
     /// From the round's start to its plans' publication (ms).
     #[serde(deserialize_with = "lenient::number")]
     pub latency_ms: f64,

@@ -23,6 +23,7 @@ fn intent() -> AgentIntent {
         start: [-0.5, 0.25, 0.5],
         goal: [0.75, -0.5, 0.25],
         trajectory: vec![[0.0, -0.5, 0.25, 0.5], [2.0, 0.75, -0.5, 0.25]],
+        grounded: false,
     }
 }
 
@@ -227,6 +228,7 @@ fn every_message_round_trips() {
         round: 7,
         planner: Planner::OptimizerOnly,
         agents: 64,
+        planned: 12,
         latency_ms: 3.5,
         conflicts_before: 4,
         conflicts_after: 0,

@@ -175,6 +175,16 @@ pub fn bundled_weights(env: &str, agents: usize) -> Option<PathBuf> {
     weights_dirs().into_iter().flat_map(|d| names.iter().map(move |n| d.join(n))).find(|p| p.exists())
 }
 
+/// The device inference runs on: the first CUDA GPU when built with the `cuda` feature
+/// and one is present, else the CPU.
+pub fn inference_device() -> Device {
+    #[cfg(feature = "cuda")]
+    if let Ok(d) = Device::new_cuda(0) {
+        return d;
+    }
+    Device::Cpu
+}
+
 /// A loaded model, ready to plan.
 #[derive(Debug)]
 pub struct Ntm {
@@ -200,7 +210,7 @@ impl Ntm {
             });
         }
         let bytes = std::fs::read(weights).map_err(|e| NtmError::Io(weights.to_owned(), e))?;
-        let device = Device::Cpu;
+        let device = inference_device();
         let bad = |e: candle_core::Error| {
             NtmError::Checkpoint(format!(
                 "{}: corrupt, truncated or not matching its configuration: {e}",

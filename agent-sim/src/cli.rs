@@ -1,0 +1,172 @@
+//! The binary's flags: `agent-sim [swarm flags]` flies a swarm, `agent-sim monitor`
+//! watches a fleet; both validate into the library's configurations.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use ntm_common::metrics::Thresholds;
+use ntm_common::net::ZenohArgs;
+use ntm_common::wire::{DEFAULT_FLEET, Id};
+
+use crate::monitor::MonitorConfig;
+use crate::swarm::SwarmConfig;
+
+/// `agent-sim --env NAME --agents N ...`: flies N simulated drones over Zenoh.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(name = "agent-sim", version, about, args_conflicts_with_subcommands = true)]
+pub struct Args {
+    /// The swarm (when no subcommand is given).
+    #[command(flatten)]
+    pub swarm: SwarmArgs,
+    /// `monitor`: watch a fleet instead of flying one.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// Subcommands.
+#[derive(Clone, Debug, clap::Subcommand)]
+pub enum Command {
+    /// Watch a fleet's plans, states and status; print a live table; draw what was flown.
+    Monitor(MonitorArgs),
+}
+
+/// Flags of a swarm.
+#[derive(Clone, Debug, clap::Args)]
+pub struct SwarmArgs {
+    /// The scene: a built-in name or a mesh file.
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Drones to fly (drawn in free space from --seed); or use --scenario.
+    #[arg(long, conflicts_with = "scenario")]
+    pub agents: Option<usize>,
+    /// Seed of the drawn missions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// A scenario file (JSON: ids, starts, goals) instead of drawn missions.
+    #[arg(long, value_name = "FILE.json")]
+    pub scenario: Option<PathBuf>,
+    /// Prefix of the drawn drones' ids (distinct per swarm when several share a fleet).
+    #[arg(long, default_value = "drone-")]
+    pub id_prefix: String,
+    /// States per wall second per drone.
+    #[arg(long, default_value_t = 10.0)]
+    pub rate: f64,
+    /// Mission seconds per wall second.
+    #[arg(long, default_value_t = 1.0)]
+    pub speedup: f64,
+    /// The drones' speed limit (nu/s).
+    #[arg(long, default_value_t = 0.25)]
+    pub max_speed: f32,
+    /// Wall ms between two unprompted intents of a drone.
+    #[arg(long, default_value_t = 1000)]
+    pub intent_period_ms: u64,
+    /// Give up after this many wall seconds.
+    #[arg(long, default_value_t = 600.0)]
+    pub timeout_s: f64,
+    /// The fleet id.
+    #[arg(long, default_value = DEFAULT_FLEET)]
+    pub fleet: String,
+    /// Write the report as JSON here.
+    #[arg(long, value_name = "FILE.json")]
+    pub report: Option<PathBuf>,
+    /// Write the flown trajectories (JSON) here.
+    #[arg(long, value_name = "FILE.json")]
+    pub flown: Option<PathBuf>,
+    /// Draw the flown trajectories here.
+    #[arg(long, value_name = "FILE.png")]
+    pub png: Option<PathBuf>,
+    /// Zenoh session flags (every drone opens its own session; default mode: client).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Flags of the monitor.
+#[derive(Clone, Debug, clap::Args)]
+pub struct MonitorArgs {
+    /// The scene (for the flyable volume and the picture).
+    #[arg(long)]
+    pub env: String,
+    /// The fleet id.
+    #[arg(long, default_value = DEFAULT_FLEET)]
+    pub fleet: String,
+    /// Wall ms between two printed tables.
+    #[arg(long, default_value_t = 1000)]
+    pub every_ms: u64,
+    /// Stop once this many drones have arrived.
+    #[arg(long)]
+    pub until_arrived: Option<usize>,
+    /// Stop after this many wall seconds.
+    #[arg(long)]
+    pub timeout_s: Option<f64>,
+    /// Write the flown trajectories (JSON) here.
+    #[arg(long, value_name = "FILE.json")]
+    pub flown: Option<PathBuf>,
+    /// Draw the flown trajectories here.
+    #[arg(long, value_name = "FILE.png")]
+    pub png: Option<PathBuf>,
+    /// Zenoh session flags (default mode: client).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// A flag value that cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("--{flag}: {detail}")]
+pub struct InvalidArg {
+    /// The flag.
+    pub flag: &'static str,
+    /// Why.
+    pub detail: String,
+}
+
+fn positive(flag: &'static str, v: f64) -> Result<f64, InvalidArg> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(InvalidArg { flag, detail: format!("{v} is not a positive number") })
+    }
+}
+
+fn fleet_id(s: &str) -> Result<Id, InvalidArg> {
+    Id::try_from(s).map_err(|e| InvalidArg { flag: "fleet", detail: e.to_string() })
+}
+
+/// Client mode unless the user chose (drones are many; a mesh of peers is not wanted).
+pub fn client_by_default(z: &ZenohArgs) -> ZenohArgs {
+    let mut z = z.clone();
+    if z.mode.is_none() && z.config_file.is_none() {
+        z.mode = Some("client".into());
+    }
+    z
+}
+
+impl SwarmArgs {
+    /// The swarm configuration, its missions left empty (the caller draws or reads them).
+    pub fn to_config(&self) -> Result<SwarmConfig, InvalidArg> {
+        Ok(SwarmConfig {
+            fleet: fleet_id(&self.fleet)?,
+            missions: Vec::new(),
+            speedup: positive("speedup", self.speedup)?,
+            state_rate_hz: positive("rate", self.rate)?,
+            intent_period: Duration::from_millis(positive("intent-period-ms", self.intent_period_ms as f64)? as u64),
+            max_speed_nu_per_s: positive("max-speed", self.max_speed.into())? as f32,
+            max_step_s: 0.02,
+            thresholds: Thresholds::default(),
+            timeout: Duration::from_secs_f64(positive("timeout-s", self.timeout_s)?),
+            joins: Vec::new(),
+            departures: Vec::new(),
+        })
+    }
+}
+
+impl TryFrom<&MonitorArgs> for MonitorConfig {
+    type Error = InvalidArg;
+    fn try_from(a: &MonitorArgs) -> Result<Self, InvalidArg> {
+        Ok(MonitorConfig {
+            fleet: fleet_id(&a.fleet)?,
+            every: Duration::from_millis(positive("every-ms", a.every_ms as f64)? as u64),
+            until_arrived: a.until_arrived,
+            timeout: a.timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()?,
+        })
+    }
+}

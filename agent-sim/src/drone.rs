@@ -1,0 +1,261 @@
+//! One simulated drone, free of the network: what it flies, how it reacts to plans and to
+//! the coordinator's loss, and what it tells the fleet.
+//!
+//! # Behaviour
+//! - It starts *waiting* on its pad at its start, outside the airspace (the world model
+//!   does not check it; the coordinator counts it as hovering there). It takes off when
+//!   its first plan takes effect: the safety gate checked that plan against every
+//!   committed motion. A `hold` before the first plan keeps it on the pad.
+//! - A `follow` plan takes effect at the plan's `time_base_s` (it keeps flying what it
+//!   flies until then; a plan that arrives late takes effect at once and the drone
+//!   catches up within its speed limit). A `hold` makes it hover where it is at
+//!   `time_base_s`. `keep_last` changes nothing.
+//! - When the coordinator's liveliness token vanishes it holds where it is, at once,
+//!   and forgets the plan sequence (a new coordinator counts from 1).
+//! - Kinematics: each step it moves toward where its trajectory says it should be, at
+//!   most `max_speed · dt` (a first-order kinematic model with a speed limit).
+//! - It *arrives* when its plan is over and it is at its goal; then it lands and leaves
+//!   the airspace (and the fleet).
+
+use ntm_common::wire::{AgentIntent, AgentMode, AgentState, Id, Plan, PlanAction, WIRE_VERSION, from_point, to_rows};
+use ntm_common::{Point, TimedTrajectory, Vector};
+
+/// Distance to the goal under which a drone whose plan is over has arrived (nu).
+pub const ARRIVAL_TOLERANCE_NU: f32 = 2e-3;
+/// Length of the hover trajectory a hovering drone declares (s); the coordinator holds
+/// the last position beyond it.
+const HOVER_DECLARED_S: f32 = 1.0;
+
+/// What the drone is flying.
+#[derive(Clone, Debug, PartialEq)]
+enum Motion {
+    /// Hovering at a point.
+    Hover(Point),
+    /// Following a plan: its `seq` and trajectory.
+    Plan(u64, TimedTrajectory),
+}
+
+/// A plan received but not yet in effect.
+#[derive(Clone, Debug, PartialEq)]
+struct Pending {
+    /// When it takes effect (mission s).
+    from_s: f64,
+    /// The plan to follow; `None` for a hold.
+    motion: Option<(u64, TimedTrajectory)>,
+}
+
+/// What changed when the drone took in a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reaction {
+    /// Nothing to tell.
+    None,
+    /// Its intent changed: publish it.
+    IntentChanged,
+}
+
+/// One drone.
+#[derive(Clone, Debug)]
+pub struct Drone {
+    /// Its id.
+    pub id: Id,
+    /// Where it started (nu).
+    pub start: Point,
+    /// Where it is going (nu).
+    pub goal: Point,
+    /// Where it is (nu).
+    pub position: Point,
+    /// Its velocity over the last step (nu/s).
+    pub velocity: Vector,
+    /// Its mode.
+    pub mode: AgentMode,
+    /// Its speed limit (nu/s).
+    pub max_speed_nu_per_s: f32,
+    motion: Motion,
+    pending: Option<Pending>,
+    /// The `seq` of the last plan taken in (0: none from this coordinator).
+    pub last_plan_seq: u64,
+    /// Plans that never arrived (gaps in `seq`).
+    pub plan_gaps: u64,
+    /// Plans taken in.
+    pub plans_received: u64,
+    /// `hold` plans taken in.
+    pub holds: u64,
+    intent_seq: u64,
+    state_seq: u64,
+}
+
+impl Drone {
+    /// A drone waiting at `start` with `goal`.
+    pub fn new(id: Id, start: Point, goal: Point, max_speed_nu_per_s: f32) -> Self {
+        Self {
+            id,
+            start,
+            goal,
+            position: start,
+            velocity: Vector::zeros(),
+            mode: AgentMode::Waiting,
+            max_speed_nu_per_s,
+            motion: Motion::Hover(start),
+            pending: None,
+            last_plan_seq: 0,
+            plan_gaps: 0,
+            plans_received: 0,
+            holds: 0,
+            intent_seq: 0,
+            state_seq: 0,
+        }
+    }
+
+    /// Whether its mission goes on (it has not arrived).
+    pub fn on_mission(&self) -> bool {
+        self.mode != AgentMode::Arrived
+    }
+
+    /// The `seq` of the plan it flies, if any.
+    pub fn plan_seq(&self) -> Option<u64> {
+        match &self.motion {
+            Motion::Plan(seq, _) => Some(*seq),
+            Motion::Hover(_) => None,
+        }
+    }
+
+    /// Takes in a plan addressed to it (already decoded and validated) at mission time `now_s`.
+    pub fn on_plan(&mut self, plan: &Plan, now_s: f64) -> Reaction {
+        if !self.on_mission() || plan.seq <= self.last_plan_seq {
+            return Reaction::None;
+        }
+        self.plan_gaps += plan.seq - self.last_plan_seq - 1;
+        self.last_plan_seq = plan.seq;
+        self.plans_received += 1;
+        let from_s = plan.time_base_s.max(now_s);
+        match plan.action {
+            PlanAction::Follow => {
+                let Ok(trajectory) = ntm_common::wire::from_rows(&plan.trajectory) else {
+                    return Reaction::None;
+                };
+                let timed = TimedTrajectory { time_base_s: plan.time_base_s, trajectory };
+                self.pending = Some(Pending { from_s, motion: Some((plan.seq, timed)) });
+            }
+            PlanAction::Hold => {
+                self.holds += 1;
+                self.pending = Some(Pending { from_s, motion: None });
+            }
+            PlanAction::KeepLast => return Reaction::None,
+        }
+        Reaction::IntentChanged
+    }
+
+    /// The coordinator vanished at `now_s`: hover where it is, forget the plan count.
+    pub fn on_coordinator_lost(&mut self) -> Reaction {
+        self.last_plan_seq = 0;
+        self.pending = None;
+        if !self.on_mission() {
+            return Reaction::None;
+        }
+        self.motion = Motion::Hover(self.position);
+        if self.mode == AgentMode::Flying {
+            self.mode = AgentMode::Holding;
+        }
+        Reaction::IntentChanged
+    }
+
+    /// A (new) coordinator appeared: plans count from 1 again.
+    pub fn on_coordinator_found(&mut self) {
+        self.last_plan_seq = 0;
+    }
+
+    /// Where the drone's trajectory wants it at `t_s`.
+    fn target(&self, t_s: f64) -> Point {
+        match &self.motion {
+            Motion::Hover(p) => *p,
+            Motion::Plan(_, t) => t.position_at(t_s),
+        }
+    }
+
+    /// Advances from `t0_s` to `t1_s` (mission s); returns the motion `(from, to)` for
+    /// the collision checks, `None` when it is not in the airspace (waiting on its pad,
+    /// or arrived).
+    pub fn step(&mut self, t0_s: f64, t1_s: f64) -> Option<(Point, Point)> {
+        if !self.on_mission() {
+            return None;
+        }
+        if let Some(p) = self.pending.take_if(|p| p.from_s <= t1_s) {
+            self.motion = match p.motion {
+                Some((seq, t)) => {
+                    self.mode = AgentMode::Flying;
+                    Motion::Plan(seq, t)
+                }
+                None => {
+                    if self.mode != AgentMode::Waiting {
+                        self.mode = AgentMode::Holding;
+                    }
+                    Motion::Hover(self.target(p.from_s))
+                }
+            };
+        }
+        if self.mode == AgentMode::Waiting {
+            // On its pad: not in the airspace until its first plan takes it up.
+            return None;
+        }
+        let dt = (t1_s - t0_s) as f32;
+        let from = self.position;
+        let want = self.target(t1_s) - from;
+        let reach = self.max_speed_nu_per_s * dt;
+        let step = if want.norm() > reach { want * (reach / want.norm()) } else { want };
+        self.position = from + step;
+        self.velocity = if dt > 0.0 { step / dt } else { Vector::zeros() };
+        if let Motion::Plan(_, t) = &self.motion
+            && t1_s >= t.end_s()
+            && (self.position - self.goal).norm() <= ARRIVAL_TOLERANCE_NU
+        {
+            self.mode = AgentMode::Arrived;
+        }
+        Some((from, self.position))
+    }
+
+    /// Its intent at mission time `now_s`: what it will fly from its time base on.
+    pub fn intent(&mut self, now_s: f64) -> AgentIntent {
+        self.intent_seq += 1;
+        let (time_base_s, trajectory) = match (&self.pending, &self.motion) {
+            (Some(Pending { motion: Some((_, t)), .. }), _) | (None, Motion::Plan(_, t)) => {
+                (t.time_base_s, to_rows(&t.trajectory))
+            }
+            (Some(p), _) => hover_rows(p.from_s, self.target(p.from_s)),
+            (None, Motion::Hover(p)) => hover_rows(now_s, *p),
+        };
+        AgentIntent {
+            v: WIRE_VERSION,
+            agent: self.id.clone(),
+            seq: self.intent_seq,
+            time_base_s,
+            start: from_point(&self.start),
+            goal: from_point(&self.goal),
+            trajectory,
+            grounded: self.mode == AgentMode::Waiting && self.pending.is_none(),
+        }
+    }
+
+    /// The `seq` its next intent will carry.
+    pub fn next_intent_seq(&self) -> u64 {
+        self.intent_seq + 1
+    }
+
+    /// Its state at mission time `now_s`.
+    pub fn state(&mut self, now_s: f64) -> AgentState {
+        self.state_seq += 1;
+        AgentState {
+            v: WIRE_VERSION,
+            agent: self.id.clone(),
+            seq: self.state_seq,
+            t_s: now_s,
+            position: from_point(&self.position),
+            velocity_nu_per_s: [self.velocity.x, self.velocity.y, self.velocity.z].map(f64::from),
+            mode: self.mode,
+            plan_seq: self.plan_seq(),
+        }
+    }
+}
+
+fn hover_rows(t0_s: f64, p: Point) -> (f64, Vec<[f64; 4]>) {
+    (t0_s, to_rows(&TimedTrajectory::hover(p, t0_s, HOVER_DECLARED_S).trajectory))
+}

@@ -1,0 +1,100 @@
+//! `agent-sim`: see `ntm_agent_sim` for what it does; this is flags, logging, the
+//! sessions, Ctrl-C, the report and the exit code (0: every drone arrived without a
+//! collision; 2: not so; 1: an error).
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use ntm_agent_sim::cli::{Args, Command, MonitorArgs, SwarmArgs, client_by_default};
+use ntm_agent_sim::{monitor, output, scenario, swarm};
+use ntm_common::{ExactSdf, Scene, net};
+use tokio_util::sync::CancellationToken;
+
+#[tokio::main]
+async fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
+        .init();
+    let args = Args::parse();
+    let result = match &args.command {
+        Some(Command::Monitor(m)) => run_monitor(m).await.map(|()| true),
+        None => run_swarm(&args.swarm).await,
+    };
+    match result {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(2),
+        Err(e) => {
+            eprintln!("agent-sim: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn shutdown_on_signal() -> CancellationToken {
+    let token = CancellationToken::new();
+    let on_signal = token.clone();
+    tokio::spawn(async move {
+        net::shutdown_signal().await;
+        on_signal.cancel();
+    });
+    token
+}
+
+fn load_scene(env: &str) -> anyhow::Result<(Scene, ExactSdf)> {
+    let scene = Scene::load(env).with_context(|| format!("loading scene {env}"))?;
+    let sdf = ExactSdf::new(&scene.mesh).map_err(|e| anyhow::anyhow!("scene {env}: {e}"))?;
+    Ok((scene, sdf))
+}
+
+async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
+    let env = a.env.as_deref().context("--env is required")?;
+    let mut config = a.to_config()?;
+    let (scene, sdf) = load_scene(env)?;
+    config.missions = match (&a.scenario, a.agents) {
+        (Some(path), _) => scenario::read_missions(path, &scene, &sdf, config.thresholds.safety_distance_nu)?,
+        (None, Some(n)) if n > 0 => scenario::sample_missions(&scene, &sdf, n, a.seed, &a.id_prefix)?,
+        _ => anyhow::bail!("give --agents N (N > 0) or --scenario FILE"),
+    };
+    let zenoh = client_by_default(&a.zenoh);
+    let mut sessions = Vec::with_capacity(config.missions.len());
+    for _ in &config.missions {
+        sessions.push(net::open(&zenoh).await.context("opening a drone's Zenoh session")?);
+    }
+    eprintln!("agent-sim: {} drones on {env}, speedup {}×; waiting for a coordinator", sessions.len(), config.speedup);
+    let report = swarm::run(&sessions, &scene, &sdf, &config, shutdown_on_signal()).await?;
+    for s in sessions {
+        s.close().await.map_err(|e| anyhow::anyhow!("closing a session: {e}"))?;
+    }
+    print!("{}", output::report_text(&report));
+    if let Some(p) = &a.report {
+        let json = serde_json::to_string_pretty(&report)?;
+        std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &a.flown {
+        output::write_flown(p, &report.flown)?;
+    }
+    if let Some(p) = &a.png {
+        output::write_png(p, &scene, &report.flown)?;
+        eprintln!("agent-sim: wrote {}", p.display());
+    }
+    Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)
+}
+
+async fn run_monitor(a: &MonitorArgs) -> anyhow::Result<()> {
+    let config = monitor::MonitorConfig::try_from(a)?;
+    let (scene, _) = load_scene(&a.env)?;
+    let session = net::open(&client_by_default(&a.zenoh)).await.context("opening the Zenoh session")?;
+    let report = monitor::run(&session, &scene, &config, shutdown_on_signal()).await?;
+    session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    eprintln!("{}", report.table());
+    if let Some(p) = &a.flown {
+        output::write_flown(p, &report.flown)?;
+    }
+    if let Some(p) = &a.png {
+        output::write_png(p, &scene, &report.flown)?;
+    }
+    Ok(())
+}

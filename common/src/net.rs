@@ -1,0 +1,199 @@
+//! How ntm talks over Zenoh: session configuration shared by every binary (a json5 file
+//! passed through as `zenohd` reads it, CLI flags on top) and the delivery settings of
+//! every publisher and subscriber, chosen once here.
+//!
+//! # Delivery
+//! Zenoh's `put` drops samples under congestion by default, and a subscriber whose
+//! channel is full loses samples when it uses a ring buffer. ntm's messages are few and
+//! each matters (a lost plan leaves a drone hovering; a lost intent hides a drone), so:
+//! - every publisher is [`Reliability::Reliable`] with [`CongestionControl::Block`]: a
+//!   slow link slows the sender instead of losing the message;
+//! - plans and replies are `express` (sent at once, not batched) at interactive priority;
+//! - every subscriber uses a bounded FIFO channel ([`SUBSCRIBER_QUEUE`]): when it is
+//!   full, Zenoh waits for the reader instead of dropping.
+//!
+//! Sequence numbers in the messages (see `WIRE.md`) make any loss that still happens
+//! (a peer restarting, a link cut) visible to the receiver.
+
+use std::path::{Path, PathBuf};
+
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::{CongestionControl, Priority, Reliability};
+
+/// Capacity of every subscriber's FIFO channel (samples): the coordinator's intent
+/// subscriber sees one sample per agent per change, so 4,096 covers a burst of 1,024
+/// agents four times over before back-pressure starts.
+pub const SUBSCRIBER_QUEUE: usize = 4096;
+
+/// Why a session could not be configured or opened.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// The json5 file could not be read or parsed.
+    #[error("zenoh config {path}: {detail}")]
+    ConfigFile {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        detail: String,
+    },
+    /// A CLI override was refused by Zenoh's configuration.
+    #[error("zenoh config {key} = {value}: {detail}")]
+    Override {
+        /// The config key.
+        key: &'static str,
+        /// The value given.
+        value: String,
+        /// Zenoh's words.
+        detail: String,
+    },
+    /// Zenoh failed (opening the session, declaring an entity).
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+impl From<zenoh::Error> for NetError {
+    fn from(e: zenoh::Error) -> Self {
+        Self::Zenoh(e.to_string())
+    }
+}
+
+/// Zenoh flags shared by the coordinator, the simulator and the monitor.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// A Zenoh json5 configuration file (the format `zenohd -c` reads); the flags below
+    /// override it.
+    #[arg(long = "zenoh-config", value_name = "FILE.json5")]
+    pub config_file: Option<PathBuf>,
+    /// Session mode: peer, client or router.
+    #[arg(long, value_parser = ["peer", "client", "router"])]
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Turn multicast scouting off (Docker networks and CI have no UDP multicast).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+}
+
+impl ZenohArgs {
+    /// The session configuration: the file (or Zenoh's defaults), then the flags.
+    pub fn to_config(&self) -> Result<zenoh::Config, NetError> {
+        let mut config = match &self.config_file {
+            Some(path) => config_from_file(path)?,
+            None => zenoh::Config::default(),
+        };
+        if let Some(mode) = &self.mode {
+            set(&mut config, "mode", json_string(mode))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", json_list(&self.listen))?;
+        }
+        if self.no_multicast_scouting {
+            set(&mut config, "scouting/multicast/enabled", "false".into())?;
+        }
+        Ok(config)
+    }
+
+    /// Flags for an in-process session on loopback: `mode`, connecting to `connect`
+    /// (if any), listening on `listen` (if any), multicast scouting off.
+    pub fn loopback(mode: &str, connect: Option<&str>, listen: Option<&str>) -> Self {
+        Self {
+            config_file: None,
+            mode: Some(mode.to_owned()),
+            connect: connect.into_iter().map(str::to_owned).collect(),
+            listen: listen.into_iter().map(str::to_owned).collect(),
+            no_multicast_scouting: true,
+        }
+    }
+}
+
+/// Reads a json5 (or yaml) configuration file the way `zenohd -c` does.
+pub fn config_from_file(path: &Path) -> Result<zenoh::Config, NetError> {
+    zenoh::Config::from_file(path).map_err(|e| NetError::ConfigFile { path: path.to_owned(), detail: e.to_string() })
+}
+
+fn set(config: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), NetError> {
+    config.insert_json5(key, &value).map_err(|e| NetError::Override { key, value, detail: e.to_string() })
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::Value::String(s.to_owned()).to_string()
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::Value::Array(items.iter().cloned().map(serde_json::Value::String).collect()).to_string()
+}
+
+/// Opens a session with `args`.
+pub async fn open(args: &ZenohArgs) -> Result<zenoh::Session, NetError> {
+    Ok(zenoh::open(args.to_config()?).await?)
+}
+
+/// How urgent a publisher's messages are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Urgency {
+    /// Plans, replies, rejections: sent at once at interactive priority.
+    Interactive,
+    /// Intents, states, status: batched at data priority.
+    Data,
+}
+
+/// Declares a publisher with ntm's delivery settings (see the module doc).
+pub async fn publisher(
+    session: &zenoh::Session,
+    key: String,
+    urgency: Urgency,
+) -> Result<zenoh::pubsub::Publisher<'static>, NetError> {
+    let (priority, express) = match urgency {
+        Urgency::Interactive => (Priority::InteractiveHigh, true),
+        Urgency::Data => (Priority::Data, false),
+    };
+    Ok(session
+        .declare_publisher(key)
+        .reliability(Reliability::Reliable)
+        .congestion_control(CongestionControl::Block)
+        .priority(priority)
+        .express(express)
+        .await?)
+}
+
+/// A subscriber's channel with ntm's delivery settings (see the module doc).
+pub fn queue() -> FifoChannel {
+    FifoChannel::new(SUBSCRIBER_QUEUE)
+}
+
+/// Encodes `msg` and puts it on `publisher`; a failure is logged, not returned: the
+/// sequence numbers in the messages let the receiver see what went missing.
+pub async fn put<M: crate::wire::WireMessage>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) {
+    match crate::wire::encode(msg) {
+        Ok(bytes) => {
+            if let Err(e) = publisher.put(bytes).await {
+                tracing::warn!(key = %publisher.key_expr(), "publish failed: {e}");
+            }
+        }
+        Err(e) => tracing::error!("{e}"),
+    }
+}
+
+/// Resolves on Ctrl-C or (on Unix) SIGTERM, the signals a terminal and Docker send.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(s) => s,
+            Err(_) => return std::future::pending().await,
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = tokio::signal::ctrl_c().await;
+}

@@ -1,0 +1,126 @@
+//! The coordinator's flags, and their validation into a [`CoordinatorConfig`].
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use ntm_common::metrics::Thresholds;
+use ntm_common::net::ZenohArgs;
+use ntm_common::wire::{DEFAULT_FLEET, Id};
+
+use crate::planner::PlannerSettings;
+use crate::{CoordinatorConfig, ModelChoice};
+
+/// `coordinator --env NAME [...]`: plans a fleet over Zenoh until interrupted.
+#[derive(Clone, Debug, clap::Parser)]
+#[command(name = "coordinator", version, about)]
+pub struct Args {
+    /// The scene: a built-in name (stonehenge, ice_forest, building_forest) or a mesh file.
+    #[arg(long)]
+    pub env: String,
+    /// NTM checkpoint (`.safetensors`, its `.json` beside it); default: the scene's bundled model.
+    #[arg(long, value_name = "PATH", conflicts_with = "no_model")]
+    pub model: Option<PathBuf>,
+    /// Plan with the optimizer alone (no model); every status says `optimizer_only`.
+    #[arg(long)]
+    pub no_model: bool,
+    /// The fleet id (the `<fleet>` chunk of every key).
+    #[arg(long, default_value = DEFAULT_FLEET)]
+    pub fleet: String,
+    /// This coordinator's id, in its status messages.
+    #[arg(long, default_value = "coordinator")]
+    pub id: String,
+    /// Optimizer steps after the network (default 10 with a model, 200 without).
+    #[arg(long)]
+    pub refine_steps: Option<usize>,
+    /// Optimizer steps in a round that replans an agent an earlier round could not plan.
+    #[arg(long, default_value_t = 150)]
+    pub fallback_steps: usize,
+    /// Speed the planning horizon is sized for (nu/s).
+    #[arg(long, default_value_t = 0.1)]
+    pub cruise_speed: f32,
+    /// Speed no plan may demand (nu/s): the drones' limit.
+    #[arg(long, default_value_t = 0.25)]
+    pub max_speed: f32,
+    /// Shortest planning horizon (mission s).
+    #[arg(long, default_value_t = 4.0)]
+    pub min_horizon_s: f32,
+    /// The least time a plan starts ahead of the latest mission time (mission s).
+    #[arg(long, default_value_t = 0.2)]
+    pub lead_s: f64,
+    /// Wall time a planning round may take (ms); plans start that far ahead.
+    #[arg(long, default_value_t = 150)]
+    pub round_budget_ms: u64,
+    /// Period of the untriggered rounds (wall ms).
+    #[arg(long, default_value_t = 500)]
+    pub period_ms: u64,
+    /// Zenoh session flags.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// A flag value that cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("--{flag}: {detail}")]
+pub struct InvalidArg {
+    /// The flag.
+    pub flag: &'static str,
+    /// Why.
+    pub detail: String,
+}
+
+fn positive(flag: &'static str, v: f64) -> Result<(), InvalidArg> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InvalidArg { flag, detail: format!("{v} is not a positive number") })
+    }
+}
+
+fn id(flag: &'static str, s: &str) -> Result<Id, InvalidArg> {
+    Id::try_from(s).map_err(|e| InvalidArg { flag, detail: e.to_string() })
+}
+
+impl TryFrom<&Args> for CoordinatorConfig {
+    type Error = InvalidArg;
+    fn try_from(a: &Args) -> Result<Self, InvalidArg> {
+        positive("cruise-speed", a.cruise_speed.into())?;
+        positive("max-speed", a.max_speed.into())?;
+        positive("min-horizon-s", a.min_horizon_s.into())?;
+        positive("period-ms", a.period_ms as f64)?;
+        if !(a.lead_s.is_finite() && a.lead_s >= 0.0) {
+            return Err(InvalidArg { flag: "lead-s", detail: format!("{} is not a non-negative number", a.lead_s) });
+        }
+        if a.cruise_speed > a.max_speed {
+            return Err(InvalidArg {
+                flag: "cruise-speed",
+                detail: format!("{} exceeds --max-speed {}", a.cruise_speed, a.max_speed),
+            });
+        }
+        let model = match (&a.model, a.no_model) {
+            (Some(p), _) => ModelChoice::Path(p.clone()),
+            (None, true) => ModelChoice::None,
+            (None, false) => ModelChoice::Bundled,
+        };
+        let default_steps = if model == ModelChoice::None { 200 } else { 10 };
+        Ok(CoordinatorConfig {
+            env: a.env.clone(),
+            fleet: id("fleet", &a.fleet)?,
+            id: id("id", &a.id)?,
+            model,
+            settings: PlannerSettings {
+                thresholds: Thresholds::default(),
+                refine_steps: a.refine_steps.unwrap_or(default_steps),
+                fallback_steps: a.fallback_steps.max(a.refine_steps.unwrap_or(default_steps)),
+                cruise_speed_nu_per_s: a.cruise_speed,
+                max_speed_nu_per_s: a.max_speed,
+                min_horizon_s: a.min_horizon_s,
+                segments: 32,
+            },
+            lead_s: a.lead_s,
+            round_budget: Duration::from_millis(
+                positive("round-budget-ms", a.round_budget_ms as f64).map(|()| a.round_budget_ms)?,
+            ),
+            period: Duration::from_millis(a.period_ms),
+        })
+    }
+}

@@ -1,0 +1,275 @@
+//! What the coordinator knows of its fleet: members (by liveliness), their latest
+//! intents, what each is committed to fly, the plans sent, and the mission clock.
+//! Pure state: the network loop feeds it samples and publishes what it returns.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use ntm_common::wire::{
+    self, AgentIntent, AgentState, FleetKeys, Id, Limits, Plan, PlanAction, RejectReason, Rejection, WIRE_VERSION,
+};
+use ntm_common::{Point, TimedTrajectory};
+
+use crate::planner::{Decision, Planner, RoundAgent, RoundOutcome};
+
+/// Distance under which two starts are the same mission start (nu): an intent whose
+/// start differs from its id's registered start comes from another drone.
+const SAME_START_NU: f32 = 1e-4;
+/// Wall time the clock observations must span before their rate is trusted.
+const CLOCK_SPAN: Duration = Duration::from_millis(300);
+/// Wall time after a lone observation at which the clock is taken to run in real time.
+const CLOCK_PATIENCE: Duration = Duration::from_secs(1);
+/// Distance under which an intent's trajectory is an echo of our plan's end (nu).
+const SAME_END_NU: f32 = 1e-3;
+
+/// One agent of the fleet.
+#[derive(Clone, Debug, Default)]
+struct Member {
+    /// Its liveliness token is up.
+    alive: bool,
+    /// Its latest accepted intent.
+    intent: Option<AcceptedIntent>,
+    /// What it will fly if nothing changes (mission clock).
+    committed: Option<TimedTrajectory>,
+    /// Our plan it flies toward its goal: `seq` and trajectory.
+    following: Option<(u64, TimedTrajectory)>,
+    /// The last plan `seq` sent to it.
+    plan_seq: u64,
+    /// Rounds in a row that told it to hold.
+    failures: u32,
+}
+
+#[derive(Clone, Debug)]
+struct AcceptedIntent {
+    seq: u64,
+    start: Point,
+    goal: Point,
+    grounded: bool,
+}
+
+/// Estimates the mission clock from the times agents report, so that plans start a
+/// little ahead of where the agents are (the simulator's clock may run faster than
+/// real time).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MissionClock {
+    /// The first and the latest (wall, mission) observation.
+    first: Option<(Instant, f64)>,
+    latest: Option<(Instant, f64)>,
+}
+
+impl MissionClock {
+    /// Records that mission time `t_s` was current at `wall`.
+    pub fn observe(&mut self, wall: Instant, t_s: f64) {
+        if !t_s.is_finite() {
+            return;
+        }
+        self.first.get_or_insert((wall, t_s));
+        match self.latest {
+            Some((_, latest)) if latest >= t_s => {}
+            _ => self.latest = Some((wall, t_s)),
+        }
+    }
+
+    /// Mission seconds per wall second: measured once the observations span
+    /// [`CLOCK_SPAN`] of wall time; assumed 1 (real time) when a lone observation is
+    /// [`CLOCK_PATIENCE`] old (a client that sends intents but no states); else unknown.
+    pub fn rate(&self, wall: Instant) -> Option<f64> {
+        let (w0, m0) = self.first?;
+        let (w1, m1) = self.latest?;
+        let span = w1.duration_since(w0);
+        if span >= CLOCK_SPAN && m1 > m0 {
+            Some(((m1 - m0) / span.as_secs_f64()).clamp(1e-3, 1e4))
+        } else if wall.saturating_duration_since(w0) >= CLOCK_PATIENCE {
+            Some(1.0)
+        } else {
+            None
+        }
+    }
+
+    /// The mission time at `wall`, once the rate is known.
+    pub fn now_s(&self, wall: Instant) -> Option<f64> {
+        let (w, m) = self.latest?;
+        Some(m + wall.saturating_duration_since(w).as_secs_f64() * self.rate(wall)?)
+    }
+}
+
+/// The fleet as the coordinator sees it.
+#[derive(Debug)]
+pub struct FleetState {
+    keys: FleetKeys,
+    limits: Limits,
+    members: BTreeMap<Id, Member>,
+    /// Something changed that a round should look at.
+    pub dirty: bool,
+    /// The mission clock.
+    pub clock: MissionClock,
+    /// Payloads rejected since start.
+    pub rejected_total: u64,
+}
+
+impl FleetState {
+    /// An empty fleet with `keys`, checking payloads against `limits`.
+    pub fn new(keys: FleetKeys, limits: Limits) -> Self {
+        Self { keys, limits, members: BTreeMap::new(), dirty: false, clock: MissionClock::default(), rejected_total: 0 }
+    }
+
+    /// Agents whose liveliness token is up, sorted.
+    pub fn alive(&self) -> Vec<Id> {
+        self.members.iter().filter(|(_, m)| m.alive).map(|(id, _)| id.clone()).collect()
+    }
+
+    /// A liveliness token appeared (`put`) or vanished on `key`; returns the agent.
+    pub fn on_liveliness(&mut self, key: &str, put: bool) -> Option<Id> {
+        let id = self.keys.agent_of(key)?;
+        if put {
+            self.members.entry(id.clone()).or_default().alive = true;
+        } else {
+            // Gone: forget it, so that the id may come back as a new drone.
+            self.members.remove(&id);
+        }
+        self.dirty = true;
+        Some(id)
+    }
+
+    /// A state sample: feeds the mission clock (states are checked, not otherwise used).
+    pub fn on_state(&mut self, bytes: &[u8], wall: Instant) -> Result<(), wire::WireError> {
+        let state: AgentState = wire::decode(bytes, &self.limits)?;
+        self.clock.observe(wall, state.t_s);
+        Ok(())
+    }
+
+    /// An intent sample on `key`: accepted, or the rejection to publish (also counted).
+    pub fn on_intent(&mut self, key: &str, bytes: &[u8], planner: &Planner, wall: Instant) -> Result<(), Rejection> {
+        self.check_intent(key, bytes, planner, wall).map_err(|(reason, detail)| {
+            self.rejected_total += 1;
+            Rejection { v: WIRE_VERSION, agent: self.keys.agent_of(key), key: key.to_owned(), reason, detail }
+        })
+    }
+
+    /// Counts a rejection made elsewhere (the plan service).
+    pub fn count_rejection(&mut self) {
+        self.rejected_total += 1;
+    }
+
+    fn check_intent(
+        &mut self,
+        key: &str,
+        bytes: &[u8],
+        planner: &Planner,
+        wall: Instant,
+    ) -> Result<(), (RejectReason, String)> {
+        let msg: AgentIntent = wire::decode(bytes, &self.limits).map_err(|e| (e.reason(), e.to_string()))?;
+        if self.keys.agent_of(key).as_ref() != Some(&msg.agent) || !key.ends_with("/intent") {
+            return Err((
+                RejectReason::Inconsistent,
+                format!("agent {:?} does not match the key {key}", msg.agent.as_str()),
+            ));
+        }
+        let trajectory = wire::from_rows(&msg.trajectory).map_err(|e| (RejectReason::Malformed, e.to_string()))?;
+        let (start, goal) = (wire::to_point(&msg.start), wire::to_point(&msg.goal));
+        let current = trajectory.first().position;
+        for (what, p) in [("start", start), ("goal", goal), ("current position", current)] {
+            if !planner.is_free(&p) {
+                let detail = format!(
+                    "{what} {:?} is within the safety distance {} nu of an obstacle",
+                    [p.x, p.y, p.z],
+                    planner.settings().thresholds.safety_distance_nu
+                );
+                return Err((RejectReason::InsideObstacle, detail));
+            }
+        }
+        let member = self.members.entry(msg.agent.clone()).or_default();
+        if let Some(known) = member.intent.as_ref().filter(|_| member.alive) {
+            if (known.start - start).norm() > SAME_START_NU {
+                let detail = format!(
+                    "agent {} is already flying from {:?}; this intent starts at {:?}: another drone uses the id",
+                    msg.agent,
+                    [known.start.x, known.start.y, known.start.z],
+                    [start.x, start.y, start.z]
+                );
+                return Err((RejectReason::DuplicateAgent, detail));
+            }
+            if msg.seq <= known.seq {
+                // Old or repeated: the newer one is already in hand.
+                return Ok(());
+            }
+        }
+        let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
+        self.clock.observe(wall, timed.start_s());
+        let echo = member.following.as_ref().is_some_and(|(_, plan)| {
+            let end = plan.trajectory.last().position;
+            (end - goal).norm() <= SAME_END_NU && (timed.trajectory.last().position - end).norm() <= SAME_END_NU
+        });
+        if !echo {
+            member.following = None;
+            member.committed = Some(timed);
+            self.dirty = true;
+        }
+        member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
+        Ok(())
+    }
+
+    /// The agents a round plans: alive, with an intent; in id order.
+    pub fn round_agents(&self) -> Vec<RoundAgent> {
+        self.members
+            .iter()
+            .filter(|(_, m)| m.alive)
+            .filter_map(|(id, m)| {
+                let intent = m.intent.as_ref()?;
+                Some(RoundAgent {
+                    id: id.clone(),
+                    goal: intent.goal,
+                    committed: m.committed.clone()?,
+                    following: m.following.as_ref().map(|(seq, _)| *seq),
+                    // An agent we sent up is airborne whatever its last intent said.
+                    grounded: intent.grounded && m.following.is_none(),
+                    failures: m.failures,
+                })
+            })
+            .collect()
+    }
+
+    /// Records a round's decisions and returns the plans to publish, in agent order.
+    /// Agents that left during the round get none.
+    pub fn apply(&mut self, round: u64, agents: &[RoundAgent], outcome: &RoundOutcome) -> Vec<Plan> {
+        let mut plans = Vec::with_capacity(outcome.decisions.len());
+        for (i, decision, _) in &outcome.decisions {
+            let Some(agent) = agents.get(*i) else { continue };
+            let Some(member) = self.members.get_mut(&agent.id) else { continue };
+            let Some(intent_seq) = member.intent.as_ref().map(|x| x.seq) else { continue };
+            let already_holding = member.failures > 0 && member.following.is_none();
+            member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
+            if already_holding && matches!(decision, Decision::Hold(_)) {
+                // Told already; saying it again would only make it republish its intent.
+                continue;
+            }
+            member.plan_seq += 1;
+            let (action, keep_seq, trajectory) = match decision {
+                Decision::Follow(plan) => {
+                    member.following = Some((member.plan_seq, plan.clone()));
+                    member.committed = Some(plan.clone());
+                    (PlanAction::Follow, None, wire::to_rows(&plan.trajectory))
+                }
+                Decision::Hold(p) => {
+                    member.following = None;
+                    member.committed = Some(TimedTrajectory::hover(*p, outcome.t0_s, 1.0));
+                    (PlanAction::Hold, None, Vec::new())
+                }
+                Decision::KeepLast(seq) => (PlanAction::KeepLast, Some(*seq), Vec::new()),
+            };
+            plans.push(Plan {
+                v: WIRE_VERSION,
+                agent: agent.id.clone(),
+                round,
+                seq: member.plan_seq,
+                intent_seq,
+                valid: action == PlanAction::Follow,
+                action,
+                keep_seq,
+                time_base_s: outcome.t0_s,
+                trajectory,
+            });
+        }
+        plans
+    }
+}

@@ -1,0 +1,121 @@
+//! One coordinator and swarms of drones, each drone its own Zenoh session, on a loopback
+//! router in this process. Every drone must arrive with zero collisions by the
+//! simulator's own continuous check, and no plan may be lost.
+
+use std::time::Duration;
+
+use ntm_agent_sim::swarm::{self, SwarmReport};
+use ntm_common::wire::{self, AgentMode, AgentState, FleetKeys, Id, Limits};
+use ntm_tests::{Fabric, RunningCoordinator, Z, within};
+use tokio_util::sync::CancellationToken;
+
+use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
+
+fn assert_clean(r: &SwarmReport) {
+    assert!(!r.timed_out, "the swarm timed out: {r:#?}");
+    assert_eq!(r.arrived + r.departed, r.agents, "every drone arrives (or leaves as told): {r:#?}");
+    assert_eq!(r.env_collisions, 0, "environment collisions: {:?}", r.collisions);
+    assert_eq!(r.inter_collisions, 0, "inter-agent collisions: {:?}", r.collisions);
+    assert_eq!(r.plan_gaps, 0, "plans lost");
+    assert_eq!(r.bad_plans, 0, "undecodable plans");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sixty_four_drones_arrive_without_collisions() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let planner = planner();
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config("f64"), planner).await?;
+    let sessions = fabric.sessions(64).await?;
+    let config = swarm_config("f64", missions(64, 1, "d"));
+    let (scene, sdf) = scene();
+    let report = within(
+        Duration::from_secs(300),
+        "the swarm",
+        swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()),
+    )
+    .await??;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_clean(&report);
+    assert_eq!(report.arrived, 64);
+    assert!(report.plans_received >= 64, "every drone got a plan");
+    let summary = coordinator.stop().await?;
+    assert!(summary.planning_rounds > 0 && summary.rejected_total == 0, "{summary:?}");
+    for s in sessions {
+        s.close().await.z()?;
+    }
+    fabric.close().await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config("fjl"), planner()).await?;
+    let mut config = swarm_config("fjl", missions(24, 2, "j"));
+    // Eight join while the first sixteen fly; four of the first leave in flight.
+    config.joins = (16..24).map(|i| (i, 3.0 + 0.5 * (i - 16) as f64)).collect();
+    config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
+    let sessions = fabric.sessions(24).await?;
+    let (scene, sdf) = scene();
+    let report = within(
+        Duration::from_secs(300),
+        "the swarm",
+        swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()),
+    )
+    .await??;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_clean(&report);
+    assert_eq!((report.arrived, report.departed), (20, 4));
+    coordinator.stop().await?;
+    for s in sessions {
+        s.close().await.z()?;
+    }
+    fabric.close().await
+}
+
+/// Waits until some drone of `fleet` reports `mode`.
+async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let limits = Limits { bounds: scene().0.bounds };
+    let states = session.declare_subscriber(keys.states()).await.z()?;
+    within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
+        while let Ok(s) = states.recv_async().await {
+            if wire::decode::<AgentState>(&s.payload().to_bytes(), &limits).is_ok_and(|st| st.mode == mode) {
+                return;
+            }
+        }
+    })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let fabric = Fabric::start().await?;
+    let first = RunningCoordinator::start(&fabric, coordinator_config("frs"), planner()).await?;
+    let sessions = fabric.sessions(16).await?;
+    let config = swarm_config("frs", missions(16, 3, "r"));
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    let watcher = fabric.session().await?;
+    wait_for_mode(&watcher, "frs", AgentMode::Flying).await?;
+    first.stop().await?;
+    wait_for_mode(&watcher, "frs", AgentMode::Holding).await?;
+    let second = RunningCoordinator::start(&fabric, coordinator_config("frs"), planner()).await?;
+    let (report, sessions) = within(Duration::from_secs(300), "the swarm", swarm).await??;
+    let report = report?;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_clean(&report);
+    assert_eq!(report.arrived, 16);
+    let summary = second.stop().await?;
+    assert!(summary.planning_rounds > 0, "the second coordinator planned: {summary:?}");
+    for s in sessions {
+        s.close().await.z()?;
+    }
+    watcher.close().await.z()?;
+    fabric.close().await
+}

@@ -1,0 +1,13 @@
+//! ntm's cross-crate tests: one binary, one module per area.
+
+/// The crate graph: dependencies point one way.
+mod workspace;
+
+/// The coordinator and swarms end to end over Zenoh on loopback.
+mod fabric;
+
+/// Bad input on the wire: rejected with reasons; the coordinator stays up.
+mod wire;
+
+/// Shared by the fabric and wire tests.
+mod support;

@@ -1,0 +1,81 @@
+//! The scene, the planner and the configurations the fabric tests share.
+
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+use ntm_agent_sim::scenario::{Mission, sample_missions};
+use ntm_agent_sim::swarm::SwarmConfig;
+use ntm_common::metrics::Thresholds;
+use ntm_common::wire::Id;
+use ntm_common::{ExactSdf, Scene};
+use ntm_coordinator::planner::{Planner, PlannerSettings};
+use ntm_coordinator::{CoordinatorConfig, ModelChoice};
+
+/// The scene of every fabric test.
+pub const ENV: &str = "building_forest";
+
+/// Fabric tests run one at a time: each loads 2 cores with up to 66 sessions.
+pub static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// The coordinator configuration of the tests: bundled model, fleet `fleet`.
+pub fn coordinator_config(fleet: &str) -> CoordinatorConfig {
+    CoordinatorConfig {
+        env: ENV.into(),
+        fleet: Id::try_from(fleet).expect("fleet id"),
+        id: Id::try_from("test-coordinator").expect("id"),
+        model: ModelChoice::Bundled,
+        settings: PlannerSettings {
+            thresholds: Thresholds::default(),
+            refine_steps: 10,
+            fallback_steps: 150,
+            cruise_speed_nu_per_s: 0.1,
+            max_speed_nu_per_s: 0.25,
+            min_horizon_s: 4.0,
+            segments: 32,
+        },
+        lead_s: 0.2,
+        round_budget: Duration::from_millis(150),
+        period: Duration::from_millis(200),
+    }
+}
+
+/// The planner (scene, distance fields, bundled model), loaded once per test binary.
+pub fn planner() -> Arc<Planner> {
+    static PLANNER: OnceLock<Arc<Planner>> = OnceLock::new();
+    PLANNER
+        .get_or_init(|| Arc::new(ntm_coordinator::load_planner(&coordinator_config("default")).expect("planner")))
+        .clone()
+}
+
+/// The scene and its exact SDF, for the simulator's world model.
+pub fn scene() -> &'static (Scene, ExactSdf) {
+    static SCENE: OnceLock<(Scene, ExactSdf)> = OnceLock::new();
+    SCENE.get_or_init(|| {
+        let scene = Scene::load(ENV).expect("scene");
+        let sdf = ExactSdf::new(&scene.mesh).expect("sdf");
+        (scene, sdf)
+    })
+}
+
+/// `n` drawn missions with ids `{prefix}000…`.
+pub fn missions(n: usize, seed: u64, prefix: &str) -> Vec<Mission> {
+    let (scene, sdf) = scene();
+    sample_missions(scene, sdf, n, seed, prefix).expect("missions")
+}
+
+/// A swarm configuration for `missions` on `fleet`, ten times faster than real time.
+pub fn swarm_config(fleet: &str, missions: Vec<Mission>) -> SwarmConfig {
+    SwarmConfig {
+        fleet: Id::try_from(fleet).expect("fleet id"),
+        missions,
+        speedup: 10.0,
+        state_rate_hz: 10.0,
+        intent_period: Duration::from_millis(500),
+        max_speed_nu_per_s: 0.25,
+        max_step_s: 0.02,
+        thresholds: Thresholds::default(),
+        timeout: Duration::from_secs(240),
+        joins: Vec::new(),
+        departures: Vec::new(),
+    }
+}
