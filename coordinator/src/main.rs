@@ -27,11 +27,12 @@ async fn main() -> ExitCode {
 
 async fn run(args: Args) -> anyhow::Result<()> {
     let config = CoordinatorConfig::try_from(&args)?;
+    // The session first: as a router, others can connect while the model loads.
+    let session = ntm_common::net::open(&args.zenoh).await.context("opening the Zenoh session")?;
     let planner = {
         let config = config.clone();
         tokio::task::spawn_blocking(move || ntm_coordinator::load_planner(&config)).await??
     };
-    let session = ntm_common::net::open(&args.zenoh).await.context("opening the Zenoh session")?;
     let shutdown = CancellationToken::new();
     let on_signal = shutdown.clone();
     tokio::spawn(async move {

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The whole system on one machine: a coordinator (the bundled Building Forest model) and
+# a 64-drone swarm, each drone its own Zenoh session, over loopback TCP. It ends by
+# itself: the swarm prints its report (arrivals, collisions by the simulator's own
+# continuous check, round latency percentiles) and writes $OUT/report.json and
+# $OUT/flown.png. Exit status: 0 when every drone arrived without a collision.
+#
+#   scripts/demo.sh                 # OUT=demo-out PORT=7447 AGENTS=64 SPEEDUP=10 SEED=1
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-demo-out}
+PORT=${PORT:-7447}
+AGENTS=${AGENTS:-64}
+SPEEDUP=${SPEEDUP:-10}
+SEED=${SEED:-1}
+ENV=${ENV_NAME:-building_forest}
+
+cargo build --release --locked -p ntm-coordinator -p ntm-agent-sim
+BIN=${CARGO_TARGET_DIR:-target}/release
+mkdir -p "$OUT"
+
+"$BIN/coordinator" --env "$ENV" --mode router --listen "tcp/127.0.0.1:$PORT" --no-multicast-scouting \
+    > "$OUT/coordinator.log" 2>&1 &
+COORDINATOR=$!
+trap 'kill -INT $COORDINATOR 2>/dev/null || true; wait $COORDINATOR 2>/dev/null || true' EXIT
+
+# Readiness, not a sleep: wait (at most 60 s) until the coordinator's router accepts TCP.
+for _ in $(seq 600); do
+    if (exec 3<>"/dev/tcp/127.0.0.1/$PORT") 2>/dev/null; then break; fi
+    kill -0 $COORDINATOR 2>/dev/null || { cat "$OUT/coordinator.log"; exit 1; }
+    sleep 0.1
+done
+
+"$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" \
+    --connect "tcp/127.0.0.1:$PORT" --no-multicast-scouting \
+    --report "$OUT/report.json" --png "$OUT/flown.png" --timeout-s 300
