@@ -11,6 +11,10 @@ use ntm_agent_sim::{monitor, output, scenario, swarm};
 use ntm_common::{ExactSdf, Scene, net};
 use tokio_util::sync::CancellationToken;
 
+/// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[tokio::main]
 async fn main() -> ExitCode {
     tracing_subscriber::fmt()

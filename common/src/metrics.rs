@@ -82,7 +82,9 @@ pub fn env_collides(
 ///
 /// Walks the segment: at a point of signed distance `d`, every point within
 /// `d - S` is at least `S` from obstacles (the SDF is 1-Lipschitz), so the walk may skip
-/// that far; elsewhere it steps `S / 2`.
+/// that far; elsewhere it steps `S / 2`. Any lower bound of `d` keeps this sound, so the
+/// walk uses [`ExactSdf::lower_bound`] and queries the exact distance only where the
+/// bound is below `S`.
 pub fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu: f32) -> bool {
     let ab = b - a;
     let len = ab.norm();
@@ -90,7 +92,9 @@ pub fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu
     let mut s = 0.0f32;
     loop {
         let p = if len > 0.0 { a + ab * (s / len) } else { *a };
-        let d = sdf.distance(&p);
+        // A certified lower bound suffices to skip ahead; the exact value decides near surfaces.
+        let bound = sdf.lower_bound(&p);
+        let d = if bound < safety_distance_nu { sdf.distance(&p) } else { bound };
         if d < safety_distance_nu {
             return true;
         }
@@ -146,6 +150,13 @@ pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
     let (lo, hi) = (a.first().t_s.max(b.first().t_s), a.last().t_s.min(b.last().t_s));
     if lo > hi {
         return None;
+    }
+    let (wa, wb) = (a.waypoints(), b.waypoints());
+    if wa.len() == wb.len() && wa.iter().zip(wb).all(|(p, q)| p.t_s == q.t_s) {
+        // One time grid (a planned fleet): the gap moves linearly between shared waypoints.
+        let gap = |k: usize| wa[k].position - wb[k].position;
+        let first = gap(0).norm();
+        return Some((1..wa.len()).map(|k| linear_gap_min_nu(&gap(k - 1), &gap(k))).fold(first, f32::min));
     }
     let mut times: Vec<f32> =
         a.waypoints().iter().chain(b.waypoints()).map(|w| w.t_s).filter(|&t| t > lo && t < hi).collect();

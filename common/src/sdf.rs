@@ -80,6 +80,9 @@ pub(crate) fn checked_parry_mesh(
 #[derive(Debug)]
 pub struct ExactSdf {
     mesh: TriMesh,
+    /// An optional grid of this same SDF, used only for certified lower bounds
+    /// ([`Self::lower_bound`]): it never changes an exact answer.
+    bound_grid: Option<std::sync::Arc<crate::grid_sdf::GridSdf>>,
 }
 
 impl ExactSdf {
@@ -89,7 +92,27 @@ impl ExactSdf {
     /// Performance: O(n log n) in the triangle count; ~20k triangles take milliseconds.
     pub fn new(mesh: &TriangleMesh) -> Result<Self, TopologyError> {
         let (mesh, _) = checked_parry_mesh(mesh, TriMeshFlags::ORIENTED)?;
-        Ok(Self { mesh })
+        Ok(Self { mesh, bound_grid: None })
+    }
+
+    /// Attaches `grid` (built from this SDF, [`crate::grid_sdf::GridSdf::build`]) so that
+    /// [`Self::lower_bound`] can answer without a BVH query where the grid is far from
+    /// the surface. The continuous checks then skip most exact queries; their answers
+    /// stay certified.
+    pub fn with_bound_grid(mut self, grid: std::sync::Arc<crate::grid_sdf::GridSdf>) -> Self {
+        self.bound_grid = Some(grid);
+        self
+    }
+
+    /// A value `≤` [`Self::distance`] at `p`: the attached grid's value minus its proven
+    /// error bound when `p` lies in the grid, else the exact distance.
+    ///
+    /// Performance: a trilinear lookup (tens of nanoseconds) with a grid; a BVH query without.
+    pub fn lower_bound(&self, p: &Point) -> f32 {
+        match &self.bound_grid {
+            Some(g) if g.region().contains(p) => g.distance(p) - g.error_bound_nu(),
+            _ => self.distance(p),
+        }
     }
 
     /// Signed distance at `p` (scene frame, nu): negative inside an obstacle.

@@ -9,6 +9,10 @@ use clap::Parser;
 use ntm_coordinator::{CoordinatorConfig, cli::Args};
 use tokio_util::sync::CancellationToken;
 
+/// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[tokio::main]
 async fn main() -> ExitCode {
     tracing_subscriber::fmt()

@@ -161,6 +161,8 @@ impl Planner {
             None => GridSdf::build(&exact, &scene.bounds.grown(0.05), GRID_NU)
                 .map_err(|e| PlannerError::Scene(e.to_string()))?,
         };
+        // The gate's continuous checks skip exact queries far from obstacles.
+        let exact = exact.with_bound_grid(std::sync::Arc::new(grid.clone()));
         if let Some(m) = &ntm {
             settings.segments = m.meta().model.waypoints - 1;
         }

@@ -19,6 +19,9 @@ use ntm_models::search::ecbs::{EcbsConfig, ecbs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     // One thread for everything rayon runs (the SDF context, candle's parallel kernels).
     let _ = rayon::ThreadPoolBuilder::new().num_threads(1).build_global();

@@ -288,11 +288,23 @@ impl Network {
                     1,
                     2 * cfg.fourier_freqs,
                 )?;
-                let t = t.reshape((1, 1, w, 2 * cfg.fourier_freqs))?.broadcast_as((b, n, w, 2 * cfg.fourier_freqs))?;
-                let h = h.unsqueeze(2)?.broadcast_as((b, n, w, d))?;
                 let hidden = self.head_hidden.as_ref().ok_or_else(|| candle_core::Error::Msg("no head".into()))?;
-                let z = hidden.forward(&Tensor::cat(&[h, features, t], D::Minus1)?.contiguous()?)?.gelu()?;
-                self.head.forward(&z)?.narrow(2, 1, w - 2)?
+                // The hidden layer reads [agent token, waypoint features, index code]; its
+                // weight splits into those three column blocks, so the token's part is
+                // computed once per agent and the index code's once per waypoint, then
+                // broadcast (the same sums as on the concatenation, at a third of the cost).
+                let weight = hidden.weight();
+                let f_width = features.dim(D::Minus1)?;
+                let part =
+                    |x: &Tensor, from: usize, width: usize| x.broadcast_matmul(&weight.narrow(1, from, width)?.t()?);
+                let from_token = part(&h, 0, d)?.reshape((b, n, 1, 2 * d))?;
+                let from_features = part(&features.contiguous()?, d, f_width)?;
+                let from_index = part(&t, d + f_width, 2 * cfg.fourier_freqs)?.reshape((1, 1, w, 2 * d))?;
+                let mut pre = from_features.broadcast_add(&from_token)?.broadcast_add(&from_index)?;
+                if let Some(bias) = hidden.bias() {
+                    pre = pre.broadcast_add(bias)?;
+                }
+                self.head.forward(&pre.gelu()?)?.narrow(2, 1, w - 2)?
             }
             Variant::FullAttention => {
                 let t: Vec<f32> = (0..w).map(|j| j as f32 / (w - 1) as f32).collect();

@@ -33,6 +33,10 @@ enum Command {
     Eval(model::EvalArgs),
 }
 
+/// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
