@@ -39,6 +39,13 @@ def main():
     conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
     with zenoh.open(conf) as s:
+        # WIRE.md: intents go out once the coordinator's token is up (it has not seen
+        # anything published before it started).
+        alive = s.liveliness().declare_subscriber(f"{root}/alive/coordinator", history=True)
+        deadline = time.monotonic() + 60
+        while alive.try_recv() is None:
+            expect(time.monotonic() < deadline, "the coordinator's liveliness token within 60 s")
+            time.sleep(0.05)
         rejections = s.declare_subscriber(f"{root}/coordinator/rejection")
         agent = "py-1"
         token = s.liveliness().declare_token(f"{root}/alive/agent/{agent}")

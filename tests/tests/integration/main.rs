@@ -6,6 +6,9 @@ mod workspace;
 /// The coordinator and swarms end to end over Zenoh on loopback.
 mod fabric;
 
+/// Delivery: a lagging subscriber loses no sample.
+mod delivery;
+
 /// Bad input on the wire: rejected with reasons; the coordinator stays up.
 mod wire;
 
