@@ -33,7 +33,7 @@ async fn a_lagging_subscriber_loses_nothing() -> anyhow::Result<()> {
             let got = u32::from_le_bytes(bytes[..4].try_into()?);
             anyhow::ensure!(got == next, "sample {got} arrived where {next} was due");
             next += 1;
-            if next % 1_000 == 0 {
+            if next.is_multiple_of(1_000) {
                 // Lag: the queue fills and Zenoh must hold the publisher back.
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
