@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_common::wire::{self, AgentMode, AgentState, FleetKeys, Id, Limits};
 use ntm_tests::{Fabric, RunningCoordinator, Z, within};
@@ -58,6 +59,18 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
     let sessions = fabric.sessions(24).await?;
     let (scene, sdf) = scene();
+    // A monitor watches the same fleet until twenty drones have arrived.
+    let monitor_session = fabric.session().await?;
+    let watch = MonitorConfig {
+        fleet: Id::try_from("fjl")?,
+        every: Duration::from_millis(100),
+        until_arrived: Some(20),
+        timeout: Some(Duration::from_secs(300)),
+    };
+    let monitor = {
+        let session = monitor_session.clone();
+        tokio::spawn(async move { monitor::run(&session, scene, &watch, CancellationToken::new()).await })
+    };
     let report = within(
         Duration::from_secs(300),
         "the swarm",
@@ -67,6 +80,12 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     eprintln!("{}", ntm_agent_sim::output::report_text(&report));
     assert_clean(&report);
     assert_eq!((report.arrived, report.departed), (20, 4));
+    let seen = within(Duration::from_secs(30), "the monitor", monitor).await???;
+    let arrived = seen.modes.values().filter(|m| **m == AgentMode::Arrived).count();
+    assert_eq!(arrived, 20, "the monitor saw every arrival: {}", seen.table());
+    assert!(seen.planning_rounds > 0 && seen.plans >= report.plans_received, "{}", seen.table());
+    assert!(seen.flown.len() >= 20 && seen.flown.iter().all(|(_, rows)| !rows.is_empty()));
+    monitor_session.close().await.z()?;
     coordinator.stop().await?;
     for s in sessions {
         s.close().await.z()?;
