@@ -1,6 +1,7 @@
 //! Planning rounds of the coordinator on Building Forest, without the network:
 //! - `start`: 64 drones on their pads, none planned (the mission's first round);
-//! - `steady`: the same 64 flying the plans that round gave them (the periodic look);
+//! - `steady`: the same 64 flying the plans that round gave them, the held ones replanned;
+//! - `clear`: only the drones that took off (the periodic look that finds nothing to do);
 //! - `join`: 8 new drones on their pads while 56 fly.
 //!
 //! Each with the bundled model and, as the baseline in the same process, the optimizer
@@ -104,7 +105,10 @@ fn main() {
         a.id = format!("late{}", a.id).try_into().expect("id");
         a
     }));
-    let cases = [("start", start.clone()), ("steady", after_start(&with_model, &start)), ("join", join)];
+    let steady = after_start(&with_model, &start);
+    // Only the drones that took off: a periodic round that finds nothing to do.
+    let clear: Vec<RoundAgent> = steady.iter().filter(|a| a.following.is_some()).cloned().collect();
+    let cases = [("start", start.clone()), ("steady", steady), ("clear", clear), ("join", join)];
     for (name, agents) in &cases {
         let mut p50 = [0.0; 2];
         for (k, (label, planner)) in [("ntm", &with_model), ("optimizer-only", &baseline)].into_iter().enumerate() {
