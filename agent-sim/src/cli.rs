@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use ntm_common::metrics::Thresholds;
+use ntm_common::cli::{InvalidArg, positive};
 use ntm_common::net::ZenohArgs;
 use ntm_common::wire::{DEFAULT_FLEET, Id};
 
@@ -109,23 +110,6 @@ pub struct MonitorArgs {
     pub zenoh: ZenohArgs,
 }
 
-/// A flag value that cannot be used.
-#[derive(Debug, thiserror::Error, PartialEq)]
-#[error("--{flag}: {detail}")]
-pub struct InvalidArg {
-    /// The flag.
-    pub flag: &'static str,
-    /// Why.
-    pub detail: String,
-}
-
-fn positive(flag: &'static str, v: f64) -> Result<f64, InvalidArg> {
-    if v.is_finite() && v > 0.0 {
-        Ok(v)
-    } else {
-        Err(InvalidArg { flag, detail: format!("{v} is not a positive number") })
-    }
-}
 
 fn fleet_id(s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag: "fleet", detail: e.to_string() })

@@ -17,11 +17,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[tokio::main]
 async fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
-        )
-        .init();
+    ntm_common::cli::init_logging();
     let args = Args::parse();
     let result = match &args.command {
         Some(Command::Monitor(m)) => run_monitor(m).await.map(|()| true),

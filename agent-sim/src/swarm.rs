@@ -145,6 +145,9 @@ pub async fn run(
     if sessions.len() != n || n == 0 {
         return Err(SimError::Config(format!("{} sessions for {n} drones", sessions.len())));
     }
+    if let Some(&(i, _)) = config.joins.iter().chain(&config.departures).find(|(i, t)| *i >= n || !t.is_finite()) {
+        return Err(SimError::Config(format!("a join or departure names drone {i} of {n}, or a non-finite time")));
+    }
     let keys = FleetKeys::new(&config.fleet);
     let limits = Limits { bounds: scene.bounds };
     let (tx, mut rx) = mpsc::unbounded_channel::<Event>();

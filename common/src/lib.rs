@@ -11,6 +11,7 @@
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
 //! - [`wire`]: versioned CBOR messages and the Zenoh key expressions: the whole contract.
+//! - [`cli`]: flag validation errors and logging, shared by the binaries.
 //! - [`stats`]: percentiles of measured samples (latencies, timings).
 //! - [`net`]: how ntm opens Zenoh sessions (shared CLI flags, json5 config files) and
 //!   declares its publishers and subscribers (reliability and congestion chosen once).
@@ -18,6 +19,7 @@
 //! Everything is deterministic: random draws take an explicit seed, the procedural
 //! scenes use `libm` so that they are the same bytes on every machine.
 
+pub mod cli;
 pub mod frame;
 pub mod grid_sdf;
 pub mod metrics;

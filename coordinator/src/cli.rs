@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use ntm_common::metrics::Thresholds;
+use ntm_common::cli::{InvalidArg, positive};
 use ntm_common::net::ZenohArgs;
 use ntm_common::wire::{DEFAULT_FLEET, Id};
 
@@ -58,23 +59,6 @@ pub struct Args {
     pub zenoh: ZenohArgs,
 }
 
-/// A flag value that cannot be used.
-#[derive(Debug, thiserror::Error, PartialEq)]
-#[error("--{flag}: {detail}")]
-pub struct InvalidArg {
-    /// The flag.
-    pub flag: &'static str,
-    /// Why.
-    pub detail: String,
-}
-
-fn positive(flag: &'static str, v: f64) -> Result<(), InvalidArg> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(InvalidArg { flag, detail: format!("{v} is not a positive number") })
-    }
-}
 
 fn id(flag: &'static str, s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag, detail: e.to_string() })
@@ -118,7 +102,7 @@ impl TryFrom<&Args> for CoordinatorConfig {
             },
             lead_s: a.lead_s,
             round_budget: Duration::from_millis(
-                positive("round-budget-ms", a.round_budget_ms as f64).map(|()| a.round_budget_ms)?,
+                positive("round-budget-ms", a.round_budget_ms as f64)? as u64,
             ),
             period: Duration::from_millis(a.period_ms),
         })

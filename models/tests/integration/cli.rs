@@ -267,8 +267,15 @@ mod bundled {
         assert!(o.status.success(), "{}", stderr(&o));
         let data = ntm_models::dataset::read_split(dir.path(), "plan").expect("plan file");
         assert_eq!(data.instances[0].trajectories.len(), 8);
-        let o = ntm(&["plan", "--env", "ice_forest", "--agents", "8", "--out", path(&out)]);
+        for env in ["ice_forest", "stonehenge"] {
+            let o = ntm(&["plan", "--env", env, "--agents", "8", "--seed", "3", "--out", path(&out)]);
+            assert!(o.status.success(), "{env}: {}", stderr(&o));
+        }
+        // An imported mesh has no bundled model.
+        let mesh = dir.path().join("hills.obj");
+        assert!(ntm(&["scene", "export", "--env", "stonehenge", "--out", path(&mesh)]).status.success());
+        let o = ntm(&["plan", "--env", path(&mesh), "--agents", "8", "--out", path(&out)]);
         assert_eq!(o.status.code(), Some(1));
-        assert!(stderr(&o).contains("no bundled weights for 'ice_forest'"), "{}", stderr(&o));
+        assert!(stderr(&o).contains("no bundled weights for"), "{}", stderr(&o));
     }
 }
