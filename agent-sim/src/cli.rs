@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use ntm_common::metrics::Thresholds;
 use ntm_common::cli::{InvalidArg, positive};
+use ntm_common::metrics::Thresholds;
 use ntm_common::net::ZenohArgs;
 use ntm_common::wire::{DEFAULT_FLEET, Id};
 
@@ -109,7 +109,6 @@ pub struct MonitorArgs {
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
-
 
 fn fleet_id(s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag: "fleet", detail: e.to_string() })

@@ -12,7 +12,11 @@ pub struct InvalidArg {
 
 /// `v` if it is a finite positive number, else an [`InvalidArg`] for `flag`.
 pub fn positive(flag: &'static str, v: f64) -> Result<f64, InvalidArg> {
-    if v.is_finite() && v > 0.0 { Ok(v) } else { Err(InvalidArg { flag, detail: format!("{v} is not a positive number") }) }
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(InvalidArg { flag, detail: format!("{v} is not a positive number") })
+    }
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's own at warn).

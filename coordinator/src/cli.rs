@@ -3,8 +3,8 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use ntm_common::metrics::Thresholds;
 use ntm_common::cli::{InvalidArg, positive};
+use ntm_common::metrics::Thresholds;
 use ntm_common::net::ZenohArgs;
 use ntm_common::wire::{DEFAULT_FLEET, Id};
 
@@ -59,7 +59,6 @@ pub struct Args {
     pub zenoh: ZenohArgs,
 }
 
-
 fn id(flag: &'static str, s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag, detail: e.to_string() })
 }
@@ -101,9 +100,7 @@ impl TryFrom<&Args> for CoordinatorConfig {
                 segments: 32,
             },
             lead_s: a.lead_s,
-            round_budget: Duration::from_millis(
-                positive("round-budget-ms", a.round_budget_ms as f64)? as u64,
-            ),
+            round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),
             period: Duration::from_millis(a.period_ms),
         })
     }

@@ -217,8 +217,18 @@ impl Planner {
         let started = Instant::now();
         let th = self.settings.thresholds;
         let n = agents.len();
-        let until_s = agents.iter().map(|a| a.committed.end_s()).fold(t0_s, f64::max);
-        let truths: Vec<Trajectory> = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
+        // Truths must cover every plan this round can make: an agent whose declared motion
+        // ends (hovering) stays where it ended, and is checked there, for as long as the
+        // longest horizon any agent could get.
+        let longest_horizon_s = agents
+            .iter()
+            .map(|a| {
+                let path = proposal_path(&a.committed.remainder(t0_s, t0_s), a.goal);
+                path_length(&path) / self.settings.cruise_speed_nu_per_s
+            })
+            .fold(self.settings.min_horizon_s, f32::max);
+        let until_s = agents.iter().map(|a| a.committed.end_s()).fold(t0_s + f64::from(longest_horizon_s), f64::max);
+        let mut truths: Vec<Trajectory> = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
         let grounded: Vec<bool> = agents.iter().map(|a| a.grounded).collect();
         let before = self.check(&truths, &grounded);
         let conflicts_before = before.pairs.len() as u32;
@@ -260,6 +270,11 @@ impl Planner {
             .filter(|&i| replan[i])
             .map(|i| path_length(&paths[i]) / self.settings.cruise_speed_nu_per_s)
             .fold(self.settings.min_horizon_s, f32::max);
+        // A* detours can be longer than any line: then the truths must reach further.
+        let until_s = until_s.max(t0_s + f64::from(horizon_s));
+        if until_s > truths.iter().map(|t| t0_s + f64::from(t.last().t_s)).fold(t0_s, f64::max) {
+            truths = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
+        }
         let proposals = Fleet {
             trajectories: (0..n)
                 .map(|i| match replan[i] {
@@ -286,9 +301,8 @@ impl Planner {
         let candidates = refined.fleet.trajectories;
 
         // The gate.
-        let hover = |i: usize| {
-            TimedTrajectory::hover(truths[i].first().position, 0.0, (until_s - t0_s) as f32 + horizon_s).trajectory
-        };
+        let hover =
+            |i: usize| TimedTrajectory::hover(truths[i].first().position, 0.0, (until_s - t0_s) as f32).trajectory;
         let mut committed: Vec<Trajectory> = truths.clone();
         let mut valid = vec![false; n];
         for i in (0..n).filter(|&i| replan[i]) {

@@ -1,0 +1,186 @@
+//! The coordinator's planning rounds and fleet state, without the network: known answers
+//! on Building Forest, above the roofs (z = 0.9 nu) where only the agents can be in the way.
+
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use ntm_common::metrics::{CheckMode, Thresholds, closest_approach_nu, env_collides};
+use ntm_common::wire::{self, AgentIntent, FleetKeys, Id, Limits, RejectReason, WIRE_VERSION};
+use ntm_common::{Point, TimedTrajectory};
+use ntm_coordinator::fleet::FleetState;
+use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
+use ntm_coordinator::{CoordinatorConfig, ModelChoice};
+
+fn planner() -> &'static Planner {
+    static P: OnceLock<Planner> = OnceLock::new();
+    P.get_or_init(|| {
+        let config = CoordinatorConfig {
+            env: "building_forest".into(),
+            fleet: Id::try_from("t").expect("id"),
+            id: Id::try_from("c").expect("id"),
+            model: ModelChoice::Bundled,
+            settings: PlannerSettings {
+                thresholds: Thresholds::default(),
+                refine_steps: 10,
+                fallback_steps: 150,
+                cruise_speed_nu_per_s: 0.1,
+                max_speed_nu_per_s: 0.25,
+                min_horizon_s: 4.0,
+                segments: 32,
+            },
+            lead_s: 0.2,
+            round_budget: Duration::from_millis(150),
+            period: Duration::from_millis(500),
+        };
+        ntm_coordinator::load_planner(&config).expect("planner")
+    })
+}
+
+fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
+    RoundAgent {
+        id: Id::try_from(id).expect("id"),
+        goal,
+        committed: TimedTrajectory::hover(start, 0.0, 1.0),
+        following: None,
+        failures: 0,
+        grounded,
+    }
+}
+
+/// Every `follow` decision passes the continuous checks against every other agent's
+/// committed motion, recomputed here.
+fn assert_follows_are_safe(
+    p: &Planner,
+    agents: &[RoundAgent],
+    t0: f64,
+    decisions: &[(usize, Decision, TimedTrajectory)],
+) {
+    let th = p.settings().thresholds;
+    let plans: Vec<(usize, &TimedTrajectory)> = decisions
+        .iter()
+        .filter_map(|(i, d, _)| if let Decision::Follow(t) = d { Some((*i, t)) } else { None })
+        .collect();
+    for (i, plan) in &plans {
+        assert!(!env_collides(
+            &plan.trajectory,
+            p.sdf(),
+            &p.scene().bounds,
+            th.safety_distance_nu,
+            CheckMode::Continuous
+        ));
+        for (k, other) in &plans {
+            if k > i {
+                let d = closest_approach_nu(&plan.trajectory, &other.trajectory).expect("overlap");
+                assert!(d >= th.inter_distance_nu, "{i} and {k} come {d} nu close");
+            }
+        }
+        for (k, a) in agents.iter().enumerate() {
+            if !plans.iter().any(|(j, _)| *j == k) && !a.grounded {
+                let motion = a.committed.remainder(t0, t0 + 100.0);
+                let d = closest_approach_nu(&plan.trajectory, &motion).expect("overlap");
+                assert!(d >= th.inter_distance_nu, "{i} comes {d} nu close to fixed {k}");
+            }
+        }
+    }
+}
+
+#[test]
+fn head_on_agents_are_separated() {
+    let p = planner();
+    let (a, b) = (Point::new(-0.6, 0.0, 0.9), Point::new(0.6, 0.0, 0.9));
+    let agents = vec![agent("a", a, b, true), agent("b", b, a, true)];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert_eq!(out.decisions.len(), 2);
+    assert!(out.decisions.iter().all(|(_, d, _)| matches!(d, Decision::Follow(_))), "{:?}", out.decisions);
+    assert_eq!(out.conflicts_after, 0);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    // The straight lines would have met in the middle: the plans do not.
+    for (i, d, _) in &out.decisions {
+        let Decision::Follow(t) = d else { unreachable!() };
+        assert_eq!(t.time_base_s, 1.0);
+        assert!((t.trajectory.first().position - agents[*i].committed.trajectory.first().position).norm() < 1e-6);
+        assert!((t.trajectory.last().position - agents[*i].goal).norm() < 1e-6);
+    }
+}
+
+#[test]
+fn an_airborne_agent_on_the_goal_makes_the_other_hold() {
+    let p = planner();
+    let goal = Point::new(0.5, 0.5, 0.9);
+    // "sitter" hovers in the air exactly at the other's goal: no plan can end there.
+    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let mover = agent("mover", Point::new(-0.5, -0.5, 0.9), goal, true);
+    let agents = vec![sitter, mover];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    let mover_decision = out.decisions.iter().find(|(i, _, _)| *i == 1).map(|(_, d, _)| d.clone());
+    assert!(matches!(mover_decision, Some(Decision::Hold(_))), "{:?}", out.decisions);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+}
+
+#[test]
+fn agents_flying_safe_plans_are_kept_and_a_quiet_fleet_is_a_noop() {
+    let p = planner();
+    let agents = vec![
+        agent("a", Point::new(-0.6, -0.6, 0.9), Point::new(0.6, -0.6, 0.9), true),
+        agent("b", Point::new(-0.6, 0.6, 0.9), Point::new(0.6, 0.6, 0.9), true),
+    ];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    let mut flying = agents.clone();
+    for (seq, (i, d, _)) in out.decisions.iter().enumerate() {
+        let Decision::Follow(t) = d else { panic!("{d:?}") };
+        flying[*i].committed = t.clone();
+        flying[*i].following = Some(seq as u64 + 1);
+        flying[*i].grounded = false;
+    }
+    let again = p.round(&flying, 2.0, None).expect("round");
+    assert!(again.is_noop(), "{:?}", again.decisions);
+    // A newcomer is planned around them; they are not replanned.
+    flying.push(agent("c", Point::new(0.0, -0.8, 0.9), Point::new(0.0, 0.8, 0.9), true));
+    let join = p.round(&flying, 3.0, None).expect("round");
+    assert_eq!(join.decisions.iter().map(|(i, _, _)| *i).collect::<Vec<_>>(), vec![2]);
+    assert_follows_are_safe(p, &flying, 3.0, &join.decisions);
+}
+
+fn intent(agent: &str, seq: u64, start: Point, goal: Point) -> Vec<u8> {
+    let p = |q: Point| [q.x, q.y, q.z].map(f64::from);
+    let msg = AgentIntent {
+        v: WIRE_VERSION,
+        agent: Id::try_from(agent).expect("id"),
+        seq,
+        time_base_s: seq as f64,
+        start: p(start),
+        goal: p(goal),
+        trajectory: vec![[0.0, p(start)[0], p(start)[1], p(start)[2]], [1.0, p(start)[0], p(start)[1], p(start)[2]]],
+        grounded: true,
+    };
+    wire::encode(&msg).expect("encode")
+}
+
+#[test]
+fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let now = Instant::now();
+    fleet.on_liveliness(&keys.agent_alive(&a), true);
+    fleet.on_intent(&keys.intent(&a), &intent("a", 2, s, g), p, now).expect("accepted");
+    assert_eq!(fleet.round_agents().len(), 1);
+    // An older intent changes nothing; another drone with the id is refused.
+    fleet.dirty = false;
+    fleet.on_intent(&keys.intent(&a), &intent("a", 1, s, Point::new(0.0, 0.5, 0.9)), p, now).expect("ignored");
+    assert!(!fleet.dirty);
+    assert!((fleet.round_agents()[0].goal - g).norm() < 1e-6);
+    let dup = fleet.on_intent(&keys.intent(&a), &intent("a", 3, Point::new(0.0, -0.5, 0.9), g), p, now);
+    assert_eq!(dup.expect_err("duplicate").reason, RejectReason::DuplicateAgent);
+    // The key must name the payload's agent.
+    let other = fleet.on_intent(&keys.intent(&Id::try_from("b").expect("id")), &intent("a", 4, s, g), p, now);
+    assert_eq!(other.expect_err("mismatch").reason, RejectReason::Inconsistent);
+    assert_eq!(fleet.rejected_total, 2);
+    // Gone, the id is free again: a new drone may use it from elsewhere.
+    fleet.on_liveliness(&keys.agent_alive(&a), false);
+    assert!(fleet.round_agents().is_empty());
+    fleet.on_liveliness(&keys.agent_alive(&a), true);
+    fleet.on_intent(&keys.intent(&a), &intent("a", 1, Point::new(0.0, -0.5, 0.9), g), p, now).expect("a new drone");
+}
