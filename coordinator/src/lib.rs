@@ -126,6 +126,9 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
 /// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
+/// Wall time the optimizer may spend on one plan-service request (both attempts).
+const SERVICE_BUDGET: Duration = Duration::from_secs(2);
+
 /// A finished round, handed back from the blocking pool.
 type RoundResult = Result<(Vec<RoundAgent>, RoundOutcome, Instant), PlannerError>;
 
@@ -159,6 +162,9 @@ pub async fn run(
     let mut running: Option<tokio::task::JoinHandle<RoundResult>> = None;
     let mut round_id: u64 = 0;
     let tasks = tokio_util::task::TaskTracker::new();
+    // One-shot requests plan one at a time beside the rounds: a flood of queries waits
+    // instead of taking every core from the fleet.
+    let service_slots = Arc::new(tokio::sync::Semaphore::new(1));
     loop {
         tokio::select! {
             _ = shutdown.cancelled() => break,
@@ -196,7 +202,11 @@ pub async fn run(
                 let Ok(query) = q else { break };
                 let planner = planner.clone();
                 let rejection_pub = rejection_pub.clone();
-                tasks.spawn(async move { serve_query(query, planner, limits, rejection_pub).await });
+                let slots = service_slots.clone();
+                tasks.spawn(async move {
+                    let Ok(_slot) = slots.acquire_owned().await else { return };
+                    serve_query(query, planner, limits, rejection_pub).await
+                });
             }
             _ = tick.tick() => fleet.dirty = true,
             done = async {
@@ -362,8 +372,9 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
             grounded: true,
         });
     }
-    let plan =
-        |agents: &[RoundAgent]| planner.round(agents, 0.0, None).map_err(|e| (RejectReason::Malformed, e.to_string()));
+    let plan = |agents: &[RoundAgent]| {
+        planner.round(agents, 0.0, Some(started + SERVICE_BUDGET)).map_err(|e| (RejectReason::Malformed, e.to_string()))
+    };
     let valid_count =
         |o: &RoundOutcome| o.decisions.iter().filter(|(_, d, _)| matches!(d, Decision::Follow(_))).count();
     let mut outcome = plan(&agents)?;
