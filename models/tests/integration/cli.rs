@@ -279,3 +279,40 @@ mod bundled {
         assert!(stderr(&o).contains("no bundled weights for"), "{}", stderr(&o));
     }
 }
+
+/// `ntm bench --quick`: a smoke run (sanity of the tables, not speed).
+mod bench {
+    use super::*;
+
+    #[test]
+    fn quick_bench_writes_sane_tables() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let o = ntm(&["bench", "--quick", "--out", path(dir.path())]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.path().join("report.json")).expect("report.json")).expect("json");
+        let md = std::fs::read_to_string(dir.path().join("report.md")).expect("report.md");
+        let tables = report["table4"].as_array().expect("table 4");
+        assert_eq!(tables.len(), 3, "one table per scene");
+        for t in tables {
+            assert!(t["fleets"].as_u64().expect("fleets") > 0);
+            let rows = t["rows"].as_array().expect("rows");
+            assert_eq!(rows.len(), 6, "ground truth and five methods");
+            for r in rows {
+                for mode in ["waypoints", "continuous"] {
+                    for metric in ["ecr", "icr"] {
+                        let v = r[mode][metric].as_f64().expect("metric");
+                        assert!((0.0..=1.0).contains(&v), "{} {mode} {metric} = {v}", r["method"]);
+                    }
+                }
+            }
+            // The ground truth is clean by construction, and the gated NTM plans stay clean.
+            assert_eq!(rows[0]["continuous"]["ecr"].as_f64(), Some(0.0));
+            assert_eq!(rows[0]["continuous"]["icr"].as_f64(), Some(0.0));
+            assert!(rows[5]["method"].as_str().expect("name").starts_with("NTM + 10"));
+            assert!(rows[5]["ct_s"]["p50"].as_f64().expect("ct") > 0.0);
+        }
+        assert_eq!(report["table5"].as_array().expect("table 5").len(), 3);
+        assert!(md.contains("## Table 4 — building_forest") && md.contains("## Table 5"));
+    }
+}

@@ -2,6 +2,7 @@
 //! command family lives in its own module. Exit codes: 0 success, 1 failure (the error
 //! is printed with its causes), 2 bad usage (clap's).
 
+mod bench;
 mod generate;
 mod model;
 mod scene;
@@ -31,6 +32,8 @@ enum Command {
     Plan(model::PlanArgs),
     /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined.
     Eval(model::EvalArgs),
+    /// The paper's experiment tables (so far 4 and 5), regenerated on this machine.
+    Bench(bench::BenchArgs),
 }
 
 /// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         Command::Train(args) => model::train_cmd(args),
         Command::Plan(args) => model::plan_cmd(args),
         Command::Eval(args) => model::eval_cmd(args),
+        Command::Bench(args) => bench::run_cmd(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,37 @@
+//! `ntm bench`: the paper's experiment tables regenerated here (see `ntm_models::bench`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use ntm_models::bench::{BenchConfig, markdown, run};
+
+/// Flags of `ntm bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Output folder: `report.md` and `report.json`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The smoke run: a few fleets per scene, up to 64 agents (minutes).
+    #[arg(long)]
+    pub quick: bool,
+    /// Seed of the queries.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+/// Runs the bench and writes its report.
+pub fn run_cmd(args: BenchArgs) -> anyhow::Result<()> {
+    let config = BenchConfig::new(args.quick, args.seed);
+    let report = run(&config, &|what| eprintln!("ntm bench: {what}"))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let machine = format!(
+        "{} ({} logical CPUs)",
+        std::env::consts::ARCH,
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
+    let md = markdown(&report, &machine);
+    std::fs::write(args.out.join("report.md"), &md).context("writing report.md")?;
+    std::fs::write(args.out.join("report.json"), serde_json::to_vec_pretty(&report)?).context("writing report.json")?;
+    print!("{md}");
+    Ok(())
+}
