@@ -314,7 +314,7 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
             }
         }
         if n > ECBS_MAX_AGENTS {
-            notes.push(format!("ECBS: not run above {ECBS_MAX_AGENTS} agents (its budget is exhausted long before)"));
+            notes.push(format!("ECBS: not run above {ECBS_MAX_AGENTS} agents (a cap of this bench; not measured)"));
         }
         if sets.len() < config.repeats {
             notes.push(format!("{} of {} start/goal sets could be drawn", sets.len(), config.repeats));
