@@ -24,6 +24,7 @@ use serde::Serialize;
 use crate::dataset::{GenerationConfig, Outcome, SplitCounts, World, attempt, spacetime_to_fleet};
 use crate::ntm::{Ntm, NtmError, bundled_weights, plan_and_refine};
 use crate::optimizer::{Optimizer, OptimizerConfig};
+use crate::search::astar::{PathQuery, plan_path, to_trajectory};
 use crate::search::ecbs::{EcbsConfig, ecbs};
 use crate::search::prioritized::prioritized;
 
@@ -43,8 +44,10 @@ pub enum BenchError {
 pub struct BenchConfig {
     /// Scenes of Table 4.
     pub scenes: Vec<String>,
-    /// Eight-agent fleets per scene.
+    /// Eight-agent fleets per scene (Tables 4 and 7).
     pub fleets: usize,
+    /// Single-agent queries (Table 3).
+    pub single_fleets: usize,
     /// Agent counts of Table 5.
     pub agent_counts: Vec<usize>,
     /// Repetitions per count in Table 5.
@@ -58,8 +61,15 @@ impl BenchConfig {
     pub fn new(quick: bool, seed: u64) -> Self {
         let scenes = ["stonehenge", "ice_forest", "building_forest"].map(String::from).to_vec();
         match quick {
-            true => Self { scenes, fleets: 6, agent_counts: vec![1, 8, 64], repeats: 3, seed },
-            false => Self { scenes, fleets: 100, agent_counts: vec![1, 8, 64, 256, 1024], repeats: 10, seed },
+            true => Self { scenes, fleets: 6, single_fleets: 8, agent_counts: vec![1, 8, 64], repeats: 3, seed },
+            false => Self {
+                scenes,
+                fleets: 100,
+                single_fleets: 128,
+                agent_counts: vec![1, 8, 64, 256, 1024],
+                repeats: 10,
+                seed,
+            },
         }
     }
 }
@@ -116,10 +126,14 @@ pub struct BenchReport {
     pub config: BenchConfig,
     /// Threads rayon used.
     pub threads: usize,
+    /// Table 3 (single agents, Stonehenge).
+    pub table3: SceneTable,
     /// Table 4.
     pub table4: Vec<SceneTable>,
     /// Table 5 (Building Forest).
     pub table5: Vec<TimingRow>,
+    /// Table 7 (refinement ablation, Building Forest).
+    pub table7: SceneTable,
 }
 
 const ECBS: EcbsConfig = EcbsConfig { w: 1.5, max_high_level_nodes: 1_000, max_low_level_expansions: 200_000 };
@@ -132,8 +146,11 @@ fn world_for(env: &str, agents: usize, fleets: usize, seed: u64) -> Result<(Worl
     Ok((world, cfg))
 }
 
-/// Ground-truth fleets: `(starts, goals, trajectories)`, from consecutive attempts.
-fn queries(world: &World, cfg: &GenerationConfig, n: usize) -> Vec<(Vec<Point>, Vec<Point>, Fleet)> {
+/// A query and its ground truth: starts, goals (nu) and the ground-truth fleet.
+type Query = (Vec<Point>, Vec<Point>, Fleet);
+
+/// Ground-truth fleets from consecutive attempts of the generator.
+fn queries(world: &World, cfg: &GenerationConfig, n: usize) -> Vec<Query> {
     let mut out = Vec::with_capacity(n);
     let mut k = 0u64;
     while out.len() < n && k < 50 * n as u64 + 50 {
@@ -216,6 +233,88 @@ fn search_fleet(
     spacetime_to_fleet(&world.occupancy, &paths, starts, goals, cfg.segments, cfg.duration_s).ok()
 }
 
+/// A method under test: start and goal sets in, a fleet out (`None`: it failed).
+type Method<'m> = Box<dyn Fn(&[Point], &[Point]) -> Option<Fleet> + 'm>;
+
+/// NTM on line proposals, then `steps` optimizer steps and the gate (Alg. 1 with its step).
+fn ntm_refined<'m>(ntm: &'m Ntm, refiner: &'m Optimizer<'m>, steps: usize) -> Method<'m> {
+    Box::new(move |s, g| {
+        let lines = Fleet::lines(s, g, ntm.meta().model.waypoints - 1, ntm.meta().model.duration_s).ok()?;
+        plan_and_refine(ntm, refiner, &lines, steps).ok().map(|p| p.refined)
+    })
+}
+
+/// The ground truth's row, then one row per method on the same queries (one warm-up each).
+fn measure(
+    world: &World,
+    th: &Thresholds,
+    qs: &[Query],
+    agents: usize,
+    methods: &[(String, Method)],
+) -> Vec<MethodRow> {
+    let gt: Vec<Option<Fleet>> = qs.iter().map(|(_, _, f)| Some(f.clone())).collect();
+    let gt_fleets: Vec<Fleet> = gt.iter().flatten().cloned().collect();
+    let gt_td = evaluate(&gt_fleets, &world.exact, &world.scene.bounds, th, CheckMode::Continuous, None).td_nu;
+    let mut rows = vec![row("ground truth", world, th, &gt, agents, gt_td, Vec::new())];
+    for (name, method) in methods {
+        if let Some((s, g, _)) = qs.first() {
+            let _ = method(s, g);
+        }
+        let (fleets, ct): (Vec<Option<Fleet>>, Vec<f64>) = qs.iter().map(|(s, g, _)| timed(|| method(s, g))).unzip();
+        rows.push(row(name, world, th, &fleets, agents, gt_td, ct));
+    }
+    rows
+}
+
+/// Table 3: single agents in Stonehenge — A*, NeRF-Nav-like (A* + optimizer), NTM.
+pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
+    let env = "stonehenge";
+    let (world, cfg) = world_for(env, 1, config.single_fleets, config.seed)?;
+    let th = cfg.thresholds;
+    let path = bundled_weights(env, 1).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
+    let ntm = Ntm::load(&path, &world.scene)?;
+    let qs = queries(&world, &cfg, config.single_fleets);
+    let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
+    let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
+    let q = PathQuery {
+        safety_nu: th.safety_distance_nu,
+        shortcut_slack_nu: cfg.optimizer.env_margin_nu,
+        max_expansions: cfg.max_expansions,
+    };
+    let astar_fleet = |s: &[Point], g: &[Point]| -> Option<Fleet> {
+        let path = plan_path(&world.occupancy, &world.exact, s.first()?, g.first()?, &q).ok()?;
+        Some(Fleet { trajectories: vec![to_trajectory(&path, cfg.segments, cfg.duration_s).ok()?] })
+    };
+    let methods: Vec<(String, Method)> = vec![
+        ("A*".into(), Box::new(astar_fleet)),
+        (
+            "NeRF-Nav-like (A* + optimizer)".into(),
+            Box::new(|s, g| optimizer.refine(&astar_fleet(s, g)?, cfg.optimizer_steps).ok().map(|r| r.fleet)),
+        ),
+        ("NTM (raw)".into(), Box::new(|s, g| ntm.plan(s, g).ok())),
+        (format!("NTM + {REFINE_STEPS} refinement steps"), ntm_refined(&ntm, &refiner, REFINE_STEPS)),
+    ];
+    let rows = measure(&world, &th, &qs, 1, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+}
+
+/// Table 7: the refinement ablation on Building Forest (0, 5, 10 optimizer steps).
+pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
+    let env = "building_forest";
+    let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
+    let th = cfg.thresholds;
+    let path = bundled_weights(env, 8).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
+    let ntm = Ntm::load(&path, &world.scene)?;
+    let qs = queries(&world, &cfg, config.fleets);
+    let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
+    let methods: Vec<(String, Method)> = [0, 5, 10]
+        .into_iter()
+        .map(|k| (format!("NTM + {k} refinement steps"), ntm_refined(&ntm, &refiner, k)))
+        .collect();
+    let rows = measure(&world, &th, &qs, 8, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+}
+
 /// Table 4 for `env`.
 pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
@@ -225,48 +324,22 @@ pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError>
         None => return Err(BenchError::Scene(format!("no bundled model for {env}"))),
     };
     let qs = queries(&world, &cfg, config.fleets);
-    let gt: Vec<Option<Fleet>> = qs.iter().map(|(_, _, f)| Some(f.clone())).collect();
-    let gt_td = {
-        let m = evaluate(
-            &gt.iter().flatten().cloned().collect::<Vec<_>>(),
-            &world.exact,
-            &world.scene.bounds,
-            &th,
-            CheckMode::Continuous,
-            None,
-        );
-        m.td_nu
-    };
     let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
-    let mut rows = vec![row("ground truth", &world, &th, &gt, 8, gt_td, Vec::new())];
-    type Method<'m> = Box<dyn Fn(&[Point], &[Point]) -> Option<Fleet> + 'm>;
-    let methods: Vec<(&str, Method)> = vec![
-        ("prioritized A*", Box::new(|s, g| search_fleet(&world, &cfg, s, g, false))),
-        ("ECBS (w = 1.5)", Box::new(|s, g| search_fleet(&world, &cfg, s, g, true))),
+    let methods: Vec<(String, Method)> = vec![
+        ("prioritized A*".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, false))),
+        ("ECBS (w = 1.5)".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, true))),
         (
-            "EDG-like (ECBS + optimizer)",
+            "EDG-like (ECBS + optimizer)".into(),
             Box::new(|s, g| {
                 let f = search_fleet(&world, &cfg, s, g, true)?;
                 optimizer.refine(&f, cfg.optimizer_steps).ok().map(|r| r.fleet)
             }),
         ),
-        ("NTM (raw)", Box::new(|s, g| ntm.plan(s, g).ok())),
-        (
-            "NTM + 10 refinement steps",
-            Box::new(|s, g| {
-                let lines = Fleet::lines(s, g, ntm.meta().model.waypoints - 1, ntm.meta().model.duration_s).ok()?;
-                plan_and_refine(&ntm, &refiner, &lines, REFINE_STEPS).ok().map(|p| p.refined)
-            }),
-        ),
+        ("NTM (raw)".into(), Box::new(|s, g| ntm.plan(s, g).ok())),
+        (format!("NTM + {REFINE_STEPS} refinement steps"), ntm_refined(&ntm, &refiner, REFINE_STEPS)),
     ];
-    for (name, method) in &methods {
-        if let Some((s, g, _)) = qs.first() {
-            let _ = method(s, g); // warm-up
-        }
-        let (fleets, ct): (Vec<Option<Fleet>>, Vec<f64>) = qs.iter().map(|(s, g, _)| timed(|| method(s, g))).unzip();
-        rows.push(row(name, &world, &th, &fleets, 8, gt_td, ct));
-    }
+    let rows = measure(&world, &th, &qs, 8, &methods);
     Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
 }
 
@@ -336,6 +409,8 @@ const ECBS_MAX_AGENTS: usize = 64;
 
 /// Runs everything in `config`; `progress` hears what is being done.
 pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport, BenchError> {
+    progress("table 3: stonehenge, single agents");
+    let table3 = table3(config)?;
     let mut table4s = Vec::new();
     for env in &config.scenes {
         progress(&format!("table 4: {env}"));
@@ -343,7 +418,16 @@ pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport,
     }
     progress("table 5: building_forest");
     let table5 = table5(config)?;
-    Ok(BenchReport { config: config.clone(), threads: rayon::current_num_threads(), table4: table4s, table5 })
+    progress("table 7: refinement ablation, building_forest");
+    let table7 = table7(config)?;
+    Ok(BenchReport {
+        config: config.clone(),
+        threads: rayon::current_num_threads(),
+        table3,
+        table4: table4s,
+        table5,
+        table7,
+    })
 }
 
 fn ms(s: &Option<Spread>) -> String {
@@ -357,46 +441,26 @@ fn ms(s: &Option<Spread>) -> String {
 pub fn markdown(r: &BenchReport, machine: &str) -> String {
     use std::fmt::Write as _;
     let mut out = String::new();
-    let _ = writeln!(out, "# ntm bench
-
-Machine: {machine}; rayon threads: {}. Seed {}. CT: median wall time per query (ms, p10–p90), after a warm-up.
-ECR/ICR per trajectory; failed searches count every agent as colliding (paper's rule). `wp` = the paper's waypoint metrics, `cont` = continuous.
-", r.threads, r.config.seed);
-    for t in &r.table4 {
-        let _ = writeln!(
-            out,
-            "## Table 4 — {} ({} fleets of 8 agents)
-",
-            t.env, t.fleets
-        );
-        let _ = writeln!(
-            out,
-            "| method | ICR wp | ECR wp | ICR cont | ECR cont | TD / GT | failures | CT ms |
-|---|---|---|---|---|---|---|---|"
-        );
-        for m in &t.rows {
-            let _ = writeln!(
-                out,
-                "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
-                m.method,
-                m.waypoints.icr,
-                m.waypoints.ecr,
-                m.continuous.icr,
-                m.continuous.ecr,
-                m.td_over_gt,
-                m.failures,
-                ms(&m.ct_s)
-            );
-        }
-        let _ = writeln!(out);
-    }
+    let _ = writeln!(out, "# ntm bench\n");
     let _ = writeln!(
         out,
-        "## Table 5 — computation time against agents (building_forest)
-
-| agents | NTM forward ms | NTM + 10 steps ms | ECBS ms | ECBS failures | note |
-|---|---|---|---|---|---|"
+        "Machine: {machine}; rayon threads: {}. Seed {}. CT: median wall time per query (ms, p10–p90), after a warm-up.",
+        r.threads, r.config.seed
     );
+    let _ = writeln!(
+        out,
+        "ECR/ICR per trajectory; failed searches count every agent as colliding (the paper's rule). \
+         `wp` = the paper's waypoint metrics, `cont` = continuous.\n"
+    );
+    let _ = writeln!(out, "## Table 3 — single agents, {} ({} queries)\n", r.table3.env, r.table3.fleets);
+    method_table(&mut out, &r.table3, PAPER_TABLE3);
+    for t in &r.table4 {
+        let _ = writeln!(out, "## Table 4 — {} ({} fleets of 8 agents)\n", t.env, t.fleets);
+        method_table(&mut out, t, PAPER_TABLE4.iter().find(|(e, _)| *e == t.env).map_or("", |(_, p)| p));
+    }
+    let _ = writeln!(out, "## Table 5 — computation time against agents (building_forest)\n");
+    let _ = writeln!(out, "| agents | NTM forward ms | NTM + 10 steps ms | ECBS ms | ECBS failures | note |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
     for row in &r.table5 {
         let _ = writeln!(
             out,
@@ -409,5 +473,67 @@ ECR/ICR per trajectory; failed searches count every agent as colliding (paper's 
             row.note
         );
     }
+    let _ = writeln!(out, "\n{PAPER_TABLE5}\n");
+    let _ =
+        writeln!(out, "## Table 7 — refinement ablation, {} ({} fleets of 8 agents)\n", r.table7.env, r.table7.fleets);
+    method_table(&mut out, &r.table7, PAPER_TABLE7);
+    let _ = writeln!(
+        out,
+        "Not yet: Table 6 (coordination of conflicting trajectories), the full-attention ablation, plots."
+    );
     out
+}
+
+const PAPER_TABLE3: &str = "Paper (128 queries): NeRF-Nav ECR 0.0653, TD 1.2567, CT 2.0 s; A* ECR 0.104, TD 1.098, \
+     CT 0.184 s; NTM ECR 0.054, TD 1.1448, CT 0.0025 s; ground truth TD 1.1011.";
+
+/// The paper's Table 4 (ICR, ECR, TD in its units, CT), per scene.
+const PAPER_TABLE4: [(&str, &str); 3] = [
+    (
+        "stonehenge",
+        "Paper: EDG ICR 0.048, ECR 0.312, TD 1.705, CT 0.017 s; ECBS 0.088 / 0.325 / 1.992 / 0.21 s; \
+         NTM 0.032 / 0.027 / 1.877 / 0.0025 s; ground truth TD 1.598.",
+    ),
+    (
+        "ice_forest",
+        "Paper: EDG ICR 0.033, ECR 0.146, TD 5.717, CT 0.022 s; ECBS 0.0412 / 0.187 / 5.871 / 0.32 s; \
+         NTM 0.022 / 0.0 / 5.179 / 0.0021 s; ground truth 0.004 / 0.004 / 5.109.",
+    ),
+    (
+        "building_forest",
+        "Paper: EDG ICR 0.0521, ECR 0.083, TD 1.115, CT 0.042 s; ECBS 0.121 / 0.107 / 1.219 / 0.35 s; \
+         NTM 0.024 / 0.012 / 0.994 / 0.0025 s; ground truth 0.009 / 0.003 / 0.924.",
+    ),
+];
+
+const PAPER_TABLE5: &str =
+    "The paper's Table 5 times NTM on a GPU (sub-millisecond); this one runs on this machine's CPU.";
+
+const PAPER_TABLE7: &str = "Paper (Building Forest): before optimization ICR 0.024, ECR 0.012, TD 0.994, CT 0.0025 s; \
+     five steps 0.021 / 0.009 / 0.962 / 0.1652 s; ten steps 0.018 / 0.005 / 0.943 / 0.3207 s.";
+
+/// One method table (ICR and ECR in both modes, TD, failures, CT), then the paper's numbers.
+fn method_table(out: &mut String, t: &SceneTable, paper: &str) {
+    use std::fmt::Write as _;
+    let _ = writeln!(out, "| method | ICR wp | ECR wp | ICR cont | ECR cont | TD nu | TD / GT | failures | CT ms |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    for m in &t.rows {
+        let _ = writeln!(
+            out,
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
+            m.method,
+            m.waypoints.icr,
+            m.waypoints.ecr,
+            m.continuous.icr,
+            m.continuous.ecr,
+            m.continuous.td_nu,
+            m.td_over_gt,
+            m.failures,
+            ms(&m.ct_s)
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\n{paper} (The scenes here are procedural reconstructions in normalized units: compare rates and ratios, not distances.)\n"
+    );
 }

@@ -313,6 +313,16 @@ mod bench {
             assert!(rows[5]["ct_s"]["p50"].as_f64().expect("ct") > 0.0);
         }
         assert_eq!(report["table5"].as_array().expect("table 5").len(), 3);
-        assert!(md.contains("## Table 4 — building_forest") && md.contains("## Table 5"));
+        let single = report["table3"]["rows"].as_array().expect("table 3");
+        assert_eq!(single.len(), 5, "ground truth, A*, NeRF-Nav-like, NTM raw and refined");
+        let ablation = report["table7"]["rows"].as_array().expect("table 7");
+        let names: Vec<&str> = ablation.iter().map(|r| r["method"].as_str().expect("name")).collect();
+        assert_eq!(
+            names,
+            ["ground truth", "NTM + 0 refinement steps", "NTM + 5 refinement steps", "NTM + 10 refinement steps"]
+        );
+        for heading in ["## Table 3", "## Table 4 — building_forest", "## Table 5", "## Table 7"] {
+            assert!(md.contains(heading), "{heading} in report.md");
+        }
     }
 }
