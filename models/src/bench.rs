@@ -132,6 +132,8 @@ pub struct BenchReport {
     pub table4: Vec<SceneTable>,
     /// Table 5 (Building Forest).
     pub table5: Vec<TimingRow>,
+    /// Table 6 (coordination, Building Forest).
+    pub table6: SceneTable,
     /// Table 7 (refinement ablation, Building Forest).
     pub table7: SceneTable,
 }
@@ -298,6 +300,53 @@ pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
 }
 
+/// Table 6: coordination on Building Forest. Inputs: each agent's own A* path (planned
+/// alone, the paper's "trajectories created by other methods"), kept only for fleets where
+/// they conflict; then NTM in coordination mode (those trajectories in place of lines),
+/// raw and with 10 refinement steps.
+pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
+    let env = "building_forest";
+    let (world, cfg) = world_for(env, 8, config.fleets, config.seed ^ 0x6)?;
+    let th = cfg.thresholds;
+    let path = bundled_weights(env, 8).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
+    let ntm = Ntm::load(&path, &world.scene)?;
+    let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
+    let (w, duration_s) = (ntm.meta().model.waypoints, ntm.meta().model.duration_s);
+    let q = PathQuery { safety_nu: th.safety_distance_nu, shortcut_slack_nu: 0.0, max_expansions: cfg.max_expansions };
+    let independent = |s: &[Point], g: &[Point]| -> Option<Fleet> {
+        let trajectories = s
+            .iter()
+            .zip(g)
+            .map(|(a, b)| {
+                to_trajectory(&plan_path(&world.occupancy, &world.exact, a, b, &q).ok()?, w - 1, duration_s).ok()
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(Fleet { trajectories })
+    };
+    // Fleets whose independent paths conflict: the coordination problems.
+    let inputs: Vec<(Query, Fleet)> = queries(&world, &cfg, 4 * config.fleets)
+        .into_iter()
+        .filter_map(|qr| {
+            let f = independent(&qr.0, &qr.1)?;
+            let c = ntm_common::metrics::check_fleet(&f, &world.exact, &world.scene.bounds, &th, CheckMode::Continuous);
+            (!c.pairs.is_empty()).then_some((qr, f))
+        })
+        .take(config.fleets)
+        .collect();
+    let qs: Vec<Query> = inputs.iter().map(|(qr, _)| qr.clone()).collect();
+    let input_of = |s: &[Point]| inputs.iter().find(|(qr, _)| qr.0.as_slice() == s).map(|(_, f)| f.clone());
+    let methods: Vec<(String, Method)> = vec![
+        ("before: independent A* paths".into(), Box::new(|s, _| input_of(s))),
+        ("after: NTM coordination (raw)".into(), Box::new(|s, _| ntm.coordinate(&input_of(s)?).ok())),
+        (
+            format!("after: NTM coordination + {REFINE_STEPS} refinement steps"),
+            Box::new(|s, _| plan_and_refine(&ntm, &refiner, &input_of(s)?, REFINE_STEPS).ok().map(|p| p.refined)),
+        ),
+    ];
+    let rows = measure(&world, &th, &qs, 8, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+}
+
 /// Table 7: the refinement ablation on Building Forest (0, 5, 10 optimizer steps).
 pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let env = "building_forest";
@@ -418,6 +467,8 @@ pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport,
     }
     progress("table 5: building_forest");
     let table5 = table5(config)?;
+    progress("table 6: coordination, building_forest");
+    let table6 = table6(config)?;
     progress("table 7: refinement ablation, building_forest");
     let table7 = table7(config)?;
     Ok(BenchReport {
@@ -426,6 +477,7 @@ pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport,
         table3,
         table4: table4s,
         table5,
+        table6,
         table7,
     })
 }
@@ -474,13 +526,16 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
         );
     }
     let _ = writeln!(out, "\n{PAPER_TABLE5}\n");
+    let _ = writeln!(
+        out,
+        "## Table 6 — coordination, {} ({} conflicting fleets of 8 agents)\n",
+        r.table6.env, r.table6.fleets
+    );
+    method_table(&mut out, &r.table6, PAPER_TABLE6);
     let _ =
         writeln!(out, "## Table 7 — refinement ablation, {} ({} fleets of 8 agents)\n", r.table7.env, r.table7.fleets);
     method_table(&mut out, &r.table7, PAPER_TABLE7);
-    let _ = writeln!(
-        out,
-        "Not yet: Table 6 (coordination of conflicting trajectories), the full-attention ablation, plots."
-    );
+    let _ = writeln!(out, "Not yet: the full-attention ablation, plots.");
     out
 }
 
@@ -508,6 +563,9 @@ const PAPER_TABLE4: [(&str, &str); 3] = [
 
 const PAPER_TABLE5: &str =
     "The paper's Table 5 times NTM on a GPU (sub-millisecond); this one runs on this machine's CPU.";
+
+const PAPER_TABLE6: &str = "Paper (Building Forest, 61 conflicting batches): before ICR 0.8688, ECR 0.1475; after \
+     coordination ICR 0.0164, ECR 0.0328.";
 
 const PAPER_TABLE7: &str = "Paper (Building Forest): before optimization ICR 0.024, ECR 0.012, TD 0.994, CT 0.0025 s; \
      five steps 0.021 / 0.009 / 0.962 / 0.1652 s; ten steps 0.018 / 0.005 / 0.943 / 0.3207 s.";

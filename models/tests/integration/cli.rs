@@ -321,7 +321,12 @@ mod bench {
             names,
             ["ground truth", "NTM + 0 refinement steps", "NTM + 5 refinement steps", "NTM + 10 refinement steps"]
         );
-        for heading in ["## Table 3", "## Table 4 — building_forest", "## Table 5", "## Table 7"] {
+        let coordination = report["table6"]["rows"].as_array().expect("table 6");
+        assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");
+        if report["table6"]["fleets"].as_u64() > Some(0) {
+            assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
+        }
+        for heading in ["## Table 3", "## Table 4 — building_forest", "## Table 5", "## Table 6", "## Table 7"] {
             assert!(md.contains(heading), "{heading} in report.md");
         }
     }
