@@ -100,6 +100,9 @@ pub struct SceneTable {
     pub fleets: usize,
     /// One row per method, ground truth first.
     pub rows: Vec<MethodRow>,
+    /// Per method, its answer to the first query (for pictures).
+    #[serde(skip)]
+    pub examples: Vec<(String, Fleet)>,
 }
 
 /// One row of Table 5.
@@ -253,19 +256,24 @@ fn measure(
     qs: &[Query],
     agents: usize,
     methods: &[(String, Method)],
-) -> Vec<MethodRow> {
+) -> (Vec<MethodRow>, Vec<(String, Fleet)>) {
     let gt: Vec<Option<Fleet>> = qs.iter().map(|(_, _, f)| Some(f.clone())).collect();
     let gt_fleets: Vec<Fleet> = gt.iter().flatten().cloned().collect();
     let gt_td = evaluate(&gt_fleets, &world.exact, &world.scene.bounds, th, CheckMode::Continuous, None).td_nu;
     let mut rows = vec![row("ground truth", world, th, &gt, agents, gt_td, Vec::new())];
+    let mut examples: Vec<(String, Fleet)> =
+        qs.first().map(|q| ("ground truth".to_owned(), q.2.clone())).into_iter().collect();
     for (name, method) in methods {
         if let Some((s, g, _)) = qs.first() {
             let _ = method(s, g);
         }
         let (fleets, ct): (Vec<Option<Fleet>>, Vec<f64>) = qs.iter().map(|(s, g, _)| timed(|| method(s, g))).unzip();
+        if let Some(Some(f)) = fleets.first() {
+            examples.push((name.clone(), f.clone()));
+        }
         rows.push(row(name, world, th, &fleets, agents, gt_td, ct));
     }
-    rows
+    (rows, examples)
 }
 
 /// Table 3: single agents in Stonehenge — A*, NeRF-Nav-like (A* + optimizer), NTM.
@@ -296,8 +304,8 @@ pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
         ("NTM (raw)".into(), Box::new(|s, g| ntm.plan(s, g).ok())),
         (format!("NTM + {REFINE_STEPS} refinement steps"), ntm_refined(&ntm, &refiner, REFINE_STEPS)),
     ];
-    let rows = measure(&world, &th, &qs, 1, &methods);
-    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+    let (rows, examples) = measure(&world, &th, &qs, 1, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
 /// Table 6: coordination on Building Forest. Inputs: each agent's own A* path (planned
@@ -343,8 +351,8 @@ pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
             Box::new(|s, _| plan_and_refine(&ntm, &refiner, &input_of(s)?, REFINE_STEPS).ok().map(|p| p.refined)),
         ),
     ];
-    let rows = measure(&world, &th, &qs, 8, &methods);
-    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+    let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
 /// Table 7: the refinement ablation on Building Forest (0, 5, 10 optimizer steps).
@@ -360,8 +368,8 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
         .into_iter()
         .map(|k| (format!("NTM + {k} refinement steps"), ntm_refined(&ntm, &refiner, k)))
         .collect();
-    let rows = measure(&world, &th, &qs, 8, &methods);
-    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+    let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
 /// Table 4 for `env`.
@@ -388,8 +396,8 @@ pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError>
         ("NTM (raw)".into(), Box::new(|s, g| ntm.plan(s, g).ok())),
         (format!("NTM + {REFINE_STEPS} refinement steps"), ntm_refined(&ntm, &refiner, REFINE_STEPS)),
     ];
-    let rows = measure(&world, &th, &qs, 8, &methods);
-    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows })
+    let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
+    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
 /// Table 5 on Building Forest: wall time per query against the number of agents.
@@ -535,7 +543,10 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
     let _ =
         writeln!(out, "## Table 7 — refinement ablation, {} ({} fleets of 8 agents)\n", r.table7.env, r.table7.fleets);
     method_table(&mut out, &r.table7, PAPER_TABLE7);
-    let _ = writeln!(out, "Not yet: the full-attention ablation, plots.");
+    let _ = writeln!(
+        out,
+        "Pictures beside this report: `trajectories-<scene>.png` (NTM + 10 steps, first query), `metrics-<scene>.png`, `ct_vs_agents.png`. Not yet: the full-attention ablation of Table 7 (no trained full-attention model is bundled)."
+    );
     out
 }
 
@@ -594,4 +605,43 @@ fn method_table(out: &mut String, t: &SceneTable, paper: &str) {
         out,
         "\n{paper} (The scenes here are procedural reconstructions in normalized units: compare rates and ratios, not distances.)\n"
     );
+}
+
+/// Writes the report's pictures into `dir`: the refined NTM plans of each scene's first
+/// query, CT against agents (log axes), and the collision rates of every method per scene.
+pub fn plots(r: &BenchReport, dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::render::RenderError> {
+    use crate::render::{bar_chart_png, line_chart_png, render_png};
+    let mut written = Vec::new();
+    for t in &r.table4 {
+        if let (Ok(scene), Some((_, fleet))) =
+            (Scene::load(&t.env), t.examples.iter().find(|(m, _)| m.starts_with("NTM +")))
+        {
+            let p = dir.join(format!("trajectories-{}.png", t.env));
+            render_png(&scene, &fleet.trajectories, &p)?;
+            written.push(p);
+        }
+        let categories: Vec<String> = t.rows.iter().map(|m| m.method.replace(" refinement steps", "")).collect();
+        let series = vec![
+            ("ECR (continuous)".to_owned(), t.rows.iter().map(|m| m.continuous.ecr).collect()),
+            ("ICR (continuous)".to_owned(), t.rows.iter().map(|m| m.continuous.icr).collect()),
+            ("ECR (waypoints)".to_owned(), t.rows.iter().map(|m| m.waypoints.ecr).collect()),
+            ("ICR (waypoints)".to_owned(), t.rows.iter().map(|m| m.waypoints.icr).collect()),
+        ];
+        let p = dir.join(format!("metrics-{}.png", t.env));
+        bar_chart_png(&p, &format!("Table 4, {}: collision rates", t.env), &categories, &series)?;
+        written.push(p);
+    }
+    let column = |name: &str, pick: &dyn Fn(&TimingRow) -> &Option<Spread>| {
+        let pts = r.table5.iter().filter_map(|row| pick(row).map(|s| (row.agents as f64, s.p50 * 1e3))).collect();
+        (name.to_owned(), pts)
+    };
+    let series = vec![
+        column("NTM forward", &|row| &row.ntm_s),
+        column("NTM + 10 steps", &|row| &row.ntm_refined_s),
+        column("ECBS (w = 1.5)", &|row| &row.ecbs_s),
+    ];
+    let p = dir.join("ct_vs_agents.png");
+    line_chart_png(&p, "Table 5: median time per query, building_forest", "agents", "ms", &series)?;
+    written.push(p);
+    Ok(written)
 }

@@ -1,7 +1,7 @@
 //! The offline tools of ntm and the home of the `ntm` command line.
 //!
 //! # Layout
-//! - [`bench`]: `ntm bench`, the paper's experiment tables regenerated (Tables 3 to 7; no plots yet).
+//! - [`bench`]: `ntm bench`, the paper's experiment tables regenerated (Tables 3 to 7, plots).
 //! - [`dataset`]: ground-truth generation (Alg. 3), its on-disk format and reader.
 //! - [`grid`]: the occupancy grid every search runs on (SDF with a safety margin).
 //! - [`search`]: A* with shortcutting, prioritized space-time A*, ECBS.

@@ -239,3 +239,97 @@ fn perspective_view(scene: &Scene, trajectories: &[Trajectory], area: &Area) -> 
     }
     Ok(())
 }
+
+/// One named series of `(x, y)` points for [`line_chart_png`].
+pub type Series = (String, Vec<(f64, f64)>);
+
+/// A line chart of `series` on log–log axes (both must be positive), e.g. time against
+/// agent count.
+pub fn line_chart_png(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[Series],
+) -> Result<(), RenderError> {
+    let fail = |detail: String| RenderError::Draw { path: path.display().to_string(), detail };
+    register_font().map_err(fail)?;
+    let pts = || series.iter().flat_map(|(_, p)| p.iter()).filter(|(x, y)| *x > 0.0 && *y > 0.0);
+    let (x0, x1) = pts().fold((f64::MAX, f64::MIN), |(a, b), (x, _)| (a.min(*x), b.max(*x)));
+    let (y0, y1) = pts().fold((f64::MAX, f64::MIN), |(a, b), (_, y)| (a.min(*y), b.max(*y)));
+    if x0 > x1 || y0 > y1 {
+        return Err(fail("no positive points to draw".into()));
+    }
+    let draw = || -> DrawResult {
+        let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(20)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), (y0 * 0.5..y1 * 2.0).log_scale())?;
+        chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw()?;
+        for (k, (name, p)) in series.iter().enumerate() {
+            let colour = trajectory_colour(k);
+            let p: Vec<(f64, f64)> = p.iter().copied().filter(|(x, y)| *x > 0.0 && *y > 0.0).collect();
+            chart.draw_series(p.iter().map(|&c| Circle::new(c, 4, colour.filled())))?;
+            chart
+                .draw_series(LineSeries::new(p, colour.stroke_width(2)))?
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| fail(e.to_string()))
+}
+
+/// Grouped bars: one group per category, one bar per series (values in [0, 1]).
+pub fn bar_chart_png(
+    path: &Path,
+    title: &str,
+    categories: &[String],
+    series: &[(String, Vec<f64>)],
+) -> Result<(), RenderError> {
+    let fail = |detail: String| RenderError::Draw { path: path.display().to_string(), detail };
+    register_font().map_err(fail)?;
+    let top = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(0.0f64, f64::max).max(0.05) * 1.15;
+    let (groups, bars) = (categories.len(), series.len().max(1));
+    let draw = || -> DrawResult {
+        let root = BitMapBackend::new(path, (1100, 600)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(20)
+            .x_label_area_size(60)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..groups as f64, 0.0..top)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(groups * 2 + 1)
+            .x_label_formatter(&|x| {
+                let i = x.floor() as usize;
+                if (x - x.floor() - 0.5).abs() < 0.01 && i < groups { categories[i].clone() } else { String::new() }
+            })
+            .y_desc("rate")
+            .draw()?;
+        let width = 0.8 / bars as f64;
+        for (k, (name, values)) in series.iter().enumerate() {
+            let colour = trajectory_colour(k);
+            chart
+                .draw_series(values.iter().enumerate().map(|(g, v)| {
+                    let x = g as f64 + 0.1 + width * k as f64;
+                    Rectangle::new([(x, 0.0), (x + width * 0.9, *v)], colour.filled())
+                }))?
+                .label(name.as_str())
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], colour.filled()));
+        }
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| fail(e.to_string()))
+}

@@ -326,6 +326,10 @@ mod bench {
         if report["table6"]["fleets"].as_u64() > Some(0) {
             assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
         }
+        for png in ["trajectories-building_forest.png", "metrics-stonehenge.png", "ct_vs_agents.png"] {
+            let bytes = std::fs::read(dir.path().join(png)).expect(png);
+            assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is a picture");
+        }
         for heading in ["## Table 3", "## Table 4 — building_forest", "## Table 5", "## Table 6", "## Table 7"] {
             assert!(md.contains(heading), "{heading} in report.md");
         }

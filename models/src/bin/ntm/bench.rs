@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use ntm_models::bench::{BenchConfig, markdown, run};
+use ntm_models::bench::{BenchConfig, markdown, plots, run};
 
 /// Flags of `ntm bench`.
 #[derive(Debug, clap::Args)]
@@ -32,6 +32,9 @@ pub fn run_cmd(args: BenchArgs) -> anyhow::Result<()> {
     let md = markdown(&report, &machine);
     std::fs::write(args.out.join("report.md"), &md).context("writing report.md")?;
     std::fs::write(args.out.join("report.json"), serde_json::to_vec_pretty(&report)?).context("writing report.json")?;
+    for p in plots(&report, &args.out)? {
+        eprintln!("ntm bench: wrote {}", p.display());
+    }
     print!("{md}");
     Ok(())
 }

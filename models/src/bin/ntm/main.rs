@@ -32,7 +32,7 @@ enum Command {
     Plan(model::PlanArgs),
     /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined.
     Eval(model::EvalArgs),
-    /// The paper's experiment tables (3 to 7; no plots yet), regenerated on this machine.
+    /// The paper's experiment tables (3 to 7) with plots, regenerated on this machine.
     Bench(bench::BenchArgs),
 }
 
