@@ -22,7 +22,7 @@ use ntm_common::{Fleet, Point, Scene};
 use serde::Serialize;
 
 use crate::dataset::{GenerationConfig, Outcome, SplitCounts, World, attempt, spacetime_to_fleet};
-use crate::ntm::{Ntm, NtmError, bundled_weights, plan_and_refine};
+use crate::ntm::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
 use crate::optimizer::{Optimizer, OptimizerConfig};
 use crate::search::astar::{PathQuery, plan_path, to_trajectory};
 use crate::search::ecbs::{EcbsConfig, ecbs};
@@ -143,6 +143,8 @@ pub struct BenchReport {
 
 const ECBS: EcbsConfig = EcbsConfig { w: 1.5, max_high_level_nodes: 1_000, max_low_level_expansions: 200_000 };
 const REFINE_STEPS: usize = 10;
+/// File-name suffix of a bundled paper-faithful (full-attention) checkpoint.
+const FULL_ATTENTION: &str = "full_attention";
 
 fn world_for(env: &str, agents: usize, fleets: usize, seed: u64) -> Result<(World, GenerationConfig), BenchError> {
     let scene = Scene::load(env).map_err(|e| BenchError::Scene(e.to_string()))?;
@@ -364,10 +366,22 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let ntm = Ntm::load(&path, &world.scene)?;
     let qs = queries(&world, &cfg, config.fleets);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
-    let methods: Vec<(String, Method)> = [0, 5, 10]
+    // The paper-faithful network (one token per waypoint, full attention), when bundled.
+    let full = weights_dirs()
+        .into_iter()
+        .map(|d| d.join(format!("{env}-agents8-{FULL_ATTENTION}.safetensors")))
+        .find(|p| p.exists())
+        .map(|p| Ntm::load(&p, &world.scene))
+        .transpose()?;
+    let mut methods: Vec<(String, Method)> = [0, 5, 10]
         .into_iter()
         .map(|k| (format!("NTM + {k} refinement steps"), ntm_refined(&ntm, &refiner, k)))
         .collect();
+    if let Some(full) = &full {
+        for k in [0, REFINE_STEPS] {
+            methods.push((format!("full attention (paper-faithful) + {k} steps"), ntm_refined(full, &refiner, k)));
+        }
+    }
     let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
     Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
@@ -545,7 +559,7 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
     method_table(&mut out, &r.table7, PAPER_TABLE7);
     let _ = writeln!(
         out,
-        "Pictures beside this report: `trajectories-<scene>.png` (NTM + 10 steps, first query), `metrics-<scene>.png`, `ct_vs_agents.png`. Not yet: the full-attention ablation of Table 7 (no trained full-attention model is bundled)."
+        "Pictures beside this report: `trajectories-<scene>.png` (NTM + 10 steps, first query), `metrics-<scene>.png`, `ct_vs_agents.png`."
     );
     out
 }

@@ -318,9 +318,11 @@ mod bench {
         let ablation = report["table7"]["rows"].as_array().expect("table 7");
         let names: Vec<&str> = ablation.iter().map(|r| r["method"].as_str().expect("name")).collect();
         assert_eq!(
-            names,
+            names[..4],
             ["ground truth", "NTM + 0 refinement steps", "NTM + 5 refinement steps", "NTM + 10 refinement steps"]
         );
+        // The paper-faithful network's rows follow when its checkpoint is bundled.
+        assert!(names[4..].iter().all(|n| n.starts_with("full attention")), "{names:?}");
         let coordination = report["table6"]["rows"].as_array().expect("table 6");
         assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");
         if report["table6"]["fleets"].as_u64() > Some(0) {
