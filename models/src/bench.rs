@@ -436,16 +436,19 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
         let mut notes = Vec::new();
         let fits = n <= ntm.meta().n_max;
         if !fits {
-            notes.push(format!("NTM: the model takes at most {} agents", ntm.meta().n_max));
+            notes.push(format!(
+                "NTM: beyond the {} agents it was trained for: forward timed only (quality unmeasured), no refinement",
+                ntm.meta().n_max
+            ));
         }
         let (mut net, mut refined, mut searched, mut failures) = (Vec::new(), Vec::new(), Vec::new(), 0);
         for (k, (s, g)) in sets.iter().enumerate() {
             let Ok(lines) = Fleet::lines(s, g, w - 1, duration_s) else { continue };
+            let (_, t) = timed(|| ntm.infer_any(&lines.trajectories));
+            if k > 0 || sets.len() == 1 {
+                net.push(t);
+            }
             if fits {
-                let (_, t) = timed(|| ntm.coordinate(&lines));
-                if k > 0 || sets.len() == 1 {
-                    net.push(t);
-                }
                 let (_, t) = timed(|| plan_and_refine(&ntm, &refiner, &lines, REFINE_STEPS));
                 if k > 0 || sets.len() == 1 {
                     refined.push(t);

@@ -248,6 +248,16 @@ impl Ntm {
         if n == 0 || n > self.meta.n_max {
             return Err(NtmError::BadQuery(format!("the model plans 1 to {} agents, asked for {n}", self.meta.n_max)));
         }
+        self.infer_any(inputs)
+    }
+
+    /// [`Self::infer`] without the trained agent limit: the network takes any number of
+    /// agents, but its quality beyond `n_max` is unmeasured (the benchmarks time it there).
+    pub fn infer_any(&self, inputs: &[Trajectory]) -> Result<Vec<Trajectory>, NtmError> {
+        let n = inputs.len();
+        if n == 0 {
+            return Err(NtmError::BadQuery("no agents to plan".into()));
+        }
         let w = self.meta.model.waypoints;
         let resampled: Vec<Trajectory> = inputs
             .iter()
