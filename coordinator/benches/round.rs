@@ -12,7 +12,6 @@
 
 use std::time::Instant;
 
-use ntm_common::metrics::Thresholds;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene, TimedTrajectory};
 use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
@@ -21,15 +20,7 @@ const ENV: &str = "building_forest";
 const REPEATS: usize = 15;
 
 fn settings(refine_steps: usize) -> PlannerSettings {
-    PlannerSettings {
-        thresholds: Thresholds::default(),
-        refine_steps,
-        fallback_steps: 150,
-        cruise_speed_nu_per_s: 0.1,
-        max_speed_nu_per_s: 0.25,
-        min_horizon_s: 4.0,
-        segments: 32,
-    }
+    PlannerSettings { refine_steps, ..PlannerSettings::default() }
 }
 
 /// Drawn missions as grounded round agents (the simulator's sampling).

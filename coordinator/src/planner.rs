@@ -80,6 +80,22 @@ pub struct PlannerSettings {
     pub segments: usize,
 }
 
+impl Default for PlannerSettings {
+    /// The coordinator's defaults (its flags' defaults): 10 refinement steps, 150 fallback
+    /// steps, cruise 0.1 nu/s, limit 0.25 nu/s, horizon at least 4 s, 32 segments.
+    fn default() -> Self {
+        Self {
+            thresholds: Thresholds::default(),
+            refine_steps: 10,
+            fallback_steps: 150,
+            cruise_speed_nu_per_s: 0.1,
+            max_speed_nu_per_s: 0.25,
+            min_horizon_s: 4.0,
+            segments: 32,
+        }
+    }
+}
+
 /// One agent of a round.
 #[derive(Clone, Debug)]
 pub struct RoundAgent {

@@ -4,7 +4,7 @@
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use ntm_common::metrics::{CheckMode, Thresholds, closest_approach_nu, env_collides};
+use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
 use ntm_common::wire::{self, AgentIntent, FleetKeys, Id, Limits, RejectReason, WIRE_VERSION};
 use ntm_common::{Point, TimedTrajectory};
 use ntm_coordinator::fleet::FleetState;
@@ -19,15 +19,7 @@ fn planner() -> &'static Planner {
             fleet: Id::try_from("t").expect("id"),
             id: Id::try_from("c").expect("id"),
             model: ModelChoice::Bundled,
-            settings: PlannerSettings {
-                thresholds: Thresholds::default(),
-                refine_steps: 10,
-                fallback_steps: 150,
-                cruise_speed_nu_per_s: 0.1,
-                max_speed_nu_per_s: 0.25,
-                min_horizon_s: 4.0,
-                segments: 32,
-            },
+            settings: PlannerSettings::default(),
             lead_s: 0.2,
             round_budget: Duration::from_millis(150),
             period: Duration::from_millis(500),
