@@ -70,15 +70,23 @@ pub struct SwarmArgs {
     /// Write the report as JSON here.
     #[arg(long, value_name = "FILE.json")]
     pub report: Option<PathBuf>,
+    /// Where to write what was flown.
+    #[command(flatten)]
+    pub output: OutputArgs,
+    /// Zenoh session flags (every drone opens its own session; default mode: client).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Where the flown trajectories go (swarm and monitor alike).
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct OutputArgs {
     /// Write the flown trajectories (JSON) here.
     #[arg(long, value_name = "FILE.json")]
     pub flown: Option<PathBuf>,
     /// Draw the flown trajectories here.
     #[arg(long, value_name = "FILE.png")]
     pub png: Option<PathBuf>,
-    /// Zenoh session flags (every drone opens its own session; default mode: client).
-    #[command(flatten)]
-    pub zenoh: ZenohArgs,
 }
 
 /// Flags of the monitor.
@@ -99,12 +107,9 @@ pub struct MonitorArgs {
     /// Stop after this many wall seconds.
     #[arg(long)]
     pub timeout_s: Option<f64>,
-    /// Write the flown trajectories (JSON) here.
-    #[arg(long, value_name = "FILE.json")]
-    pub flown: Option<PathBuf>,
-    /// Draw the flown trajectories here.
-    #[arg(long, value_name = "FILE.png")]
-    pub png: Option<PathBuf>,
+    /// Where to write what was flown.
+    #[command(flatten)]
+    pub output: OutputArgs,
     /// Zenoh session flags (default mode: client).
     #[command(flatten)]
     pub zenoh: ZenohArgs,

@@ -235,11 +235,6 @@ impl Drone {
         }
     }
 
-    /// The `seq` its next intent will carry.
-    pub fn next_intent_seq(&self) -> u64 {
-        self.intent_seq + 1
-    }
-
     /// Its state at mission time `now_s`.
     pub fn state(&mut self, now_s: f64) -> AgentState {
         self.state_seq += 1;

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use ntm_agent_sim::cli::{Args, Command, MonitorArgs, SwarmArgs, client_by_default};
+use ntm_agent_sim::cli::{Args, Command, MonitorArgs, OutputArgs, SwarmArgs, client_by_default};
 use ntm_agent_sim::{monitor, output, scenario, swarm};
 use ntm_common::{ExactSdf, Scene, net};
 use tokio_util::sync::CancellationToken;
@@ -73,14 +73,23 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
         let json = serde_json::to_string_pretty(&report)?;
         std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
     }
-    if let Some(p) = &a.flown {
-        output::write_flown(p, &report.flown)?;
+    write_outputs(&a.output, &scene, &report.flown)?;
+    Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)
+}
+
+fn write_outputs(
+    out: &OutputArgs,
+    scene: &Scene,
+    flown: &[(ntm_common::wire::Id, Vec<[f32; 4]>)],
+) -> anyhow::Result<()> {
+    if let Some(p) = &out.flown {
+        output::write_flown(p, flown)?;
     }
-    if let Some(p) = &a.png {
-        output::write_png(p, &scene, &report.flown)?;
+    if let Some(p) = &out.png {
+        output::write_png(p, scene, flown)?;
         eprintln!("agent-sim: wrote {}", p.display());
     }
-    Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)
+    Ok(())
 }
 
 async fn run_monitor(a: &MonitorArgs) -> anyhow::Result<()> {
@@ -90,11 +99,6 @@ async fn run_monitor(a: &MonitorArgs) -> anyhow::Result<()> {
     let report = monitor::run(&session, &scene, &config, shutdown_on_signal()).await?;
     session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
     eprintln!("{}", report.table());
-    if let Some(p) = &a.flown {
-        output::write_flown(p, &report.flown)?;
-    }
-    if let Some(p) = &a.png {
-        output::write_png(p, &scene, &report.flown)?;
-    }
+    write_outputs(&a.output, &scene, &report.flown)?;
     Ok(())
 }

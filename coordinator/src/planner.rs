@@ -146,8 +146,6 @@ pub struct RoundOutcome {
     pub steps: usize,
     /// Time in the network (s).
     pub network_s: f64,
-    /// Time in the whole round (s).
-    pub total_s: f64,
 }
 
 impl RoundOutcome {
@@ -230,7 +228,6 @@ impl Planner {
         t0_s: f64,
         deadline: Option<Instant>,
     ) -> Result<RoundOutcome, PlannerError> {
-        let started = Instant::now();
         let th = self.settings.thresholds;
         let n = agents.len();
         // Truths must cover every plan this round can make: an agent whose declared motion
@@ -262,10 +259,8 @@ impl Planner {
             used_network: false,
             steps: 0,
             network_s: 0.0,
-            total_s: 0.0,
         };
         if !replan.contains(&true) {
-            outcome.total_s = started.elapsed().as_secs_f64();
             return Ok(outcome);
         }
 
@@ -376,7 +371,6 @@ impl Planner {
         outcome.conflicts_after = after.pairs.len() as u32;
         outcome.ecr_after = rate(after.env.iter().filter(|&&e| e).count(), n);
         outcome.icr_after = rate(after.inter.iter().filter(|&&e| e).count(), n);
-        outcome.total_s = started.elapsed().as_secs_f64();
         Ok(outcome)
     }
 

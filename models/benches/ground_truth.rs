@@ -3,8 +3,6 @@
 //! throughput at the paper's Building Forest size. Measurements, not tests:
 //! `cargo bench -p ntm-models --bench ground_truth` prints medians, spreads and ratios.
 
-mod support;
-
 use std::time::Instant;
 
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
@@ -19,10 +17,15 @@ use rand_chacha::ChaCha8Rng;
 
 /// Prints the median and 10th/90th percentiles of `samples` (seconds) as ms; returns the median.
 fn summary(name: &str, samples: Vec<f64>) -> f64 {
-    let n = samples.len();
-    let (median, p10, p90) = support::percentiles(samples);
-    println!("{name:<40} median {:>9.3} ms  p10 {:>9.3}  p90 {:>9.3}  (n = {n})", 1e3 * median, 1e3 * p10, 1e3 * p90);
-    median
+    let s = ntm_common::stats::Spread::of(&samples).expect("samples");
+    println!(
+        "{name:<40} median {:>9.3} ms  p10 {:>9.3}  p90 {:>9.3}  (n = {})",
+        1e3 * s.p50,
+        1e3 * s.p10,
+        1e3 * s.p90,
+        s.n
+    );
+    s.p50
 }
 
 fn main() {

@@ -4,8 +4,6 @@
 //! not depend on their values. For one core: `RAYON_NUM_THREADS=1 cargo bench -p
 //! ntm-models --bench ntm` (candle reads that variable; the bench prints what it got).
 
-mod support;
-
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
@@ -78,7 +76,8 @@ fn main() {
                     samples.push(t.elapsed().as_secs_f64());
                 }
             }
-            let (m, lo, hi) = support::percentiles(samples);
+            let spread = ntm_common::stats::Spread::of(&samples).expect("samples");
+            let (m, lo, hi) = (spread.p50, spread.p10, spread.p90);
             println!(
                 "{:<16?} {n:>3} agents: forward {:>8.3} ms median (p10 {:.3}, p90 {:.3})",
                 cfg.variant,
@@ -106,6 +105,6 @@ fn main() {
         let _ = ecbs(&occ, &s, &g, &EcbsConfig::default());
         samples.push(t.elapsed().as_secs_f64());
     }
-    let (m, _, _) = support::percentiles(samples);
+    let m = ntm_common::stats::Spread::of(&samples).expect("samples").p50;
     println!("ECBS (w = 1.5), 8 agents: {:.3} ms median; ours / ECBS = {:.3}", 1e3 * m, ntm8 / m);
 }

@@ -146,6 +146,12 @@ const REFINE_STEPS: usize = 10;
 /// File-name suffix of a bundled paper-faithful (full-attention) checkpoint.
 const FULL_ATTENTION: &str = "full_attention";
 
+/// The bundled model of `env` for `agents` agents, loaded for `world`'s scene.
+fn bundled_model(env: &str, agents: usize, world: &World) -> Result<Ntm, BenchError> {
+    let path = bundled_weights(env, agents).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
+    Ok(Ntm::load(&path, &world.scene)?)
+}
+
 fn world_for(env: &str, agents: usize, fleets: usize, seed: u64) -> Result<(World, GenerationConfig), BenchError> {
     let scene = Scene::load(env).map_err(|e| BenchError::Scene(e.to_string()))?;
     let cfg = GenerationConfig::new(env, &scene, agents, SplitCounts { train: 0, val: 0, test: fleets }, seed);
@@ -283,8 +289,7 @@ pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let env = "stonehenge";
     let (world, cfg) = world_for(env, 1, config.single_fleets, config.seed)?;
     let th = cfg.thresholds;
-    let path = bundled_weights(env, 1).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
-    let ntm = Ntm::load(&path, &world.scene)?;
+    let ntm = bundled_model(env, 1, &world)?;
     let qs = queries(&world, &cfg, config.single_fleets);
     let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
@@ -318,8 +323,7 @@ pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let env = "building_forest";
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed ^ 0x6)?;
     let th = cfg.thresholds;
-    let path = bundled_weights(env, 8).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
-    let ntm = Ntm::load(&path, &world.scene)?;
+    let ntm = bundled_model(env, 8, &world)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     let (w, duration_s) = (ntm.meta().model.waypoints, ntm.meta().model.duration_s);
     let q = PathQuery { safety_nu: th.safety_distance_nu, shortcut_slack_nu: 0.0, max_expansions: cfg.max_expansions };
@@ -362,8 +366,7 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let env = "building_forest";
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
     let th = cfg.thresholds;
-    let path = bundled_weights(env, 8).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
-    let ntm = Ntm::load(&path, &world.scene)?;
+    let ntm = bundled_model(env, 8, &world)?;
     let qs = queries(&world, &cfg, config.fleets);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     // The paper-faithful network (one token per waypoint, full attention), when bundled.
@@ -390,10 +393,7 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
 pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
     let th = cfg.thresholds;
-    let ntm = match bundled_weights(env, 8) {
-        Some(p) => Ntm::load(&p, &world.scene)?,
-        None => return Err(BenchError::Scene(format!("no bundled model for {env}"))),
-    };
+    let ntm = bundled_model(env, 8, &world)?;
     let qs = queries(&world, &cfg, config.fleets);
     let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
@@ -420,8 +420,7 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
     let env = "building_forest";
     let (world, cfg) = world_for(env, 8, 1, config.seed)?;
     let th = cfg.thresholds;
-    let path = bundled_weights(env, 8).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
-    let ntm = Ntm::load(&path, &world.scene)?;
+    let ntm = bundled_model(env, 8, &world)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     let (w, duration_s) = (ntm.meta().model.waypoints, ntm.meta().model.duration_s);
     let mut rows = Vec::new();

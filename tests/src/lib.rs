@@ -77,6 +77,14 @@ impl Fabric {
     }
 }
 
+/// Closes every session of `sessions`.
+pub async fn close_all(sessions: Vec<zenoh::Session>) -> anyhow::Result<()> {
+    for s in sessions {
+        s.close().await.map_err(|e| anyhow!("closing a session: {e}"))?;
+    }
+    Ok(())
+}
+
 /// A coordinator running as a task on its own session.
 #[derive(Debug)]
 pub struct RunningCoordinator {

@@ -325,9 +325,8 @@ mod bench {
         assert!(names[4..].iter().all(|n| n.starts_with("full attention")), "{names:?}");
         let coordination = report["table6"]["rows"].as_array().expect("table 6");
         assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");
-        if report["table6"]["fleets"].as_u64() > Some(0) {
-            assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
-        }
+        assert!(report["table6"]["fleets"].as_u64() > Some(0), "conflicting fleets were found");
+        assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
         for png in ["trajectories-building_forest.png", "metrics-stonehenge.png", "ct_vs_agents.png"] {
             let bytes = std::fs::read(dir.path().join(png)).expect(png);
             assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is a picture");

@@ -7,7 +7,7 @@ use std::time::Duration;
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_common::wire::{self, AgentMode, AgentState, FleetKeys, Id, Limits};
-use ntm_tests::{Fabric, RunningCoordinator, Z, within};
+use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
 use tokio_util::sync::CancellationToken;
 
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
@@ -42,9 +42,7 @@ async fn sixty_four_drones_arrive_without_collisions() -> anyhow::Result<()> {
     assert!(report.plans_received >= 64, "every drone got a plan");
     let summary = coordinator.stop().await?;
     assert!(summary.planning_rounds > 0 && summary.rejected_total == 0, "{summary:?}");
-    for s in sessions {
-        s.close().await.z()?;
-    }
+    close_all(sessions).await?;
     fabric.close().await
 }
 
@@ -87,9 +85,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     assert!(seen.flown.len() >= 20 && seen.flown.iter().all(|(_, rows)| !rows.is_empty()));
     monitor_session.close().await.z()?;
     coordinator.stop().await?;
-    for s in sessions {
-        s.close().await.z()?;
-    }
+    close_all(sessions).await?;
     fabric.close().await
 }
 
@@ -132,9 +128,7 @@ async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
     assert_eq!(report.arrived, 16);
     let summary = second.stop().await?;
     assert!(summary.planning_rounds > 0, "the second coordinator planned: {summary:?}");
-    for s in sessions {
-        s.close().await.z()?;
-    }
+    close_all(sessions).await?;
     watcher.close().await.z()?;
     fabric.close().await
 }
