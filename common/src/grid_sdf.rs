@@ -117,15 +117,9 @@ impl GridSdf {
         self.values[i + self.dims[0] * (j + self.dims[1] * k)]
     }
 
-    /// Interpolated signed distance at `p` (nu). Outside the region the value at the
-    /// nearest point of the region plus the distance to it (still 1-Lipschitz).
-    pub fn distance(&self, p: &Point) -> f32 {
-        self.distance_and_gradient(p).0
-    }
-
-    /// Interpolated signed distance at `p` (nu) and its gradient (dimensionless), the
-    /// exact derivative of the interpolant (and of the extension outside the region).
-    pub fn distance_and_gradient(&self, p: &Point) -> (f32, Vector) {
+    /// The cell of `p` clamped into the region: its lower corner, the position inside it
+    /// (`[0, 1]` per axis), and the clamped point.
+    fn locate(&self, p: &Point) -> ([usize; 3], [f32; 3], Point) {
         let region = self.region();
         let mut q = *p;
         for a in 0..3 {
@@ -139,16 +133,37 @@ impl GridSdf {
             cell[a] = c;
             u[a] = (s - c as f32).clamp(0.0, 1.0);
         }
+        (cell, u, q)
+    }
+
+    /// The interpolant's two `x` faces (bilinear in `y, z`) of the cell at `cell`, `u`.
+    fn faces(&self, cell: [usize; 3], u: [f32; 3]) -> (f32, f32) {
         let [i, j, k] = cell;
         let c = |di: usize, dj: usize, dk: usize| self.value(i + di, j + dj, k + dk);
-        let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
-        // Bilinear in (y, z) of the two x faces, then along x; likewise for the gradient.
         let face = |di: usize| {
             let y0 = lerp(c(di, 0, 0), c(di, 1, 0), u[1]);
             let y1 = lerp(c(di, 0, 1), c(di, 1, 1), u[1]);
             lerp(y0, y1, u[2])
         };
-        let (f0, f1) = (face(0), face(1));
+        (face(0), face(1))
+    }
+
+    /// Interpolated signed distance at `p` (nu). Outside the region the value at the
+    /// nearest point of the region plus the distance to it (still 1-Lipschitz).
+    pub fn distance(&self, p: &Point) -> f32 {
+        let (cell, u, q) = self.locate(p);
+        let (f0, f1) = self.faces(cell, u);
+        lerp(f0, f1, u[0]) + (p - q).norm()
+    }
+
+    /// Interpolated signed distance at `p` (nu) and its gradient (dimensionless), the
+    /// exact derivative of the interpolant (and of the extension outside the region).
+    pub fn distance_and_gradient(&self, p: &Point) -> (f32, Vector) {
+        let (cell, u, q) = self.locate(p);
+        let [i, j, k] = cell;
+        let c = |di: usize, dj: usize, dk: usize| self.value(i + di, j + dj, k + dk);
+        // The two x faces, then along x; likewise for the gradient.
+        let (f0, f1) = self.faces(cell, u);
         let value = lerp(f0, f1, u[0]);
         let dx = (f1 - f0) / self.spacing_nu;
         let dy = {
@@ -179,4 +194,8 @@ impl GridSdf {
         }
         (value + out_dist, gradient)
     }
+}
+
+fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    a + (b - a) * t
 }

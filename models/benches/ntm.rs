@@ -12,7 +12,7 @@ use ntm_common::grid_sdf::GridSdf;
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{ExactSdf, Fleet, Scene};
 use ntm_models::grid::OccupancyGrid;
-use ntm_models::ntm::model::{ModelConfig, Network, sdf_context, seeded_init};
+use ntm_models::ntm::model::{ModelConfig, Network, context, seeded_init};
 use ntm_models::search::ecbs::{EcbsConfig, ecbs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -54,14 +54,8 @@ fn main() {
                 if n * 33 > 1000 && cfg.variant == ntm_models::ntm::model::Variant::FullAttention { 7 } else { 60 };
             for rep in 0..reps {
                 let t = Instant::now();
-                let context = cfg.sdf_context.then(|| {
-                    Tensor::from_vec(
-                        sdf_context(&grid, &flat, &cfg.context_steps_nu),
-                        (1, n, 33, cfg.context_width()),
-                        &dev,
-                    )
-                    .expect("context")
-                });
+                let context = context(&cfg, &grid, &flat, n, &vec![1.0; n])
+                    .map(|c| Tensor::from_vec(c, (1, n, 33, cfg.context_width()), &dev).expect("context"));
                 let x = Tensor::from_vec(flat.clone(), (1, n, 33, 3), &dev).expect("x");
                 let valid = Tensor::ones((1, n), DType::F32, &dev).expect("valid");
                 let y: Vec<f32> = net

@@ -268,14 +268,10 @@ impl Ntm {
             .iter()
             .flat_map(|t| t.waypoints().iter().flat_map(|p| [p.position.x, p.position.y, p.position.z]))
             .collect();
-        let context = match self.meta.model.sdf_context {
-            true => Some(Tensor::from_vec(
-                model::sdf_context(&self.grid, &flat, &self.meta.model.context_steps_nu),
-                (1, n, w, self.meta.model.context_width()),
-                &self.device,
-            )?),
-            false => None,
-        };
+        let cfg = &self.meta.model;
+        let context = model::context(cfg, &self.grid, &flat, n, &vec![1.0; n])
+            .map(|c| Tensor::from_vec(c, (1, n, w, cfg.context_width()), &self.device))
+            .transpose()?;
         let x = Tensor::from_vec(flat, (1, n, w, 3), &self.device)?;
         let valid = Tensor::ones((1, n), DType::F32, &self.device)?;
         let out: Vec<f32> = self.net.forward(&x, context.as_ref(), &valid)?.flatten_all()?.to_vec1()?;

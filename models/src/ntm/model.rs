@@ -6,8 +6,9 @@
 //!
 //! - [`Variant::AgentToken`] (ours, designed for cost): one token per agent — the
 //!   sinusoidal embedding of its whole input trajectory (waypoint order is the positional
-//!   code) projected to `d` — so attention across agents costs `N²` not `(N·W)²`; the head
-//!   decodes each token into the agent's `(W - 2) × 3` displacements.
+//!   code) and of its per-waypoint context (see [`context`]) projected to `d` — so
+//!   attention across agents costs `N²` not `(N·W)²`; the head decodes each waypoint's
+//!   displacement from its agent's token and the waypoint's own features and context.
 //! - [`Variant::FullAttention`] (paper-faithful): one token per waypoint — the sinusoidal
 //!   embedding of its 4D coordinate plus a learned positional embedding of its index —
 //!   with full attention over all `N · W` tokens and a per-token head.
@@ -56,6 +57,23 @@ pub struct ModelConfig {
     /// each axis, for every step. (Absent in older files: one step of 0.04 nu.)
     #[serde(default = "default_context_steps")]
     pub context_steps_nu: Vec<f32>,
+    /// Whether the context also carries the SDF at the midpoint of each waypoint's
+    /// segment to the next (what a segment crossing a thin obstacle meets between
+    /// waypoints). (Absent in older files: no.)
+    #[serde(default)]
+    pub midpoint_context: bool,
+    /// Whether each waypoint's context also describes the other agents' inputs at the same
+    /// waypoint index (see [`neighbor_context`]). (Absent in older files: no.)
+    #[serde(default)]
+    pub neighbor_context: bool,
+    /// Agent-token variant: the hidden width of the per-waypoint head, as a multiple of
+    /// `d_model`. (Absent in older files: 2.)
+    #[serde(default = "two")]
+    pub head_mult: usize,
+}
+
+fn two() -> usize {
+    2
 }
 
 fn default_context_steps() -> Vec<f32> {
@@ -64,6 +82,129 @@ fn default_context_steps() -> Vec<f32> {
 
 /// Context values are `sdf / CONTEXT_SCALE_NU`, clamped to ±1.
 const CONTEXT_SCALE_NU: f32 = 0.1;
+
+/// The length scales of [`neighbor_context`] (nu): near (about the inter-agent safety
+/// distance) and far.
+const NEIGHBOR_SCALES_NU: [f32; 2] = [0.06, 0.2];
+
+/// Values per waypoint of [`neighbor_context`].
+const NEIGHBOR_WIDTH: usize = 4 * NEIGHBOR_SCALES_NU.len() + 4;
+
+/// The other agents around each waypoint, the inter-agent counterpart of [`sdf_context`]:
+/// for agent `i` at waypoint index `j` and the other valid agents `k` of its fleet at the
+/// same index (the same time on a shared time grid), with `r = p_kj - p_ij`:
+/// for each scale `σ` of [`NEIGHBOR_SCALES_NU`], with `g_k = exp(-|r|² / 2σ²)`,
+/// `tanh(Σ g_k)` and `tanh(Σ g_k r / σ)` (how crowded, and where the crowd is); then the
+/// nearest one's `r / 0.2` clamped to ±1 and `min(|r| / 0.2, 1)` (1 and zeros when alone).
+///
+/// `positions`: `[B, N, W, 3]` flat (nu); `valid`: `[B, N]` flat, 1 for real agents.
+/// Returns `[B, N, W, NEIGHBOR_WIDTH]` flat; padded agents get the values of a lone one.
+pub fn neighbor_context(positions: &[f32], agents: usize, waypoints: usize, valid: &[f32]) -> Vec<f32> {
+    let fleets = valid.len() / agents.max(1);
+    let far = NEIGHBOR_SCALES_NU[NEIGHBOR_SCALES_NU.len() - 1];
+    let cutoff_sq = (3.0 * far) * (3.0 * far); // g < 0.012 beyond, for every scale
+    let mut out = vec![0.0f32; fleets * agents * waypoints * NEIGHBOR_WIDTH];
+    let at = |b: usize, a: usize, j: usize| {
+        let o = ((b * agents + a) * waypoints + j) * 3;
+        [positions[o], positions[o + 1], positions[o + 2]]
+    };
+    let tail = 4 * NEIGHBOR_SCALES_NU.len();
+    let mut sums = vec![[[0.0f32; 4]; NEIGHBOR_SCALES_NU.len()]; agents];
+    let mut nearest = vec![(f32::INFINITY, [0.0f32; 3]); agents];
+    for b in 0..fleets {
+        let live: Vec<usize> = (0..agents).filter(|&k| valid[b * agents + k] > 0.5).collect();
+        for j in 0..waypoints {
+            sums.iter_mut().for_each(|s| *s = [[0.0; 4]; NEIGHBOR_SCALES_NU.len()]);
+            nearest.iter_mut().for_each(|n| *n = (f32::INFINITY, [0.0; 3]));
+            // Each pair once: r_ki = -r_ik, the weights are symmetric.
+            for (x, &i) in live.iter().enumerate() {
+                let p = at(b, i, j);
+                for &k in &live[x + 1..] {
+                    let q = at(b, k, j);
+                    let r = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                    let d_sq = r[0] * r[0] + r[1] * r[1] + r[2] * r[2];
+                    if d_sq < nearest[i].0 {
+                        nearest[i] = (d_sq, r);
+                    }
+                    if d_sq < nearest[k].0 {
+                        nearest[k] = (d_sq, [-r[0], -r[1], -r[2]]);
+                    }
+                    if d_sq > cutoff_sq {
+                        continue;
+                    }
+                    for (s, sigma) in NEIGHBOR_SCALES_NU.iter().enumerate() {
+                        let g = (-d_sq / (2.0 * sigma * sigma)).exp();
+                        sums[i][s][0] += g;
+                        sums[k][s][0] += g;
+                        for c in 0..3 {
+                            sums[i][s][c + 1] += g * r[c] / sigma;
+                            sums[k][s][c + 1] -= g * r[c] / sigma;
+                        }
+                    }
+                }
+            }
+            for i in 0..agents {
+                let o = ((b * agents + i) * waypoints + j) * NEIGHBOR_WIDTH;
+                let cell = &mut out[o..o + NEIGHBOR_WIDTH];
+                for (s, sum) in sums[i].iter().enumerate() {
+                    for c in 0..4 {
+                        cell[4 * s + c] = sum[c].tanh();
+                    }
+                }
+                let (d_sq, r) = nearest[i];
+                for c in 0..3 {
+                    cell[tail + c] = (r[c] / far).clamp(-1.0, 1.0);
+                }
+                cell[tail + 3] = (d_sq.sqrt() / far).min(1.0);
+            }
+        }
+    }
+    out
+}
+
+/// The whole per-waypoint context a network of `cfg` reads (`[B, N, W, C]` flat, `C =`
+/// [`ModelConfig::context_width`]), or `None` for a network without context: the one
+/// place training, inference and the benchmarks build it.
+pub fn context(
+    cfg: &ModelConfig,
+    grid: &ntm_common::grid_sdf::GridSdf,
+    positions: &[f32],
+    agents: usize,
+    valid: &[f32],
+) -> Option<Vec<f32>> {
+    let width = cfg.context_width();
+    if width == 0 {
+        return None;
+    }
+    let w = cfg.waypoints;
+    let mut parts: Vec<(Vec<f32>, usize)> = Vec::new();
+    if cfg.sdf_context {
+        parts.push((sdf_context(grid, positions, &cfg.context_steps_nu), 1 + 6 * cfg.context_steps_nu.len()));
+    }
+    if cfg.midpoint_context {
+        let mids: Vec<f32> = positions
+            .chunks_exact(3 * w)
+            .flat_map(|t| {
+                (0..w).flat_map(move |j| {
+                    let k = (j + 1).min(w - 1);
+                    (0..3).map(move |c| 0.5 * (t[3 * j + c] + t[3 * k + c]))
+                })
+            })
+            .collect();
+        parts.push((sdf_context(grid, &mids, &[]), 1));
+    }
+    if cfg.neighbor_context {
+        parts.push((neighbor_context(positions, agents, w, valid), NEIGHBOR_WIDTH));
+    }
+    let rows = positions.len() / 3;
+    let mut out = Vec::with_capacity(rows * width);
+    for r in 0..rows {
+        for (values, each) in &parts {
+            out.extend_from_slice(&values[r * each..(r + 1) * each]);
+        }
+    }
+    Some(out)
+}
 
 /// The scene context of waypoints: for each `[x, y, z]` of `positions` (flat, nu), the
 /// scaled SDF at the point and at `±step` along x, y and z for every step of `steps_nu`
@@ -106,6 +247,9 @@ impl ModelConfig {
             output_scale_nu: 0.1,
             sdf_context: true,
             context_steps_nu: vec![0.04, 0.12],
+            midpoint_context: true,
+            neighbor_context: true,
+            head_mult: 1,
         }
     }
 
@@ -117,6 +261,8 @@ impl ModelConfig {
             layers: 4,
             heads: 8,
             sdf_context: false,
+            midpoint_context: false,
+            neighbor_context: false,
             ..Self::agent_token(waypoints, duration_s)
         }
     }
@@ -128,7 +274,8 @@ impl ModelConfig {
 
     /// Context values per waypoint the network expects (0 without context).
     pub fn context_width(&self) -> usize {
-        if self.sdf_context { 1 + 6 * self.context_steps_nu.len() } else { 0 }
+        let sdf = if self.sdf_context { 1 + 6 * self.context_steps_nu.len() } else { 0 };
+        sdf + usize::from(self.midpoint_context) + if self.neighbor_context { NEIGHBOR_WIDTH } else { 0 }
     }
 }
 
@@ -233,9 +380,9 @@ impl Network {
         let (embed_in, head_in, pos, head_hidden) = match cfg.variant {
             Variant::AgentToken => (
                 w * per_waypoint,
-                2 * d,
+                cfg.head_mult * d,
                 None,
-                Some(linear(d + per_waypoint + 2 * cfg.fourier_freqs, 2 * d, vb.pp("head_hidden"))?),
+                Some(linear(d + per_waypoint + 2 * cfg.fourier_freqs, cfg.head_mult * d, vb.pp("head_hidden"))?),
             ),
             Variant::FullAttention => {
                 (4 * cfg.per_coordinate() + cfg.context_width(), d, Some(vb.get((w, d), "pos")?), None)
@@ -268,9 +415,9 @@ impl Network {
         let dev = x.device();
         let key_mask = ((valid.to_dtype(DType::F32)? - 1.0)? * 1e9)?; // 0 valid, -1e9 padding
         let with_context = |features: Tensor| -> Result<Tensor> {
-            match (cfg.sdf_context, context) {
+            match (cfg.context_width() > 0, context) {
                 (true, Some(c)) => Tensor::cat(&[features, c.clone()], D::Minus1),
-                (true, None) => Err(candle_core::Error::Msg("this model needs the SDF context of its inputs".into())),
+                (true, None) => Err(candle_core::Error::Msg("this model needs the context of its inputs".into())),
                 (false, _) => Ok(features),
             }
         };
@@ -297,9 +444,9 @@ impl Network {
                 let f_width = features.dim(D::Minus1)?;
                 let part =
                     |x: &Tensor, from: usize, width: usize| x.broadcast_matmul(&weight.narrow(1, from, width)?.t()?);
-                let from_token = part(&h, 0, d)?.reshape((b, n, 1, 2 * d))?;
+                let from_token = part(&h, 0, d)?.reshape((b, n, 1, cfg.head_mult * d))?;
                 let from_features = part(&features.contiguous()?, d, f_width)?;
-                let from_index = part(&t, d + f_width, 2 * cfg.fourier_freqs)?.reshape((1, 1, w, 2 * d))?;
+                let from_index = part(&t, d + f_width, 2 * cfg.fourier_freqs)?.reshape((1, 1, w, cfg.head_mult * d))?;
                 let mut pre = from_features.broadcast_add(&from_token)?.broadcast_add(&from_index)?;
                 if let Some(bias) = hidden.bias() {
                     pre = pre.broadcast_add(bias)?;

@@ -27,7 +27,7 @@ use rand::{Rng, SeedableRng, seq::SliceRandom};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::model::{ModelConfig, Network, sdf_context, seeded_init};
+use super::model::{ModelConfig, Network, seeded_init};
 use super::sdf_tensor::SdfTensor;
 use super::{CheckpointMeta, NtmError, lines_for};
 use crate::dataset::{Instance, Split};
@@ -58,6 +58,18 @@ pub struct TrainConfig {
     pub val_every: usize,
     /// The seed of initialization, shuffling and augmentation.
     pub seed: u64,
+    /// Points inside each segment where the environment hinge is also applied, evenly
+    /// spaced (1: the midpoint). (Absent in older files: 1.)
+    #[serde(default = "one")]
+    pub env_samples_per_segment: usize,
+    /// Whether the inter-agent hinge is also applied at segment midpoints (where agents
+    /// crossing between waypoints meet). (Absent in older files: no.)
+    #[serde(default)]
+    pub inter_midpoints: bool,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for TrainConfig {
@@ -68,12 +80,14 @@ impl Default for TrainConfig {
             learning_rate: 2e-3,
             warmup_steps: 200,
             weight_decay: 1e-4,
-            lambdas: [1.0, 20.0, 10.0, 0.2],
+            lambdas: [1.0, 50.0, 30.0, 0.2],
             margin_nu: 0.03,
             perturbed_share: 0.3,
             agent_dropout: 0.15,
             val_every: 5,
             seed: 0,
+            env_samples_per_segment: 3,
+            inter_midpoints: true,
         }
     }
 }
@@ -234,12 +248,9 @@ fn make_batch(
         };
         valid.extend(keep);
     }
-    let context = if cfg.sdf_context {
-        let c = sdf_context(grid, &input, &cfg.context_steps_nu);
-        Some(Tensor::from_vec(c, (b, n, w, cfg.context_width()), dev)?)
-    } else {
-        None
-    };
+    let context = super::model::context(cfg, grid, &input, n, &valid)
+        .map(|c| Tensor::from_vec(c, (b, n, w, cfg.context_width()), dev))
+        .transpose()?;
     Ok(Batch {
         context,
         input: Tensor::from_vec(input, (b, n, w, 3), dev)?,
@@ -256,26 +267,35 @@ fn loss(net: &Network, batch: &Batch, world: &TrainWorld, cfg: &TrainConfig) -> 
     let v4 = batch.valid.reshape((b, n, 1, 1))?;
     let agents = batch.valid.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
     let l_gt = ((&pred - &batch.gt)?.abs()?.broadcast_mul(&v4)?.sum_all()? / (agents * (w * 3) as f64))?;
-    // Environment at waypoints and midpoints, and the volume's faces.
-    let mid = ((pred.narrow(2, 0, w - 1)? + pred.narrow(2, 1, w - 1)?)? * 0.5)?;
-    let points = Tensor::cat(&[&pred, &mid], 2)?;
+    // Environment at waypoints and inside segments, and the volume's faces.
+    let (from, to) = (pred.narrow(2, 0, w - 1)?, pred.narrow(2, 1, w - 1)?);
+    let inside = |a: f64| -> candle_core::Result<Tensor> { (&from * (1.0 - a))? + (&to * a)? };
+    let k = cfg.env_samples_per_segment;
+    let mut points = vec![pred.clone()];
+    for s in 1..=k {
+        points.push(inside(s as f64 / (k + 1) as f64)?);
+    }
+    let points = Tensor::cat(&points, 2)?;
     let target = f64::from(world.thresholds.safety_distance_nu + cfg.margin_nu);
     let sd = world.sdf.distance(&points)?;
     let v3 = batch.valid.reshape((b, n, 1))?;
-    let l_env = ((target - sd)?.relu()?.broadcast_mul(&v3)?.sum_all()? / (agents * (2 * w - 1) as f64))?;
+    let l_env = ((target - sd)?.relu()?.broadcast_mul(&v3)?.sum_all()? / (agents * (w + k * (w - 1)) as f64))?;
     let s = f64::from(world.thresholds.safety_distance_nu);
     let lo = Tensor::from_vec(world.bounds.min.coords.iter().map(|x| x + s as f32).collect::<Vec<_>>(), 3, dev)?;
     let hi = Tensor::from_vec(world.bounds.max.coords.iter().map(|x| x - s as f32).collect::<Vec<_>>(), 3, dev)?;
     let out = (pred.broadcast_sub(&hi)?.relu()? + lo.broadcast_sub(&pred)?.relu()?)?;
     let l_bounds = (out.broadcast_mul(&v4)?.sum_all()? / (agents * w as f64))?;
-    // Inter-agent, simultaneous waypoints.
-    let diff = pred.unsqueeze(2)?.broadcast_sub(&pred.unsqueeze(1)?)?;
+    // Inter-agent, simultaneous waypoints (and midpoints).
+    let at = if cfg.inter_midpoints { Tensor::cat(&[&pred, &inside(0.5)?], 2)? } else { pred.clone() };
+    let samples = at.dim(2)?;
+    let diff = at.unsqueeze(2)?.broadcast_sub(&at.unsqueeze(1)?)?;
     let dist = (diff.sqr()?.sum(D::Minus1)? + 1e-12)?.sqrt()?;
     let eye = Tensor::eye(n, DType::F32, dev)?;
     let pair = batch.valid.unsqueeze(2)?.broadcast_mul(&batch.valid.unsqueeze(1)?)?.broadcast_mul(&(1.0 - eye)?)?;
     let pairs = pair.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
     let d_target = f64::from(world.thresholds.inter_distance_nu + cfg.margin_nu);
-    let l_inter = ((d_target - dist)?.relu()?.broadcast_mul(&pair.unsqueeze(3)?)?.sum_all()? / (pairs * w as f64))?;
+    let l_inter =
+        ((d_target - dist)?.relu()?.broadcast_mul(&pair.unsqueeze(3)?)?.sum_all()? / (pairs * samples as f64))?;
     // Length over the ground truth's.
     let seg_len = |p: &Tensor| -> candle_core::Result<Tensor> {
         ((p.narrow(2, 1, w - 1)? - p.narrow(2, 0, w - 1)?)?.sqr()?.sum(D::Minus1)? + 1e-12)?.sqrt()?.sum(D::Minus1)

@@ -177,13 +177,29 @@ mod pipeline {
         assert!(stderr(&o).contains("sum to 1"), "{}", stderr(&o));
 
         let model = dir.path().join("model");
-        let o = ntm(&["train", "--data", path(&data), "--out", path(&model), "--epochs", "1", "--n-max", "4"]);
+        for (flag, value, says) in [
+            ("--lambdas", "1,2,3", "four finite weights"),
+            ("--lambdas", "1,nan,1,1", "four finite weights"),
+            ("--margin-nu", "0.9", "--margin-nu must lie"),
+        ] {
+            let o = ntm(&["train", "--data", path(&data), "--out", path(&model), flag, value]);
+            assert_eq!(o.status.code(), Some(1), "{flag} {value}: {}", stderr(&o));
+            assert!(stderr(&o).contains(says), "{flag} {value}: {}", stderr(&o));
+            assert!(!model.exists(), "a refused run writes nothing");
+        }
+        let o = ntm(&["train", "--data", path(&data), "--out", path(&model), "--env-samples", "0"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        let o = ntm(&[
+            "train", "--data", path(&data), "--out", path(&model), "--epochs", "1", "--n-max", "4",
+            "--lambdas", "1,20,10,0.2", "--env-samples", "2",
+        ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let weights = model.join("model.safetensors");
         let info: serde_json::Value =
             serde_json::from_slice(&std::fs::read(model.join("model.json")).expect("json")).expect("parse");
         assert_eq!(info["env"], "stonehenge");
         assert_eq!(info["epochs_done"], 1);
+        assert_eq!(info["train"]["env_samples_per_segment"], 2);
         assert!(info["command"].as_str().expect("command").contains("train"));
         assert_eq!(info["dataset_sha256"].as_str().expect("hash").len(), 64);
 

@@ -6,7 +6,7 @@ use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, check_fleet};
 use ntm_common::{ExactSdf, Fleet, Point, Scene};
 use ntm_models::dataset::{GenerationConfig, SplitCounts, World, generate, read_split};
-use ntm_models::ntm::model::{ModelConfig, Network, seeded_init};
+use ntm_models::ntm::model::{ModelConfig, Network, context, neighbor_context, seeded_init};
 use ntm_models::ntm::sdf_tensor::SdfTensor;
 use ntm_models::ntm::train::{TrainConfig, TrainWorld, train};
 use ntm_models::ntm::{CHECKPOINT_FORMAT, CONTEXT_GRID_NU, CheckpointMeta, Ntm, NtmError, plan_and_refine};
@@ -25,7 +25,7 @@ fn every_parameter_of_both_variants_receives_a_gradient() {
         let x = Tensor::rand(-1f32, 1f32, (2, 3, 9, 3), &dev).expect("x");
         let context = Tensor::rand(-1f32, 1f32, (2, 3, 9, cfg.context_width()), &dev).expect("c");
         let valid = Tensor::from_vec(vec![1f32, 1.0, 0.0, 1.0, 1.0, 1.0], (2, 3), &dev).expect("valid");
-        let y = net.forward(&x, cfg.sdf_context.then_some(&context), &valid).expect("forward");
+        let y = net.forward(&x, (cfg.context_width() > 0).then_some(&context), &valid).expect("forward");
         // Endpoints are the inputs', exactly.
         let ends = |t: &Tensor, j| {
             t.narrow(2, j, 1).expect("narrow").flatten_all().expect("flat").to_vec1::<f32>().expect("vec")
@@ -42,6 +42,46 @@ fn every_parameter_of_both_variants_receives_a_gradient() {
             assert!(norm > 0.0, "{:?}: {name} has a zero gradient", cfg.variant);
         }
     }
+}
+
+#[test]
+fn the_neighbor_context_describes_the_other_agents_at_the_same_waypoint() {
+    // One fleet of three agents, two waypoints: agents 0 and 1 are 0.05 nu apart along x
+    // at waypoint 0 and 1 nu apart at waypoint 1; agent 2 is padding, placed on agent 0.
+    let positions = [
+        [0.0f32, 0.0, 0.5], [0.0, 0.0, 0.5], // agent 0
+        [0.05, 0.0, 0.5], [0.0, 1.0, 0.5], // agent 1
+        [0.0, 0.0, 0.5], [0.0, 0.0, 0.5], // agent 2 (padding)
+    ];
+    let flat: Vec<f32> = positions.iter().flatten().copied().collect();
+    let c = neighbor_context(&flat, 3, 2, &[1.0, 1.0, 0.0]);
+    let width = c.len() / 6;
+    let cell = |a: usize, j: usize| &c[(a * 2 + j) * width..(a * 2 + j + 1) * width];
+    let g = |d: f32, sigma: f32| (-d * d / (2.0 * sigma * sigma)).exp();
+    let close = |x: f32, y: f32| (x - y).abs() < 1e-5;
+    // Agent 0, waypoint 0: the near scale sees agent 1 at +x, the nearest is 0.05 / 0.2 away
+    // (not the padded agent sitting on it, at distance 0).
+    let a0 = cell(0, 0);
+    assert!(close(a0[0], g(0.05, 0.06).tanh()), "{a0:?}");
+    assert!(close(a0[1], (g(0.05, 0.06) * 0.05 / 0.06).tanh()) && a0[1] > 0.0);
+    assert!(close(a0[2], 0.0) && close(a0[3], 0.0));
+    assert!(close(a0[4], g(0.05, 0.2).tanh()));
+    assert!(close(a0[8], 0.25) && close(a0[9], 0.0) && close(a0[11], 0.25));
+    // Agent 1 sees the mirror image.
+    let a1 = cell(1, 0);
+    assert!(close(a1[1], -a0[1]) && close(a1[8], -0.25) && close(a1[0], a0[0]));
+    // Waypoint 1: 1 nu apart is beyond every scale; the nearest is clamped.
+    let far = cell(0, 1);
+    assert!(far[..8].iter().all(|&v| v.abs() < 1e-6), "{far:?}");
+    assert!(close(far[9], 1.0) && close(far[11], 1.0));
+    // The whole context of a model concatenates SDF, midpoint and neighbor parts per waypoint.
+    let cfg = ModelConfig::agent_token(2, 1.0);
+    let scene = Scene::builtin("stonehenge").expect("scene");
+    let exact = ExactSdf::new(&scene.mesh).expect("sdf");
+    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 16.0).expect("grid");
+    let all = context(&cfg, &grid, &flat, 3, &[1.0, 1.0, 0.0]).expect("context");
+    assert_eq!(all.len(), 6 * cfg.context_width());
+    assert_eq!(&all[cfg.context_width() - width..cfg.context_width()], a0);
 }
 
 #[test]

@@ -45,6 +45,16 @@ pub struct TrainArgs {
     /// the same command resumes.
     #[arg(long)]
     max_minutes: Option<f64>,
+    /// The loss weights λ1..λ4: ground truth, environment, inter-agent, distance.
+    #[arg(long, value_delimiter = ',', default_values_t = TrainConfig::default().lambdas)]
+    lambdas: Vec<f64>,
+    /// Extra clearance the hinge losses ask beyond the thresholds (nu).
+    #[arg(long, default_value_t = TrainConfig::default().margin_nu)]
+    margin_nu: f32,
+    /// Evenly spaced points inside each segment where the environment hinge also applies.
+    #[arg(long, default_value_t = TrainConfig::default().env_samples_per_segment as u64,
+          value_parser = clap::value_parser!(u64).range(1..=32))]
+    env_samples: u64,
 }
 
 fn load_meta(data: &Path) -> anyhow::Result<DatasetMeta> {
@@ -75,7 +85,21 @@ pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
         "full_attention" => ModelConfig::full_attention(w, dm.config.duration_s),
         _ => ModelConfig::agent_token(w, dm.config.duration_s),
     };
-    let cfg = TrainConfig { epochs: args.epochs, seed: args.seed, ..TrainConfig::default() };
+    let lambdas: [f64; 4] = match args.lambdas.as_slice() {
+        &[a, b, c, d] if args.lambdas.iter().all(|l| l.is_finite() && *l >= 0.0) => [a, b, c, d],
+        other => bail!("--lambdas takes four finite weights >= 0, got {other:?}"),
+    };
+    if !(args.margin_nu.is_finite() && (0.0..=0.5).contains(&args.margin_nu)) {
+        bail!("--margin-nu must lie in [0, 0.5] nu, got {}", args.margin_nu);
+    }
+    let cfg = TrainConfig {
+        epochs: args.epochs,
+        seed: args.seed,
+        lambdas,
+        margin_nu: args.margin_nu,
+        env_samples_per_segment: args.env_samples as usize,
+        ..TrainConfig::default()
+    };
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT,
         env: dm.config.env.clone(),
