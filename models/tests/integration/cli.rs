@@ -190,8 +190,19 @@ mod pipeline {
         let o = ntm(&["train", "--data", path(&data), "--out", path(&model), "--env-samples", "0"]);
         assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
         let o = ntm(&[
-            "train", "--data", path(&data), "--out", path(&model), "--epochs", "1", "--n-max", "4",
-            "--lambdas", "1,20,10,0.2", "--env-samples", "2",
+            "train",
+            "--data",
+            path(&data),
+            "--out",
+            path(&model),
+            "--epochs",
+            "1",
+            "--n-max",
+            "4",
+            "--lambdas",
+            "1,20,10,0.2",
+            "--env-samples",
+            "2",
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let weights = model.join("model.safetensors");

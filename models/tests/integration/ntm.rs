@@ -49,9 +49,12 @@ fn the_neighbor_context_describes_the_other_agents_at_the_same_waypoint() {
     // One fleet of three agents, two waypoints: agents 0 and 1 are 0.05 nu apart along x
     // at waypoint 0 and 1 nu apart at waypoint 1; agent 2 is padding, placed on agent 0.
     let positions = [
-        [0.0f32, 0.0, 0.5], [0.0, 0.0, 0.5], // agent 0
-        [0.05, 0.0, 0.5], [0.0, 1.0, 0.5], // agent 1
-        [0.0, 0.0, 0.5], [0.0, 0.0, 0.5], // agent 2 (padding)
+        [0.0f32, 0.0, 0.5],
+        [0.0, 0.0, 0.5], // agent 0
+        [0.05, 0.0, 0.5],
+        [0.0, 1.0, 0.5], // agent 1
+        [0.0, 0.0, 0.5],
+        [0.0, 0.0, 0.5], // agent 2 (padding)
     ];
     let flat: Vec<f32> = positions.iter().flatten().copied().collect();
     let c = neighbor_context(&flat, 3, 2, &[1.0, 1.0, 0.0]);
