@@ -4,9 +4,11 @@
 //! optimizer state (resumable), deterministic by seed.
 //!
 //! - `l_gt` (eq. 3): L1 between predicted and ground-truth waypoints.
-//! - `l_sdist` (eq. 4): `max(0, S + m - sdf(p))` at waypoints and segment midpoints, with the
+//! - `l_sdist` (eq. 4): `max(0, S + m - sdf(p))` at waypoints and at
+//!   `env_samples_per_segment` evenly spaced points inside every segment, with the
 //!   differentiable grid SDF; `l_bounds` the same hinge on the flyable volume's faces.
-//! - `l_inter` (eq. 5): `max(0, D + m - |p_i(t) - p_k(t)|)` for simultaneous waypoints.
+//! - `l_inter` (eq. 5): `max(0, D + m - |p_i(t) - p_k(t)|)` for simultaneous waypoints
+//!   (and segment midpoints, with `inter_midpoints`).
 //! - `l_dist` (eq. 6): `max(0, d - d̂)`, the predicted length's excess over the ground
 //!   truth's (the paper's "better than the ground truth" read as a penalty on detours).
 //!
