@@ -12,13 +12,28 @@ use tokio_util::sync::CancellationToken;
 
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
 
+/// Prints the swarm's report and asserts what every fabric test asks of it.
 fn assert_clean(r: &SwarmReport) {
+    eprintln!("{}", ntm_agent_sim::output::report_text(r));
     assert!(!r.timed_out, "the swarm timed out: {r:#?}");
     assert_eq!(r.arrived + r.departed, r.agents, "every drone arrives (or leaves as told): {r:#?}");
     assert_eq!(r.env_collisions, 0, "environment collisions: {:?}", r.collisions);
     assert_eq!(r.inter_collisions, 0, "inter-agent collisions: {:?}", r.collisions);
     assert_eq!(r.plan_gaps, 0, "plans lost");
     assert_eq!(r.bad_plans, 0, "undecodable plans");
+}
+
+/// Flies `config` on `sessions` (at most 300 s) and asserts a clean report.
+async fn fly(sessions: &[zenoh::Session], config: &swarm::SwarmConfig) -> anyhow::Result<SwarmReport> {
+    let (scene, sdf) = scene();
+    let report = within(
+        Duration::from_secs(300),
+        "the swarm",
+        swarm::run(sessions, scene, sdf, config, CancellationToken::new()),
+    )
+    .await??;
+    assert_clean(&report);
+    Ok(report)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -29,15 +44,7 @@ async fn sixty_four_drones_arrive_without_collisions() -> anyhow::Result<()> {
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config("f64"), planner).await?;
     let sessions = fabric.sessions(64).await?;
     let config = swarm_config("f64", missions(64, 1, "d"));
-    let (scene, sdf) = scene();
-    let report = within(
-        Duration::from_secs(300),
-        "the swarm",
-        swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()),
-    )
-    .await??;
-    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
-    assert_clean(&report);
+    let report = fly(&sessions, &config).await?;
     assert_eq!(report.arrived, 64);
     assert!(report.plans_received >= 64, "every drone got a plan");
     let summary = coordinator.stop().await?;
@@ -56,7 +63,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     config.joins = (16..24).map(|i| (i, 3.0 + 0.5 * (i - 16) as f64)).collect();
     config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
     let sessions = fabric.sessions(24).await?;
-    let (scene, sdf) = scene();
+    let (scene, _) = scene();
     // A monitor watches the same fleet until twenty drones have arrived.
     let monitor_session = fabric.session().await?;
     let watch = MonitorConfig {
@@ -69,14 +76,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
         let session = monitor_session.clone();
         tokio::spawn(async move { monitor::run(&session, scene, &watch, CancellationToken::new()).await })
     };
-    let report = within(
-        Duration::from_secs(300),
-        "the swarm",
-        swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()),
-    )
-    .await??;
-    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
-    assert_clean(&report);
+    let report = fly(&sessions, &config).await?;
     assert_eq!((report.arrived, report.departed), (20, 4));
     let seen = within(Duration::from_secs(30), "the monitor", monitor).await???;
     let arrived = seen.modes.values().filter(|m| **m == AgentMode::Arrived).count();
@@ -123,7 +123,6 @@ async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
     let second = RunningCoordinator::start(&fabric, coordinator_config("frs"), planner()).await?;
     let (report, sessions) = within(Duration::from_secs(300), "the swarm", swarm).await??;
     let report = report?;
-    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
     assert_clean(&report);
     assert_eq!(report.arrived, 16);
     let summary = second.stop().await?;
