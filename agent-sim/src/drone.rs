@@ -7,9 +7,13 @@
 //!   its first plan takes effect: the safety gate checked that plan against every
 //!   committed motion. A `hold` before the first plan keeps it on the pad.
 //! - A `follow` plan takes effect at the plan's `time_base_s` (it keeps flying what it
-//!   flies until then; a plan that arrives late takes effect at once and the drone
-//!   catches up within its speed limit). A `hold` makes it hover where it is at
-//!   `time_base_s`. `keep_last` changes nothing.
+//!   flies until then). A `hold` makes it hover where it is at `time_base_s`.
+//!   `keep_last` changes nothing.
+//! - A `follow` or `hold` that arrives after its `time_base_s` is *refused*: flying it
+//!   would mean a catch-up motion nobody gated against the other drones. The drone keeps
+//!   flying what it flies (on its pad it stays there) and re-announces its intent at once,
+//!   naming the refused plan's `seq`, so that the coordinator, which kept that motion
+//!   committed until this answer, plans it again from where it really is.
 //! - When the coordinator's liveliness token vanishes it holds where it is, at once,
 //!   and forgets the plan sequence (a new coordinator counts from 1).
 //! - Kinematics: each step it moves toward where its trajectory says it should be, at
@@ -80,6 +84,8 @@ pub struct Drone {
     pub plans_received: u64,
     /// `hold` plans taken in.
     pub holds: u64,
+    /// Plans refused because they arrived after their `time_base_s`.
+    pub late_refused: u64,
     intent_seq: u64,
     state_seq: u64,
 }
@@ -101,6 +107,7 @@ impl Drone {
             plan_gaps: 0,
             plans_received: 0,
             holds: 0,
+            late_refused: 0,
             intent_seq: 0,
             state_seq: 0,
         }
@@ -119,7 +126,8 @@ impl Drone {
         }
     }
 
-    /// Takes in a plan addressed to it (already decoded and validated) at mission time `now_s`.
+    /// Takes in a plan addressed to it (already decoded and validated) at mission time
+    /// `now_s`; refuses it if it is late (see the module doc).
     pub fn on_plan(&mut self, plan: &Plan, now_s: f64) -> Reaction {
         if !self.on_mission() || plan.seq <= self.last_plan_seq {
             return Reaction::None;
@@ -127,7 +135,11 @@ impl Drone {
         self.plan_gaps += plan.seq - self.last_plan_seq - 1;
         self.last_plan_seq = plan.seq;
         self.plans_received += 1;
-        let from_s = plan.time_base_s.max(now_s);
+        if plan.action != PlanAction::KeepLast && now_s > plan.time_base_s {
+            self.late_refused += 1;
+            return Reaction::IntentChanged;
+        }
+        let from_s = plan.time_base_s;
         match plan.action {
             PlanAction::Follow => {
                 let Ok(trajectory) = ntm_common::wire::from_rows(&plan.trajectory) else {
@@ -232,6 +244,7 @@ impl Drone {
             goal: from_point(&self.goal),
             trajectory,
             grounded: self.mode == AgentMode::Waiting && self.pending.is_none(),
+            plan_seq: Some(self.last_plan_seq),
         }
     }
 

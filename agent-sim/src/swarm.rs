@@ -97,6 +97,8 @@ pub struct SwarmReport {
     pub plan_gaps: u64,
     /// `hold` plans taken in.
     pub holds: u64,
+    /// Plans refused because they arrived after their `time_base_s` (never flown).
+    pub late_refused: u64,
     /// Plans that failed to decode (never expected).
     pub bad_plans: u64,
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
@@ -312,6 +314,7 @@ pub async fn run(
         plans_received: drones.iter().map(|d| d.plans_received).sum(),
         plan_gaps: drones.iter().map(|d| d.plan_gaps).sum(),
         holds: drones.iter().map(|d| d.holds).sum(),
+        late_refused: drones.iter().map(|d| d.late_refused).sum(),
         bad_plans,
         intent_to_plan_ms: Spread::of(&latencies_ms),
         round_latency_ms: Spread::of(&round_ms),

@@ -41,6 +41,8 @@ fn grounded(scene: &Scene, sdf: &ExactSdf, n: usize, seed: u64) -> Vec<RoundAgen
             following: None,
             failures: 0,
             grounded: true,
+            unconfirmed: false,
+            prior: None,
         })
         .collect()
 }

@@ -19,8 +19,13 @@ const SAME_START_NU: f32 = 1e-4;
 const CLOCK_SPAN: Duration = Duration::from_millis(300);
 /// Wall time after a lone observation at which the clock is taken to run in real time.
 const CLOCK_PATIENCE: Duration = Duration::from_secs(1);
-/// Distance under which an intent's trajectory is an echo of our plan's end (nu).
+/// Distance under which an intent's trajectory ends at its goal (nu).
 const SAME_END_NU: f32 = 1e-3;
+/// Distance under which an intent's row repeats our plan's row (nu): the wire carries
+/// the plan's float32 values exactly, so this only absorbs a client's own rounding.
+const SAME_ROW_NU: f32 = 1e-5;
+/// Time under which an intent's time base or row time repeats our plan's (s).
+const SAME_TIME_S: f64 = 1e-6;
 
 /// One agent of the fleet.
 #[derive(Clone, Debug, Default)]
@@ -37,6 +42,19 @@ struct Member {
     plan_seq: u64,
     /// Rounds in a row that told it to hold.
     failures: u32,
+    /// Our latest `follow` or `hold`, until the agent's intent answers it.
+    awaiting: Option<Awaiting>,
+}
+
+/// A plan sent and not yet answered: the agent may have taken it in time, or late (and
+/// then refused it and kept flying what it flew). Until its intent tells, both motions
+/// are committed.
+#[derive(Clone, Debug)]
+struct Awaiting {
+    /// The plan's `seq`.
+    seq: u64,
+    /// The airborne motion the agent flew before it (`None`: it was on the ground).
+    prior: Option<TimedTrajectory>,
 }
 
 #[derive(Clone, Debug)]
@@ -196,16 +214,22 @@ impl FleetState {
         }
         let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
         self.clock.observe(wall, timed.start_s());
+        member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
+        if member.awaiting.as_ref().is_some_and(|a| msg.plan_seq.is_some_and(|seen| seen < a.seq)) {
+            // Sent before our latest plan reached the agent: it says nothing of that plan.
+            return Ok(());
+        }
+        // It answers our latest plan (or comes from a client that does not say which plans
+        // it has seen, taken at its word): from now on it is what the agent flies.
+        member.awaiting = None;
         let echo = member.following.as_ref().is_some_and(|(_, plan)| {
-            let end = plan.trajectory.last().position;
-            (end - goal).norm() <= SAME_END_NU && (timed.trajectory.last().position - end).norm() <= SAME_END_NU
+            same_motion(plan, &timed) && (plan.trajectory.last().position - goal).norm() <= SAME_END_NU
         });
         if !echo {
             member.following = None;
             member.committed = Some(timed);
             self.dirty = true;
         }
-        member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
         Ok(())
     }
 
@@ -224,6 +248,8 @@ impl FleetState {
                     // An agent we sent up is airborne whatever its last intent said.
                     grounded: intent.grounded && m.following.is_none(),
                     failures: m.failures,
+                    unconfirmed: m.awaiting.is_some(),
+                    prior: m.awaiting.as_ref().and_then(|a| a.prior.clone()),
                 })
             })
             .collect()
@@ -244,6 +270,11 @@ impl FleetState {
                 continue;
             }
             member.plan_seq += 1;
+            if !matches!(decision, Decision::KeepLast(_)) {
+                // Not replanned while unanswered, so this is the motion it flies now.
+                let prior = member.committed.clone().filter(|_| !agent.grounded);
+                member.awaiting = Some(Awaiting { seq: member.plan_seq, prior });
+            }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => {
                     member.following = Some((member.plan_seq, plan.clone()));
@@ -272,4 +303,15 @@ impl FleetState {
         }
         plans
     }
+}
+
+/// Whether `b` repeats `a`: the same time base and the same rows (an agent's intent
+/// echoing the plan it took in).
+fn same_motion(a: &TimedTrajectory, b: &TimedTrajectory) -> bool {
+    let (ra, rb) = (a.trajectory.waypoints(), b.trajectory.waypoints());
+    (a.time_base_s - b.time_base_s).abs() <= SAME_TIME_S
+        && ra.len() == rb.len()
+        && ra.iter().zip(rb).all(|(x, y)| {
+            f64::from((x.t_s - y.t_s).abs()) <= SAME_TIME_S && (x.position - y.position).norm() <= SAME_ROW_NU
+        })
 }

@@ -86,8 +86,9 @@ pub struct CoordinatorConfig {
     pub settings: PlannerSettings,
     /// The least time a plan starts ahead of the latest mission time (mission s).
     pub lead_s: f64,
-    /// Wall time a round may take: the optimizer stops at it, and plans start this (plus
-    /// a delivery margin) ahead on the mission clock.
+    /// Wall time a round may take: the optimizer stops at it, and plans start this (or
+    /// the slowest of the last rounds, if longer; plus a delivery margin) ahead on the
+    /// mission clock, so that they reach their agents before they take effect.
     pub round_budget: Duration,
     /// Period of the rounds that look at the fleet without being triggered (wall).
     pub period: Duration,
@@ -126,6 +127,9 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
 /// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
+/// Planning rounds whose wall time the plans' lead is sized for (the slowest of them).
+const LEAD_WINDOW: usize = 16;
+
 /// Wall time the optimizer may spend on one plan-service request (both attempts).
 const SERVICE_BUDGET: Duration = Duration::from_secs(2);
 
@@ -161,6 +165,9 @@ pub async fn run(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut running: Option<tokio::task::JoinHandle<RoundResult>> = None;
     let mut round_id: u64 = 0;
+    // Wall time of the last planning rounds: a plan that arrives after its time base is
+    // refused by its agent, so plans start as far ahead as rounds really take.
+    let mut recent_rounds: std::collections::VecDeque<Duration> = std::collections::VecDeque::new();
     let tasks = tokio_util::task::TaskTracker::new();
     // One-shot requests plan one at a time beside the rounds: a flood of queries waits
     // instead of taking every core from the fleet.
@@ -224,7 +231,8 @@ pub async fn run(
                         net::put(p, plan).await;
                     }
                 }
-                let latency_ms = started.elapsed().as_secs_f64() * 1e3;
+                let took = started.elapsed();
+                let latency_ms = took.as_secs_f64() * 1e3;
                 let status = status_of(&config, &planner, round_id, &agents, &outcome, latency_ms, fleet.rejected_total);
                 net::put(&status_pub, &status).await;
                 summary.rounds += 1;
@@ -232,6 +240,10 @@ pub async fn run(
                     summary.planning_rounds += 1;
                     summary.plans += plans.len() as u64;
                     summary.latencies_ms.push(latency_ms);
+                    if recent_rounds.len() == LEAD_WINDOW {
+                        recent_rounds.pop_front();
+                    }
+                    recent_rounds.push_back(took);
                 }
                 // Held agents are tried again by the periodic rounds, not at once: what
                 // blocks them (another agent passing) needs time to move on.
@@ -247,7 +259,8 @@ pub async fn run(
             if !agents.is_empty() {
                 // The round finishes within its budget; its plans take effect after that
                 // and their delivery, on the mission clock.
-                let lead_s = config.lead_s.max(rate * (config.round_budget + DELIVERY_MARGIN).as_secs_f64());
+                let slowest = recent_rounds.iter().copied().fold(config.round_budget, Duration::max);
+                let lead_s = config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64());
                 let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
                 let t0_s = latest + lead_s;
                 let deadline = wall + config.round_budget;
@@ -370,6 +383,8 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
             following: None,
             failures: 0,
             grounded: true,
+            unconfirmed: false,
+            prior: None,
         });
     }
     let plan = |agents: &[RoundAgent]| {

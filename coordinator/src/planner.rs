@@ -15,7 +15,8 @@
 //!    `fallback_steps` when an A* proposal is in the round).
 //! 5. The safety gate: continuous environment check, speed limit, and continuous
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
-//!    true waypoints, not their grid samples). An agent that fails keeps its last plan if
+//!    true waypoints, not their grid samples, and the prior motion of every agent that has
+//!    not yet answered its latest plan). An agent that fails keeps its last plan if
 //!    that is still conflict-free, else it holds (hovers where it is at `t0`), and the
 //!    agents that pass are checked again against the held ones until nothing changes.
 //!
@@ -111,6 +112,13 @@ pub struct RoundAgent {
     pub failures: u32,
     /// It waits on the ground at its start: no obstacle to others until it takes off.
     pub grounded: bool,
+    /// Our latest plan to it is not answered yet (it may not have reached it in time): it
+    /// is not replanned until it answers, and [`RoundAgent::prior`] stays committed too.
+    pub unconfirmed: bool,
+    /// While [`RoundAgent::unconfirmed`]: the airborne motion it flew before that plan,
+    /// which it keeps flying if the plan reaches it late (`None`: it was on the ground).
+    /// Every plan for another agent is gated against it as well.
+    pub prior: Option<TimedTrajectory>,
 }
 
 /// What a replanned agent is told.
@@ -240,14 +248,21 @@ impl Planner {
                 path_length(&path) / self.settings.cruise_speed_nu_per_s
             })
             .fold(self.settings.min_horizon_s, f32::max);
-        let until_s = agents.iter().map(|a| a.committed.end_s()).fold(t0_s + f64::from(longest_horizon_s), f64::max);
+        let until_s = agents
+            .iter()
+            .flat_map(|a| std::iter::once(&a.committed).chain(&a.prior))
+            .map(TimedTrajectory::end_s)
+            .fold(t0_s + f64::from(longest_horizon_s), f64::max);
         let mut truths: Vec<Trajectory> = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
         let grounded: Vec<bool> = agents.iter().map(|a| a.grounded).collect();
         let before = self.check(&truths, &grounded);
         let conflicts_before = before.pairs.len() as u32;
         let at_goal = |a: &RoundAgent, t: &Trajectory| (t.last().position - a.goal).norm() <= AT_GOAL_NU;
         let replan: Vec<bool> = (0..n)
-            .map(|i| agents[i].following.is_none() || !before.valid(i) || !at_goal(&agents[i], &truths[i]))
+            .map(|i| {
+                !agents[i].unconfirmed
+                    && (agents[i].following.is_none() || !before.valid(i) || !at_goal(&agents[i], &truths[i]))
+            })
             .collect();
         let mut outcome = RoundOutcome {
             t0_s,
@@ -286,6 +301,11 @@ impl Planner {
         if until_s > truths.iter().map(|t| t0_s + f64::from(t.last().t_s)).fold(t0_s, f64::max) {
             truths = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
         }
+        let priors: Vec<(usize, Trajectory)> = agents
+            .iter()
+            .enumerate()
+            .filter_map(|(j, a)| Some((j, a.prior.as_ref()?.remainder(t0_s, until_s))))
+            .collect();
         let proposals = Fleet {
             trajectories: (0..n)
                 .map(|i| match replan[i] {
@@ -333,7 +353,9 @@ impl Planner {
                 j != i
                     && !stays_down(j, valid)
                     && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous)
-            })
+            }) || priors
+                .iter()
+                .any(|(j, prior)| *j != i && pair_collides(&committed[i], prior, &th, CheckMode::Continuous))
         };
         for i in (0..n).filter(|&i| replan[i] && !valid[i]) {
             tracing::debug!(agent = %agents[i].id, speed = max_speed_nu_per_s(&candidates[i]), "fails the environment or speed check");

@@ -36,6 +36,8 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
         following: None,
         failures: 0,
         grounded,
+        unconfirmed: false,
+        prior: None,
     }
 }
 
@@ -144,6 +146,7 @@ fn intent(agent: &str, seq: u64, start: Point, goal: Point) -> Vec<u8> {
         goal: p(goal),
         trajectory: vec![[0.0, p(start)[0], p(start)[1], p(start)[2]], [1.0, p(start)[0], p(start)[1], p(start)[2]]],
         grounded: true,
+        plan_seq: None,
     };
     wire::encode(&msg).expect("encode")
 }
@@ -175,4 +178,101 @@ fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
     assert!(fleet.round_agents().is_empty());
     fleet.on_liveliness(&keys.agent_alive(&a), true);
     fleet.on_intent(&keys.intent(&a), &intent("a", 1, Point::new(0.0, -0.5, 0.9), g), p, now).expect("a new drone");
+}
+
+#[test]
+fn an_unanswered_plan_keeps_the_prior_motion_committed() {
+    let p = planner();
+    let goal = Point::new(0.5, 0.5, 0.9);
+    // "sitter" was sent a plan away from the other's goal, but has not answered it: it may
+    // still be hovering at that goal, so the other cannot be sent there, and it is not
+    // replanned itself.
+    let sitter = RoundAgent {
+        following: Some(2),
+        unconfirmed: true,
+        prior: Some(TimedTrajectory::hover(goal, 0.0, 1.0)),
+        ..agent("sitter", Point::new(-0.5, 0.5, 0.9), Point::new(-0.5, 0.5, 0.9), false)
+    };
+    let mover = agent("mover", Point::new(-0.5, -0.5, 0.9), goal, true);
+    let agents = vec![sitter.clone(), mover.clone()];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert_eq!(out.decisions.iter().map(|(i, _, _)| *i).collect::<Vec<_>>(), vec![1], "{:?}", out.decisions);
+    assert!(matches!(out.decisions[0].1, Decision::Hold(_)), "{:?}", out.decisions);
+    // Answered (no prior), the same goal is free.
+    let answered = RoundAgent { unconfirmed: false, prior: None, ..sitter };
+    let out = p.round(&[answered, mover], 1.0, None).expect("round");
+    assert!(matches!(out.decisions.last(), Some((1, Decision::Follow(_), _))), "{:?}", out.decisions);
+}
+
+/// An intent of agent `a` flying `motion`, naming the plans it has seen.
+fn intent_flying(seq: u64, motion: &TimedTrajectory, goal: Point, plan_seq: Option<u64>) -> Vec<u8> {
+    let start = motion.trajectory.first().position;
+    let msg = AgentIntent {
+        v: WIRE_VERSION,
+        agent: Id::try_from("a").expect("id"),
+        seq,
+        time_base_s: motion.time_base_s,
+        start: wire::from_point(&start),
+        goal: wire::from_point(&goal),
+        trajectory: wire::to_rows(&motion.trajectory),
+        grounded: false,
+        plan_seq,
+    };
+    wire::encode(&msg).expect("encode")
+}
+
+#[test]
+fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let hovering = TimedTrajectory::hover(s, 1.0, 1.0);
+    let plan =
+        TimedTrajectory { time_base_s: 2.0, trajectory: ntm_common::Trajectory::line(s, g, 8, 10.0).expect("line") };
+    let now = Instant::now();
+    // Sends the plan to an airborne agent; returns the fleet and the round's view of it.
+    let sent = || {
+        let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+        fleet.on_liveliness(&keys.agent_alive(&a), true);
+        fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
+        let agents = fleet.round_agents();
+        let outcome = ntm_coordinator::planner::RoundOutcome {
+            t0_s: 2.0,
+            decisions: vec![(0, Decision::Follow(plan.clone()), plan.clone())],
+            conflicts_before: 0,
+            conflicts_after: 0,
+            ecr_after: 0.0,
+            icr_after: 0.0,
+            used_network: false,
+            steps: 0,
+            network_s: 0.0,
+        };
+        let plans = fleet.apply(1, &agents, &outcome);
+        assert_eq!(plans.len(), 1);
+        fleet.dirty = false;
+        fleet
+    };
+    let view = |fleet: &FleetState| fleet.round_agents().pop().expect("agent");
+
+    let mut fleet = sent();
+    let awaiting = view(&fleet);
+    assert!(awaiting.unconfirmed);
+    assert_eq!(awaiting.prior.as_ref(), Some(&hovering), "the hover it flew stays committed");
+    assert_eq!(awaiting.committed, plan);
+    // An intent sent before the plan reached the agent says nothing of it.
+    fleet.on_intent(&keys.intent(&a), &intent_flying(2, &hovering, g, Some(0)), p, now).expect("accepted");
+    assert!(view(&fleet).unconfirmed && !fleet.dirty);
+    // The echo of the plan confirms it: it is followed, nothing to replan.
+    fleet.on_intent(&keys.intent(&a), &intent_flying(3, &plan, g, Some(1)), p, now).expect("accepted");
+    let confirmed = view(&fleet);
+    assert!(!confirmed.unconfirmed && confirmed.prior.is_none() && !fleet.dirty);
+    assert_eq!((confirmed.following, &confirmed.committed), (Some(1), &plan));
+
+    // Refused as late: what the agent still flies becomes the commitment, and it is replanned.
+    let mut fleet = sent();
+    fleet.on_intent(&keys.intent(&a), &intent_flying(2, &hovering, g, Some(1)), p, now).expect("accepted");
+    let refused = view(&fleet);
+    assert!(!refused.unconfirmed && refused.prior.is_none() && fleet.dirty);
+    assert_eq!((refused.following, &refused.committed), (None, &hovering));
 }

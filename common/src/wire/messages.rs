@@ -142,6 +142,12 @@ pub struct AgentIntent {
     /// no obstacle to others until a plan takes it up); absent means false (airborne).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub grounded: bool,
+    /// The `seq` of the latest plan the agent has taken in from this coordinator, flown or
+    /// refused as late; 0 before the first. It tells the coordinator whether this intent
+    /// answers its latest plan or was sent before that plan reached the agent. Absent for
+    /// a client that does not track it: its intents are taken as answers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plan_seq: Option<u64>,
 }
 
 impl WireMessage for AgentIntent {

@@ -24,6 +24,7 @@ fn intent() -> AgentIntent {
         goal: [0.75, -0.5, 0.25],
         trajectory: vec![[0.0, -0.5, 0.25, 0.5], [2.0, 0.75, -0.5, 0.25]],
         grounded: false,
+        plan_seq: None,
     }
 }
 

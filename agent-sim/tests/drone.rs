@@ -1,0 +1,118 @@
+//! One drone without the network: plans take effect at their time base, and a plan that
+//! arrives after it is refused (never flown), on the pad and in flight.
+
+use ntm_agent_sim::drone::{Drone, Reaction};
+use ntm_common::wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
+use ntm_common::{Point, Trajectory};
+
+const SPEED_NU_PER_S: f32 = 0.25;
+
+fn drone() -> Drone {
+    Drone::new(Id::try_from("d").expect("id"), Point::new(-0.5, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), SPEED_NU_PER_S)
+}
+
+/// A `follow` plan with `seq` from `from` to the drone's goal over 10 s, starting at `time_base_s`.
+fn follow(seq: u64, time_base_s: f64, from: Point) -> Plan {
+    let line = Trajectory::line(from, Point::new(0.5, 0.0, 0.5), 8, 10.0).expect("line");
+    Plan {
+        v: WIRE_VERSION,
+        agent: Id::try_from("d").expect("id"),
+        round: seq,
+        seq,
+        intent_seq: 1,
+        action: PlanAction::Follow,
+        valid: true,
+        keep_seq: None,
+        time_base_s,
+        trajectory: to_rows(&line),
+    }
+}
+
+/// Steps `d` from `t0_s` to `t1_s` in 0.05 s steps; returns whether it was ever in the airspace.
+fn fly(d: &mut Drone, t0_s: f64, t1_s: f64) -> bool {
+    let mut airborne = false;
+    let mut t = t0_s;
+    while t < t1_s {
+        let next = (t + 0.05).min(t1_s);
+        airborne |= d.step(t, next).is_some();
+        t = next;
+    }
+    airborne
+}
+
+#[test]
+fn a_plan_in_time_takes_effect_at_its_time_base_and_is_echoed() {
+    let mut d = drone();
+    let plan = follow(1, 2.0, d.start);
+    assert_eq!(d.on_plan(&plan, 1.5), Reaction::IntentChanged);
+    let intent = d.intent(1.5);
+    // The intent repeats the plan exactly and names it: the coordinator's confirmation.
+    assert_eq!((intent.time_base_s, &intent.trajectory, intent.plan_seq), (2.0, &plan.trajectory, Some(1)));
+    assert!(!intent.grounded);
+    assert!(!fly(&mut d, 1.5, 1.95), "it stays on its pad until the plan's time base");
+    assert!(fly(&mut d, 1.95, 4.0));
+    assert_eq!(d.mode, AgentMode::Flying);
+    let planned = from_rows(&plan.trajectory).expect("rows").position_at(2.0);
+    assert!((d.position - planned).norm() < 1e-3, "on the plan: {:?} vs {planned:?}", d.position);
+    assert_eq!(d.late_refused, 0);
+}
+
+#[test]
+fn a_late_first_plan_is_refused_and_the_drone_stays_on_its_pad() {
+    let mut d = drone();
+    // It should have taken effect at 2.0 s; it arrives at 2.3 s.
+    assert_eq!(d.on_plan(&follow(1, 2.0, d.start), 2.3), Reaction::IntentChanged);
+    assert_eq!(d.late_refused, 1);
+    assert!(!fly(&mut d, 2.3, 6.0), "a refused first plan never takes the drone up");
+    assert_eq!((d.mode, d.position), (AgentMode::Waiting, d.start));
+    // It asks again from the pad, naming the plan it refused.
+    let intent = d.intent(6.0);
+    assert!(intent.grounded);
+    assert_eq!(intent.plan_seq, Some(1));
+    assert_eq!(from_rows(&intent.trajectory).expect("rows").first().position, d.start);
+    // A later plan in time is flown.
+    assert_eq!(d.on_plan(&follow(2, 6.5, d.start), 6.1), Reaction::IntentChanged);
+    assert!(fly(&mut d, 6.1, 7.0));
+    assert_eq!(d.mode, AgentMode::Flying);
+}
+
+#[test]
+fn a_late_replan_in_flight_is_refused_and_the_drone_keeps_its_plan() {
+    let mut d = drone();
+    let first = follow(1, 1.0, d.start);
+    d.on_plan(&first, 0.5);
+    fly(&mut d, 0.5, 3.0);
+    let flown = from_rows(&first.trajectory).expect("rows");
+    // A replan toward a point off the line, due at 3.0 s, arrives at 3.4 s.
+    let mut detour = follow(2, 3.0, d.position);
+    detour.trajectory[1] = [detour.trajectory[1][0], detour.trajectory[1][1], 0.4, 0.5];
+    assert_eq!(d.on_plan(&detour, 3.4), Reaction::IntentChanged);
+    assert!(fly(&mut d, 3.0, 5.0));
+    let on_first = flown.position_at(4.0);
+    assert!((d.position - on_first).norm() < 1e-3, "still on plan 1: {:?} vs {on_first:?}", d.position);
+    assert_eq!((d.plan_seq(), d.late_refused), (Some(1), 1));
+    let intent = d.intent(5.0);
+    assert_eq!((intent.time_base_s, &intent.trajectory, intent.plan_seq), (1.0, &first.trajectory, Some(2)));
+}
+
+#[test]
+fn a_late_hold_is_refused_and_keep_last_is_never_late() {
+    let mut d = drone();
+    let first = follow(1, 1.0, d.start);
+    d.on_plan(&first, 0.5);
+    fly(&mut d, 0.5, 2.0);
+    let hold = Plan { action: PlanAction::Hold, valid: false, trajectory: Vec::new(), ..follow(2, 1.5, d.start) };
+    assert_eq!(d.on_plan(&hold, 2.0), Reaction::IntentChanged);
+    assert_eq!((d.holds, d.late_refused), (0, 1));
+    fly(&mut d, 2.0, 3.0);
+    assert_eq!((d.mode, d.plan_seq()), (AgentMode::Flying, Some(1)));
+    let keep = Plan {
+        action: PlanAction::KeepLast,
+        valid: false,
+        keep_seq: Some(1),
+        trajectory: Vec::new(),
+        ..follow(3, 2.5, d.start)
+    };
+    assert_eq!(d.on_plan(&keep, 3.0), Reaction::None);
+    assert_eq!((d.late_refused, d.plan_seq()), (1, Some(1)));
+}
