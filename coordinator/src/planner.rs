@@ -16,7 +16,8 @@
 //! 5. The safety gate: continuous environment check, speed limit, and continuous
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
-//!    not yet answered its latest plan). An agent that fails keeps its last plan if
+//!    not yet answered its latest plan). Agents taking off from their pads are dropped
+//!    before airborne ones. An agent that fails keeps its last plan if
 //!    that is still conflict-free, else it holds (hovers where it is at `t0`), and the
 //!    agents that pass are checked again against the held ones until nothing changes.
 //!
@@ -360,7 +361,14 @@ impl Planner {
         for i in (0..n).filter(|&i| replan[i] && !valid[i]) {
             tracing::debug!(agent = %agents[i].id, speed = max_speed_nu_per_s(&candidates[i]), "fails the environment or speed check");
         }
-        while let Some(i) = (0..n).find(|&i| replan[i] && valid[i] && collides_with_others(i, &committed, &valid)) {
+        // Agents on their pads give way first: they wait safely where they are, while an
+        // airborne agent dropped for a take-off that then fails itself would hover in the
+        // way of that take-off, and the two would hold each other forever.
+        let conflicting = |on_pad: bool, committed: &[Trajectory], valid: &[bool]| {
+            (0..n)
+                .find(|&i| replan[i] && valid[i] && grounded[i] == on_pad && collides_with_others(i, committed, valid))
+        };
+        while let Some(i) = conflicting(true, &committed, &valid).or_else(|| conflicting(false, &committed, &valid)) {
             tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion");
             valid[i] = false;
             committed[i] = hover(i);

@@ -276,3 +276,19 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     assert!(!refused.unconfirmed && refused.prior.is_none() && fleet.dirty);
     assert_eq!((refused.following, &refused.committed), (None, &hovering));
 }
+
+#[test]
+fn an_agent_on_its_pad_gives_way_to_an_airborne_agent_hovering_next_to_it() {
+    let p = planner();
+    // Measured in a 256-drone run: a drone held in the air 0.02 nu from another's pad,
+    // each dropped by the gate for the other's candidate, both held round after round.
+    let pad = Point::new(-0.297, 0.121, 0.9);
+    let hovering = agent("hovering", Point::new(-0.290, 0.103, 0.9), Point::new(-0.36, 0.6, 0.9), false);
+    let waiting = agent("waiting", pad, Point::new(0.5, -0.5, 0.9), true);
+    let agents = vec![hovering, waiting];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    let decision = |k: usize| out.decisions.iter().find(|(i, _, _)| *i == k).map(|(_, d, _)| d.clone());
+    assert!(matches!(decision(0), Some(Decision::Follow(_))), "the airborne one moves on: {:?}", out.decisions);
+    assert!(matches!(decision(1), Some(Decision::Hold(_))), "the grounded one waits: {:?}", out.decisions);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+}
