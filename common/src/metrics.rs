@@ -82,13 +82,17 @@ pub fn env_collides(
 ///
 /// Walks the segment: at a point of signed distance `d`, every point within
 /// `d - S` is at least `S` from obstacles (the SDF is 1-Lipschitz), so the walk may skip
-/// that far; elsewhere it steps `S / 2`. Any lower bound of `d` keeps this sound, so the
+/// that far; elsewhere it steps `S / 32`. Any lower bound of `d` keeps this sound, so the
 /// walk uses [`ExactSdf::lower_bound`] and queries the exact distance only where the
 /// bound is below `S`.
+///
+/// Guarantee: a segment that comes closer than `S − S / 64` anywhere is found (between two
+/// samples `h` apart the distance dips at most `h / 2` below the samples'); one that
+/// only grazes `S` within that band may pass.
 pub fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu: f32) -> bool {
     let ab = b - a;
     let len = ab.norm();
-    let min_step = (safety_distance_nu / 2.0).max(MIN_STEP_NU);
+    let min_step = (safety_distance_nu / 32.0).max(MIN_STEP_NU);
     let mut s = 0.0f32;
     loop {
         let p = if len > 0.0 { a + ab * (s / len) } else { *a };

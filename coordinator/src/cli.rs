@@ -42,6 +42,10 @@ pub struct Args {
     /// Speed no plan may demand (nu/s): the drones' limit.
     #[arg(long, default_value_t = 0.25)]
     pub max_speed: f32,
+    /// Distance plans keep beyond the safety distances for the drones' tracking error (nu;
+    /// twice between agents).
+    #[arg(long, default_value_t = 0.0025)]
+    pub tracking_margin_nu: f32,
     /// Shortest planning horizon (mission s).
     #[arg(long, default_value_t = 4.0)]
     pub min_horizon_s: f32,
@@ -73,6 +77,10 @@ impl TryFrom<&Args> for CoordinatorConfig {
         if !(a.lead_s.is_finite() && a.lead_s >= 0.0) {
             return Err(InvalidArg { flag: "lead-s", detail: format!("{} is not a non-negative number", a.lead_s) });
         }
+        if !(a.tracking_margin_nu.is_finite() && a.tracking_margin_nu >= 0.0) {
+            let detail = format!("{} is not a non-negative number", a.tracking_margin_nu);
+            return Err(InvalidArg { flag: "tracking-margin-nu", detail });
+        }
         if a.cruise_speed > a.max_speed {
             return Err(InvalidArg {
                 flag: "cruise-speed",
@@ -98,6 +106,7 @@ impl TryFrom<&Args> for CoordinatorConfig {
                 max_speed_nu_per_s: a.max_speed,
                 min_horizon_s: a.min_horizon_s,
                 segments: 32,
+                tracking_margin_nu: a.tracking_margin_nu,
             },
             lead_s: a.lead_s,
             round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),

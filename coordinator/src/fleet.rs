@@ -55,6 +55,9 @@ struct Awaiting {
     seq: u64,
     /// The airborne motion the agent flew before it (`None`: it was on the ground).
     prior: Option<TimedTrajectory>,
+    /// Our plan it followed before it, if any: an agent that refuses the new plan late
+    /// goes on following that one.
+    followed: Option<(u64, TimedTrajectory)>,
 }
 
 #[derive(Clone, Debug)]
@@ -221,12 +224,13 @@ impl FleetState {
         }
         // It answers our latest plan (or comes from a client that does not say which plans
         // it has seen, taken at its word): from now on it is what the agent flies.
-        member.awaiting = None;
-        let echo = member.following.as_ref().is_some_and(|(_, plan)| {
+        let followed = member.awaiting.take().and_then(|a| a.followed);
+        let flies = |plan: &TimedTrajectory| {
             same_motion(plan, &timed) && (plan.trajectory.last().position - goal).norm() <= SAME_END_NU
-        });
-        if !echo {
-            member.following = None;
+        };
+        if !member.following.as_ref().is_some_and(|(_, plan)| flies(plan)) {
+            // A refusal (it still flies the plan before, if that was ours) or a new intent.
+            member.following = followed.filter(|(_, plan)| flies(plan));
             member.committed = Some(timed);
             self.dirty = true;
         }
@@ -273,7 +277,7 @@ impl FleetState {
             if !matches!(decision, Decision::KeepLast(_)) {
                 // Not replanned while unanswered, so this is the motion it flies now.
                 let prior = member.committed.clone().filter(|_| !agent.grounded);
-                member.awaiting = Some(Awaiting { seq: member.plan_seq, prior });
+                member.awaiting = Some(Awaiting { seq: member.plan_seq, prior, followed: member.following.clone() });
             }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => {

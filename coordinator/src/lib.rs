@@ -105,6 +105,8 @@ pub struct RunSummary {
     pub plans: u64,
     /// Payloads rejected.
     pub rejected_total: u64,
+    /// Rounds dropped because they finished after their plans would have taken effect.
+    pub late_rounds: u64,
     /// Latency of each planning round (ms), in order.
     pub latencies_ms: Vec<f64>,
 }
@@ -127,7 +129,7 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
 /// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
-/// Planning rounds whose wall time the plans' lead is sized for (the slowest of them).
+/// Rounds whose wall time the plans' lead is sized for (the slowest of them).
 const LEAD_WINDOW: usize = 16;
 
 /// Wall time the optimizer may spend on one plan-service request (both attempts).
@@ -224,26 +226,36 @@ pub async fn run(
             } => {
                 running = None;
                 let (agents, outcome, started) = done.map_err(|e| CoordinatorError::Task(e.to_string()))??;
-                round_id += 1;
-                let plans = fleet.apply(round_id, &agents, &outcome);
-                for plan in &plans {
-                    if let Some(p) = plan_pubs.get(&plan.agent) {
-                        net::put(p, plan).await;
-                    }
-                }
                 let took = started.elapsed();
-                let latency_ms = took.as_secs_f64() * 1e3;
-                let status = status_of(&config, &planner, round_id, &agents, &outcome, latency_ms, fleet.rejected_total);
-                net::put(&status_pub, &status).await;
-                summary.rounds += 1;
-                if !plans.is_empty() {
-                    summary.planning_rounds += 1;
-                    summary.plans += plans.len() as u64;
-                    summary.latencies_ms.push(latency_ms);
-                    if recent_rounds.len() == LEAD_WINDOW {
-                        recent_rounds.pop_front();
+                if recent_rounds.len() == LEAD_WINDOW {
+                    recent_rounds.pop_front();
+                }
+                recent_rounds.push_back(took);
+                let wall = Instant::now();
+                let margin_s = fleet.clock.rate(wall).unwrap_or(1.0) * DELIVERY_MARGIN.as_secs_f64();
+                if !outcome.is_noop() && fleet.clock.now_s(wall).is_some_and(|now_s| now_s + margin_s > outcome.t0_s) {
+                    // Its plans would reach their agents after they take effect, and be
+                    // refused: plan again at once, with a lead sized for this round.
+                    tracing::info!(took_ms = took.as_secs_f64() * 1e3, "round finished after its plans' start; replanning");
+                    summary.late_rounds += 1;
+                    fleet.dirty = true;
+                } else {
+                    round_id += 1;
+                    let plans = fleet.apply(round_id, &agents, &outcome);
+                    for plan in &plans {
+                        if let Some(p) = plan_pubs.get(&plan.agent) {
+                            net::put(p, plan).await;
+                        }
                     }
-                    recent_rounds.push_back(took);
+                    let latency_ms = started.elapsed().as_secs_f64() * 1e3;
+                    let status = status_of(&config, &planner, round_id, &agents, &outcome, latency_ms, fleet.rejected_total);
+                    net::put(&status_pub, &status).await;
+                    summary.rounds += 1;
+                    if !plans.is_empty() {
+                        summary.planning_rounds += 1;
+                        summary.plans += plans.len() as u64;
+                        summary.latencies_ms.push(latency_ms);
+                    }
                 }
                 // Held agents are tried again by the periodic rounds, not at once: what
                 // blocks them (another agent passing) needs time to move on.

@@ -17,9 +17,11 @@
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
 //!    not yet answered its latest plan). Agents taking off from their pads are dropped
-//!    before airborne ones. An agent that fails keeps its last plan if
-//!    that is still conflict-free, else it holds (hovers where it is at `t0`), and the
-//!    agents that pass are checked again against the held ones until nothing changes.
+//!    before airborne ones. An agent that fails keeps what it flies when it can
+//!    (keep_last for our last plan; a hold when it stands still): the others were gated
+//!    against that motion when it was committed. Only an agent flying a path of its own
+//!    holds where it is at `t0` instead. The agents that pass are checked again against
+//!    the failed ones' motions until nothing changes.
 //!
 //! Nothing that failed a check is ever returned as [`Decision::Follow`].
 
@@ -65,7 +67,7 @@ pub enum PlannerError {
 /// The planner's settings.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct PlannerSettings {
-    /// The safety distances the gate enforces.
+    /// The safety distances of the airspace (plans keep them plus `tracking_margin_nu`).
     pub thresholds: Thresholds,
     /// Optimizer steps after the network (or from the proposals, without a model).
     pub refine_steps: usize,
@@ -80,11 +82,17 @@ pub struct PlannerSettings {
     pub fallback_steps: usize,
     /// Segments per planned trajectory (the model's waypoints − 1 when a model is loaded).
     pub segments: usize,
+    /// Distance the planner keeps beyond the safety distances (nu; beyond the distance to
+    /// obstacles once, beyond the distance between agents twice): how far a drone may
+    /// stray from its plan while tracking it. agent-sim's drones cut a corner by at most
+    /// their speed × step / 2 (0.25 nu/s × 0.02 s / 2 = 0.0025 nu).
+    pub tracking_margin_nu: f32,
 }
 
 impl Default for PlannerSettings {
     /// The coordinator's defaults (its flags' defaults): 10 refinement steps, 150 fallback
-    /// steps, cruise 0.1 nu/s, limit 0.25 nu/s, horizon at least 4 s, 32 segments.
+    /// steps, cruise 0.1 nu/s, limit 0.25 nu/s, horizon at least 4 s, 32 segments, a
+    /// tracking margin of 0.0025 nu.
     fn default() -> Self {
         Self {
             thresholds: Thresholds::default(),
@@ -94,6 +102,7 @@ impl Default for PlannerSettings {
             max_speed_nu_per_s: 0.25,
             min_horizon_s: 4.0,
             segments: 32,
+            tracking_margin_nu: 0.0025,
         }
     }
 }
@@ -173,6 +182,8 @@ pub struct Planner {
     occupancy: OccupancyGrid,
     ntm: Option<Ntm>,
     settings: PlannerSettings,
+    /// The distances every plan keeps: the settings' thresholds plus the tracking margin.
+    gate: Thresholds,
 }
 
 impl Planner {
@@ -189,10 +200,15 @@ impl Planner {
         if let Some(m) = &ntm {
             settings.segments = m.meta().model.waypoints - 1;
         }
-        let margin = OccupancyGrid::margin_for(settings.thresholds.safety_distance_nu, SEARCH_CELL_NU);
+        let gate = Thresholds {
+            safety_distance_nu: settings.thresholds.safety_distance_nu + settings.tracking_margin_nu,
+            inter_distance_nu: settings.thresholds.inter_distance_nu + 2.0 * settings.tracking_margin_nu,
+            ..settings.thresholds
+        };
+        let margin = OccupancyGrid::margin_for(gate.safety_distance_nu, SEARCH_CELL_NU);
         let occupancy = OccupancyGrid::from_sdf(&exact, &scene.bounds, SEARCH_CELL_NU, margin)
             .map_err(|e| PlannerError::Scene(e.to_string()))?;
-        Ok(Self { scene, exact, grid, occupancy, ntm, settings })
+        Ok(Self { scene, exact, grid, occupancy, ntm, settings, gate })
     }
 
     /// The scene.
@@ -210,6 +226,11 @@ impl Planner {
         &self.settings
     }
 
+    /// The distances every plan keeps (the settings' thresholds plus the tracking margin).
+    pub fn gate_thresholds(&self) -> &Thresholds {
+        &self.gate
+    }
+
     /// Which planner runs.
     pub fn kind(&self) -> PlannerKind {
         if self.ntm.is_some() { PlannerKind::Ntm } else { PlannerKind::OptimizerOnly }
@@ -217,11 +238,11 @@ impl Planner {
 
     /// Whether `p` keeps the safety distance from obstacles.
     pub fn is_free(&self, p: &Point) -> bool {
-        self.exact.distance(p) >= self.settings.thresholds.safety_distance_nu
+        self.exact.distance(p) >= self.gate.safety_distance_nu
     }
 
     fn optimizer(&self) -> Optimizer<'_> {
-        let th = self.settings.thresholds;
+        let th = self.gate;
         let cfg = match self.ntm {
             Some(_) => OptimizerConfig::refinement(th),
             None => OptimizerConfig { thresholds: th, check_every: 5, ..OptimizerConfig::default() },
@@ -237,7 +258,7 @@ impl Planner {
         t0_s: f64,
         deadline: Option<Instant>,
     ) -> Result<RoundOutcome, PlannerError> {
-        let th = self.settings.thresholds;
+        let th = self.gate;
         let n = agents.len();
         // Truths must cover every plan this round can make: an agent whose declared motion
         // ends (hovering) stays where it ended, and is checked there, for as long as the
@@ -335,6 +356,15 @@ impl Planner {
         // The gate.
         let hover =
             |i: usize| TimedTrajectory::hover(truths[i].first().position, 0.0, (until_s - t0_s) as f32).trajectory;
+        // What an agent that fails flies instead: its truth, when that can be kept (our
+        // plan: keep_last; standing still: a hold is the same motion). Every other
+        // committed motion was gated against it, so keeping it changes nothing for them,
+        // even when a re-check of its remainder now flags it. Only an agent flying a path
+        // of its own hovers where it is at t0 instead, and the candidates are checked
+        // against that hover.
+        let keeps_truth: Vec<bool> =
+            (0..n).map(|i| agents[i].following.is_some() || is_stationary(&truths[i])).collect();
+        let fallback = |i: usize| if keeps_truth[i] { truths[i].clone() } else { hover(i) };
         let mut committed: Vec<Trajectory> = truths.clone();
         let mut valid = vec![false; n];
         for i in (0..n).filter(|&i| replan[i]) {
@@ -345,7 +375,7 @@ impl Planner {
                 th.safety_distance_nu,
                 CheckMode::Continuous,
             ) && max_speed_nu_per_s(&candidates[i]) <= self.settings.max_speed_nu_per_s;
-            committed[i] = if valid[i] { candidates[i].clone() } else { hover(i) };
+            committed[i] = if valid[i] { candidates[i].clone() } else { fallback(i) };
         }
         // Agents still on the ground after this round (not sent up) are no obstacles.
         let stays_down = |j: usize, valid: &[bool]| grounded[j] && !valid[j];
@@ -371,22 +401,14 @@ impl Planner {
         while let Some(i) = conflicting(true, &committed, &valid).or_else(|| conflicting(false, &committed, &valid)) {
             tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion");
             valid[i] = false;
-            committed[i] = hover(i);
+            committed[i] = fallback(i);
         }
         for i in (0..n).filter(|&i| replan[i]) {
             let decision = if valid[i] {
                 Decision::Follow(TimedTrajectory { time_base_s: t0_s, trajectory: candidates[i].clone() })
             } else {
-                let keep = agents[i].following.filter(|_| {
-                    let mut with_last = committed.clone();
-                    with_last[i] = truths[i].clone();
-                    before.env.get(i) == Some(&false) && !collides_with_others(i, &with_last, &valid)
-                });
-                match keep {
-                    Some(seq) => {
-                        committed[i] = truths[i].clone();
-                        Decision::KeepLast(seq)
-                    }
+                match agents[i].following.filter(|_| keeps_truth[i]) {
+                    Some(seq) => Decision::KeepLast(seq),
                     None => Decision::Hold(truths[i].first().position),
                 }
             };
@@ -407,7 +429,7 @@ impl Planner {
     /// A* (shortcut) from `from` to `goal` keeping the safety distance, if one is found.
     fn search(&self, from: Point, goal: Point) -> Option<Vec<Point>> {
         let q = PathQuery {
-            safety_nu: self.settings.thresholds.safety_distance_nu,
+            safety_nu: self.gate.safety_distance_nu,
             shortcut_slack_nu: SEARCH_SLACK_NU,
             max_expansions: SEARCH_EXPANSIONS,
         };
@@ -418,8 +440,7 @@ impl Planner {
     /// ground (`grounded[i]`): it is not in the airspace.
     fn check(&self, trajectories: &[Trajectory], grounded: &[bool]) -> ntm_common::metrics::FleetCheck {
         let fleet = Fleet { trajectories: trajectories.to_vec() };
-        let mut c =
-            check_fleet(&fleet, &self.exact, &self.scene.bounds, &self.settings.thresholds, CheckMode::Continuous);
+        let mut c = check_fleet(&fleet, &self.exact, &self.scene.bounds, &self.gate, CheckMode::Continuous);
         c.pairs.retain(|&(i, k)| !grounded[i] && !grounded[k]);
         c.inter = vec![false; trajectories.len()];
         for &(i, k) in &c.pairs {
@@ -428,6 +449,12 @@ impl Planner {
         }
         c
     }
+}
+
+/// Whether `t` stays at one point (a hover, or waiting on a pad).
+fn is_stationary(t: &Trajectory) -> bool {
+    let first = t.first().position;
+    t.waypoints().iter().all(|w| (w.position - first).norm() <= 1e-6)
 }
 
 fn rate(count: usize, of: usize) -> f64 {

@@ -238,15 +238,8 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
         fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
         let agents = fleet.round_agents();
         let outcome = ntm_coordinator::planner::RoundOutcome {
-            t0_s: 2.0,
             decisions: vec![(0, Decision::Follow(plan.clone()), plan.clone())],
-            conflicts_before: 0,
-            conflicts_after: 0,
-            ecr_after: 0.0,
-            icr_after: 0.0,
-            used_network: false,
-            steps: 0,
-            network_s: 0.0,
+            ..round_outcome(2.0)
         };
         let plans = fleet.apply(1, &agents, &outcome);
         assert_eq!(plans.len(), 1);
@@ -275,6 +268,37 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let refused = view(&fleet);
     assert!(!refused.unconfirmed && refused.prior.is_none() && fleet.dirty);
     assert_eq!((refused.following, &refused.committed), (None, &hovering));
+
+    // Following plan 1, it refuses plan 2: it still follows plan 1 (which a failed round
+    // keeps, never swapping it for an ungated hover).
+    let mut fleet = sent();
+    fleet.on_intent(&keys.intent(&a), &intent_flying(2, &plan, g, Some(1)), p, now).expect("accepted");
+    let second = TimedTrajectory { time_base_s: 4.0, trajectory: plan.remainder(4.0, 12.0) };
+    let agents = fleet.round_agents();
+    let outcome = ntm_coordinator::planner::RoundOutcome {
+        t0_s: 4.0,
+        decisions: vec![(0, Decision::Follow(second.clone()), second)],
+        ..round_outcome(4.0)
+    };
+    assert_eq!(fleet.apply(2, &agents, &outcome).len(), 1);
+    fleet.on_intent(&keys.intent(&a), &intent_flying(3, &plan, g, Some(2)), p, now).expect("accepted");
+    let kept = view(&fleet);
+    assert!(!kept.unconfirmed && fleet.dirty);
+    assert_eq!((kept.following, &kept.committed), (Some(1), &plan));
+}
+
+fn round_outcome(t0_s: f64) -> ntm_coordinator::planner::RoundOutcome {
+    ntm_coordinator::planner::RoundOutcome {
+        t0_s,
+        decisions: Vec::new(),
+        conflicts_before: 0,
+        conflicts_after: 0,
+        ecr_after: 0.0,
+        icr_after: 0.0,
+        used_network: false,
+        steps: 0,
+        network_s: 0.0,
+    }
 }
 
 #[test]

@@ -1,4 +1,6 @@
-use ntm_common::metrics::{CheckMode, Thresholds, check_fleet, closest_approach_nu, evaluate, pair_collides};
+use ntm_common::metrics::{
+    CheckMode, Thresholds, check_fleet, closest_approach_nu, evaluate, pair_collides, segment_collides,
+};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory};
 
 use crate::fixtures::wall;
@@ -92,4 +94,26 @@ fn rates_and_travel_distance_over_fleets() {
     assert_eq!(c.ct_s, Some(0.25));
     let w = evaluate(&fleets, &sdf, &volume(), &th, CheckMode::Waypoints, None);
     assert_eq!((w.ecr, w.icr, w.colliding_pairs), (0.0, 0.0, 0));
+}
+
+#[test]
+fn a_segment_grazing_a_corner_inside_the_safety_distance_is_caught_wherever_its_samples_fall() {
+    let sdf = ExactSdf::new(&wall()).expect("sdf");
+    let s = Thresholds::default().safety_distance_nu;
+    // Lines past the wall's corner (0.005, 0.5, 0.5), closest at clearance `c` (at u = 0).
+    let corner = Point::new(0.005, 0.5, 0.5);
+    let line = |c: f32, u: f32| {
+        corner
+            + ntm_common::Vector::new(1.0, 1.0, 1.0) * (c / 3f32.sqrt())
+            + ntm_common::Vector::new(1.0, -1.0, 0.0) * (u / 2f32.sqrt())
+    };
+    for k in 0..100 {
+        // The walk's samples fall elsewhere for every start offset.
+        let offset = 0.0001 * k as f32;
+        let (a, b) = (|c| line(c, -0.2 - offset), |c| line(c, 0.2));
+        let inside = s - 0.0004;
+        assert!(segment_collides(&a(inside), &b(inside), &sdf, s), "missed at clearance {inside}, offset {offset}");
+        let clear = s + 0.0004;
+        assert!(!segment_collides(&a(clear), &b(clear), &sdf, s), "flagged at clearance {clear}, offset {offset}");
+    }
 }
