@@ -21,8 +21,8 @@
 //! - It *arrives* when its plan is over and it is at its goal; then it lands and leaves
 //!   the airspace (and the fleet).
 
-use ntm_common::wire::{AgentIntent, AgentMode, AgentState, Id, Plan, PlanAction, WIRE_VERSION, from_point, to_rows};
 use ntm_common::{Point, TimedTrajectory, Vector};
+use ntm_wire::{AgentIntent, AgentMode, AgentState, Id, Plan, PlanAction, WIRE_VERSION, from_point, to_rows};
 
 /// Distance to the goal under which a drone whose plan is over has arrived (nu).
 pub const ARRIVAL_TOLERANCE_NU: f32 = 2e-3;
@@ -142,7 +142,7 @@ impl Drone {
         let from_s = plan.time_base_s;
         match plan.action {
             PlanAction::Follow => {
-                let Ok(trajectory) = ntm_common::wire::from_rows(&plan.trajectory) else {
+                let Ok(trajectory) = ntm_wire::from_rows(&plan.trajectory) else {
                     return Reaction::None;
                 };
                 let timed = TimedTrajectory { time_base_s: plan.time_base_s, trajectory };

@@ -34,7 +34,7 @@ pub enum SimError {
     Scene(String),
     /// Zenoh failed.
     #[error(transparent)]
-    Net(#[from] ntm_common::net::NetError),
+    Net(#[from] ntm_net::NetError),
     /// Writing an output failed.
     #[error("{0}: {1}")]
     Output(std::path::PathBuf, String),

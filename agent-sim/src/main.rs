@@ -8,7 +8,8 @@ use anyhow::Context;
 use clap::Parser;
 use ntm_agent_sim::cli::{Args, Command, MonitorArgs, OutputArgs, SwarmArgs, client_by_default};
 use ntm_agent_sim::{monitor, output, scenario, swarm};
-use ntm_common::{ExactSdf, Scene, net};
+use ntm_common::{ExactSdf, Scene};
+use ntm_net as net;
 use tokio_util::sync::CancellationToken;
 
 /// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
@@ -77,11 +78,7 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
     Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)
 }
 
-fn write_outputs(
-    out: &OutputArgs,
-    scene: &Scene,
-    flown: &[(ntm_common::wire::Id, Vec<[f32; 4]>)],
-) -> anyhow::Result<()> {
+fn write_outputs(out: &OutputArgs, scene: &Scene, flown: &[(ntm_wire::Id, Vec<[f32; 4]>)]) -> anyhow::Result<()> {
     if let Some(p) = &out.flown {
         output::write_flown(p, flown)?;
     }

@@ -5,8 +5,8 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use ntm_common::Scene;
-use ntm_common::net;
-use ntm_common::wire::{self, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, Rejection};
+use ntm_net as net;
+use ntm_wire::{self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, Rejection};
 use tokio_util::sync::CancellationToken;
 
 use crate::SimError;

@@ -5,8 +5,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use ntm_common::stats::Spread;
-use ntm_common::wire::Id;
 use ntm_common::{Scene, Trajectory};
+use ntm_wire::Id;
 
 use crate::SimError;
 use crate::swarm::SwarmReport;

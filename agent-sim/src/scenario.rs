@@ -9,8 +9,8 @@
 use std::path::Path;
 
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
-use ntm_common::wire::Id;
 use ntm_common::{ExactSdf, Point, Scene};
+use ntm_wire::Id;
 use rand::SeedableRng;
 use serde::Deserialize;
 

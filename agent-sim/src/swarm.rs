@@ -11,10 +11,10 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use ntm_common::metrics::Thresholds;
-use ntm_common::net::{self, Urgency};
 use ntm_common::stats::Spread;
-use ntm_common::wire::{self, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan};
 use ntm_common::{ExactSdf, Scene};
+use ntm_net::{self as net, Urgency};
+use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;

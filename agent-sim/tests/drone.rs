@@ -2,8 +2,8 @@
 //! arrives after it is refused (never flown), on the pad and in flight.
 
 use ntm_agent_sim::drone::{Drone, Reaction};
-use ntm_common::wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
 use ntm_common::{Point, Trajectory};
+use ntm_wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
 
 const SPEED_NU_PER_S: f32 = 0.25;
 

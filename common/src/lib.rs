@@ -1,5 +1,6 @@
 //! The ground every other ntm crate stands on: scenes in one normalized frame, their
-//! signed distance, 4D trajectories, the paper's metrics, and the wire contract.
+//! signed distance, 4D trajectories and the paper's metrics. No network here: the wire
+//! contract is `ntm-wire`, Zenoh sessions are `ntm-net`.
 //!
 //! # Layout
 //! - [`frame`]: the scene frame (axes, units, flyable volume) and the point types.
@@ -10,11 +11,9 @@
 //! - [`sampling`]: seeded free-space sampling of start/goal sets with clearance.
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
-//! - [`wire`]: versioned CBOR messages and the Zenoh key expressions: the whole contract.
-//! - [`cli`]: flag validation errors and logging, shared by the binaries.
+//! - [`cli`]: flag validation errors and logging, shared by every binary (the offline
+//!   `ntm` too, so it lives here rather than in `ntm-net`).
 //! - [`stats`]: percentiles of measured samples (latencies, timings).
-//! - [`net`]: how ntm opens Zenoh sessions (shared CLI flags, json5 config files) and
-//!   declares its publishers and subscribers (reliability and congestion chosen once).
 //!
 //! Everything is deterministic: random draws take an explicit seed, the procedural
 //! scenes use `libm` so that they are the same bytes on every machine.
@@ -23,13 +22,11 @@ pub mod cli;
 pub mod frame;
 pub mod grid_sdf;
 pub mod metrics;
-pub mod net;
 pub mod sampling;
 pub mod scene;
 pub mod sdf;
 pub mod stats;
 pub mod trajectory;
-pub mod wire;
 
 pub use frame::{Bounds, Point, Vector};
 pub use scene::Scene;

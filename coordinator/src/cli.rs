@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use ntm_common::cli::{InvalidArg, positive};
 use ntm_common::metrics::Thresholds;
-use ntm_common::net::ZenohArgs;
-use ntm_common::wire::{DEFAULT_FLEET, Id};
+use ntm_net::ZenohArgs;
+use ntm_wire::{DEFAULT_FLEET, Id};
 
 use crate::planner::PlannerSettings;
 use crate::{CoordinatorConfig, ModelChoice};

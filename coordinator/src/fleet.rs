@@ -5,10 +5,11 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use ntm_common::wire::{
-    self, AgentIntent, AgentState, FleetKeys, Id, Limits, Plan, PlanAction, RejectReason, Rejection, WIRE_VERSION,
-};
 use ntm_common::{Point, TimedTrajectory};
+use ntm_wire::{
+    self as wire, AgentIntent, AgentState, FleetKeys, Id, Limits, Plan, PlanAction, RejectReason, Rejection,
+    WIRE_VERSION,
+};
 
 use crate::planner::{Decision, Planner, RoundAgent, RoundOutcome};
 

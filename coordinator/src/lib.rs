@@ -24,10 +24,12 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ntm_common::Scene;
-use ntm_common::wire::{
-    self, CoordinatorStatus, FleetKeys, Id, Limits, PlanReply, PlanRequest, RejectReason, Rejection, WIRE_VERSION,
+use ntm_common::TimedTrajectory;
+use ntm_net as net;
+use ntm_wire::{
+    self as wire, CoordinatorStatus, FleetKeys, Id, Limits, PlanReply, PlanRequest, RejectReason, Rejection,
+    WIRE_VERSION,
 };
-use ntm_common::{TimedTrajectory, net};
 use tokio_util::sync::CancellationToken;
 use zenoh::sample::SampleKind;
 

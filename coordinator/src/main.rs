@@ -28,7 +28,7 @@ async fn main() -> ExitCode {
 async fn run(args: Args) -> anyhow::Result<()> {
     let config = CoordinatorConfig::try_from(&args)?;
     // The session first: as a router, others can connect while the model loads.
-    let session = ntm_common::net::open(&args.zenoh).await.context("opening the Zenoh session")?;
+    let session = ntm_net::open(&args.zenoh).await.context("opening the Zenoh session")?;
     let planner = {
         let config = config.clone();
         tokio::task::spawn_blocking(move || ntm_coordinator::load_planner(&config)).await??
@@ -36,7 +36,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     let shutdown = CancellationToken::new();
     let on_signal = shutdown.clone();
     tokio::spawn(async move {
-        ntm_common::net::shutdown_signal().await;
+        ntm_net::shutdown_signal().await;
         on_signal.cancel();
     });
     let summary = ntm_coordinator::run(session.clone(), config, Arc::new(planner), shutdown).await?;

@@ -29,12 +29,12 @@ use std::time::Instant;
 
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, Thresholds, check_fleet, env_collides, pair_collides};
-use ntm_common::wire::{Id, Planner as PlannerKind};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Waypoint};
 use ntm_models::grid::OccupancyGrid;
 use ntm_models::ntm::Ntm;
 use ntm_models::optimizer::{Optimizer, OptimizerConfig};
 use ntm_models::search::astar::{PathQuery, plan_path};
+use ntm_wire::{Id, Planner as PlannerKind};
 
 /// Spacing of the optimizer's grid SDF when no model brings one (nu).
 const GRID_NU: f32 = 1.0 / 64.0;

@@ -5,11 +5,11 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
-use ntm_common::wire::{self, AgentIntent, FleetKeys, Id, Limits, RejectReason, WIRE_VERSION};
 use ntm_common::{Point, TimedTrajectory};
 use ntm_coordinator::fleet::FleetState;
 use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
+use ntm_wire::{self as wire, AgentIntent, FleetKeys, Id, Limits, RejectReason, WIRE_VERSION};
 
 fn planner() -> &'static Planner {
     static P: OnceLock<Planner> = OnceLock::new();

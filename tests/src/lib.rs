@@ -12,10 +12,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, anyhow};
-use ntm_common::net::{self, ZenohArgs};
-use ntm_common::wire::FleetKeys;
 use ntm_coordinator::planner::Planner;
 use ntm_coordinator::{CoordinatorConfig, RunSummary};
+use ntm_net::{self as net, ZenohArgs};
+use ntm_wire::FleetKeys;
 use tokio_util::sync::CancellationToken;
 use zenoh::sample::SampleKind;
 

@@ -17,5 +17,3 @@ mod scene;
 mod sdf;
 /// Trajectories: eq. (2), resampling, validation.
 mod trajectory;
-/// The wire contract: golden bytes, rejection, no panics.
-mod wire;

@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use ntm_common::net::{self, Urgency};
+use ntm_net::{self as net, Urgency};
 use ntm_tests::{Fabric, Z, within};
 
 use crate::support::SERIAL;

@@ -6,8 +6,8 @@ use std::time::Duration;
 
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
-use ntm_common::wire::{self, AgentMode, AgentState, FleetKeys, Id, Limits};
 use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
+use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, Id, Limits};
 use tokio_util::sync::CancellationToken;
 
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};

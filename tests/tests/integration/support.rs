@@ -6,10 +6,10 @@ use std::time::Duration;
 use ntm_agent_sim::scenario::{Mission, sample_missions};
 use ntm_agent_sim::swarm::SwarmConfig;
 use ntm_common::metrics::Thresholds;
-use ntm_common::wire::Id;
 use ntm_common::{ExactSdf, Scene};
 use ntm_coordinator::planner::{Planner, PlannerSettings};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
+use ntm_wire::Id;
 
 /// The scene of every fabric test.
 pub const ENV: &str = "building_forest";

@@ -5,12 +5,13 @@
 
 use std::time::Duration;
 
-use ntm_common::wire::{
-    self, AgentIntent, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, PlanReply, PlanRequest,
+use ntm_common::Point;
+use ntm_net as net;
+use ntm_tests::{Fabric, RunningCoordinator, Z, within};
+use ntm_wire::{
+    self as wire, AgentIntent, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, PlanReply, PlanRequest,
     RejectReason, Rejection, WIRE_VERSION,
 };
-use ntm_common::{Point, net};
-use ntm_tests::{Fabric, RunningCoordinator, Z, within};
 
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene};
 

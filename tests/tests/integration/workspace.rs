@@ -1,6 +1,7 @@
-//! The workspace's shape: crate dependencies point one way
-//! (`common` ← `models` ← `coordinator`, `agent-sim` ← `tests`), and no binary crate
-//! depends on another.
+//! The workspace's shape: crate dependencies point one way (`ntm-common` ← `ntm-wire` ←
+//! `ntm-net`; `ntm-common` ← `ntm-models`; all of them ← `coordinator`, `agent-sim` ←
+//! `tests`), no binary crate depends on another, and each crate's normal dependencies,
+//! followed to the end, hold only what its concern needs.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -18,10 +19,12 @@ fn crate_dependencies_point_one_way() {
     let ours: BTreeSet<String> = packages.iter().map(|p| p["name"].as_str().expect("name").to_owned()).collect();
     let allowed: BTreeMap<&str, &[&str]> = BTreeMap::from([
         ("ntm-common", &[][..]),
+        ("ntm-wire", &["ntm-common"][..]),
+        ("ntm-net", &["ntm-wire"][..]),
         ("ntm-models", &["ntm-common"][..]),
-        ("ntm-coordinator", &["ntm-common", "ntm-models"][..]),
-        ("ntm-agent-sim", &["ntm-common", "ntm-models"][..]),
-        ("ntm-tests", &["ntm-common", "ntm-models", "ntm-coordinator", "ntm-agent-sim"][..]),
+        ("ntm-coordinator", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models"][..]),
+        ("ntm-agent-sim", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models"][..]),
+        ("ntm-tests", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models", "ntm-coordinator", "ntm-agent-sim"][..]),
     ]);
     assert_eq!(ours, allowed.keys().map(|k| k.to_string()).collect::<BTreeSet<_>>(), "the workspace's crates");
     for p in packages {
@@ -33,4 +36,66 @@ fn crate_dependencies_point_one_way() {
             }
         }
     }
+}
+
+/// This machine's target triple, as `rustc -vV` reports it (only its crates are vendored
+/// in the build cache, so the graph is filtered to it).
+fn host_triple() -> String {
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let out = std::process::Command::new(rustc).arg("-vV").output().expect("rustc -vV");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    text.lines().find_map(|l| l.strip_prefix("host: ")).expect("a host line").trim().to_owned()
+}
+
+/// Every package `root` pulls in through normal (not dev or build) dependencies, on this
+/// platform, by `cargo metadata`'s resolve graph.
+fn normal_closure(meta: &serde_json::Value, root: &str) -> BTreeSet<String> {
+    let nodes = meta["resolve"]["nodes"].as_array().expect("resolve nodes");
+    let name_of = |id: &str| id_name(meta, id);
+    let by_id: BTreeMap<&str, &serde_json::Value> =
+        nodes.iter().map(|n| (n["id"].as_str().expect("node id"), n)).collect();
+    let start = by_id.keys().find(|id| name_of(id) == root).expect("root in the graph").to_string();
+    let (mut seen, mut todo) = (BTreeSet::new(), vec![start]);
+    while let Some(id) = todo.pop() {
+        for dep in by_id[id.as_str()]["deps"].as_array().expect("deps") {
+            let normal = dep["dep_kinds"].as_array().expect("dep kinds").iter().any(|k| k["kind"].is_null());
+            let dep_id = dep["pkg"].as_str().expect("dep id").to_owned();
+            if normal && seen.insert(dep_id.clone()) {
+                todo.push(dep_id);
+            }
+        }
+    }
+    seen.iter().map(|id| name_of(id)).collect()
+}
+
+fn id_name(meta: &serde_json::Value, id: &str) -> String {
+    let packages = meta["packages"].as_array().expect("packages");
+    packages.iter().find(|p| p["id"] == id).and_then(|p| p["name"].as_str()).expect("package of id").to_owned()
+}
+
+#[test]
+fn each_crate_pulls_in_only_what_its_concern_needs() {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = std::process::Command::new(cargo)
+        .args(["metadata", "--format-version", "1", "--offline", "--filter-platform", &host_triple()])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo metadata");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    let forbidden: &[(&str, &[&str])] = &[
+        // Geometry and the wire contract: no network stack, no runtime, no CLI.
+        ("ntm-common", &["zenoh", "tokio", "clap"]),
+        ("ntm-wire", &["zenoh", "tokio", "clap", "candle-core"]),
+        // The offline tools never talk to the network.
+        ("ntm-models", &["zenoh", "tokio"]),
+    ];
+    for (krate, banned) in forbidden {
+        let closure = normal_closure(&meta, krate);
+        for b in *banned {
+            assert!(!closure.contains(*b), "{krate} pulls in {b}");
+        }
+    }
+    // The check sees what it should: the coordinator does reach Zenoh.
+    assert!(normal_closure(&meta, "ntm-coordinator").contains("zenoh"));
 }

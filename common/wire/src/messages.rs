@@ -2,10 +2,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::lenient;
-use super::{Limits, MAX_ID_LEN, MAX_REQUEST_AGENTS, MAX_WAYPOINTS, WireError, WireMessage};
-use crate::frame::{Bounds, Point};
-use crate::trajectory::{Trajectory, TrajectoryError, Waypoint};
+use crate::lenient;
+use crate::{Limits, MAX_ID_LEN, MAX_REQUEST_AGENTS, MAX_WAYPOINTS, WireError, WireMessage};
+use ntm_common::trajectory::{Trajectory, TrajectoryError, Waypoint};
+use ntm_common::{Bounds, Point};
 
 /// An agent, fleet or coordinator id: 1 to [`MAX_ID_LEN`] bytes of `[A-Za-z0-9_-]`, so
 /// that it is one key-expression chunk.
@@ -116,10 +116,10 @@ fn check_rows(field: &str, rows: &[[f64; 4]], min_rows: usize, bounds: &Bounds) 
 }
 
 /// An agent's intent: where it is going and the trajectory it would fly.
-/// Key: [`super::FleetKeys::intent`]. Published on start, on every change, and periodically.
+/// Key: [`crate::FleetKeys::intent`]. Published on start, on every change, and periodically.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AgentIntent {
-    /// Wire version ([`super::WIRE_VERSION`]).
+    /// Wire version ([`crate::WIRE_VERSION`]).
     pub v: u16,
     /// The agent; must match the key's agent chunk.
     pub agent: Id,
@@ -173,7 +173,7 @@ pub enum PlanAction {
 }
 
 /// A corrected plan for one agent.
-/// Key: [`super::FleetKeys::plan`]. Published after every planning round that involves the agent.
+/// Key: [`crate::FleetKeys::plan`]. Published after every planning round that involves the agent.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
     /// Wire version.
@@ -236,7 +236,7 @@ pub enum AgentMode {
 }
 
 /// An agent's state.
-/// Key: [`super::FleetKeys::state`]. Published at the agent's state rate.
+/// Key: [`crate::FleetKeys::state`]. Published at the agent's state rate.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AgentState {
     /// Wire version.
@@ -281,7 +281,7 @@ pub enum Planner {
 }
 
 /// The outcome of one planning round.
-/// Key: [`super::FleetKeys::status`]. Published after every round.
+/// Key: [`crate::FleetKeys::status`]. Published after every round.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CoordinatorStatus {
     /// Wire version.
@@ -359,7 +359,7 @@ pub enum RejectReason {
 }
 
 /// A rejected payload, so that its sender learns why.
-/// Key: [`super::FleetKeys::rejections`].
+/// Key: [`crate::FleetKeys::rejections`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Rejection {
     /// Wire version.
@@ -383,7 +383,7 @@ impl WireMessage for Rejection {
 }
 
 /// A one-shot planning request to the coordinator's queryable.
-/// Key: [`super::FleetKeys::plan_service`] (a Zenoh query with this payload).
+/// Key: [`crate::FleetKeys::plan_service`] (a Zenoh query with this payload).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlanRequest {
     /// Wire version.

@@ -27,7 +27,7 @@ mod messages;
 pub use keys::{DEFAULT_FLEET, FleetKeys, KEY_PREFIX};
 pub use messages::*;
 
-use crate::frame::Bounds;
+use ntm_common::Bounds;
 
 /// The version every message carries in its `v` key.
 pub const WIRE_VERSION: u16 = 1;

@@ -170,8 +170,8 @@ pub fn queue() -> FifoChannel {
 
 /// Encodes `msg` and puts it on `publisher`; a failure is logged, not returned: the
 /// sequence numbers in the messages let the receiver see what went missing.
-pub async fn put<M: crate::wire::WireMessage>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) {
-    match crate::wire::encode(msg) {
+pub async fn put<M: ntm_wire::WireMessage>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) {
+    match ntm_wire::encode(msg) {
         Ok(bytes) => {
             if let Err(e) = publisher.put(bytes).await {
                 tracing::warn!(key = %publisher.key_expr(), "publish failed: {e}");

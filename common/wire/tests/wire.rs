@@ -1,9 +1,9 @@
-use ntm_common::wire::{
+use ntm_common::{Bounds, Point, Trajectory};
+use ntm_wire::{
     AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,
     PlanReply, PlanRequest, Planner, RejectReason, Rejection, WIRE_VERSION, WireError, WireMessage, decode, encode,
     from_rows, to_rows,
 };
-use ntm_common::{Bounds, Point, Trajectory};
 use proptest::prelude::*;
 
 fn limits() -> Limits {
@@ -146,7 +146,7 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
     assert_eq!(raw(reencode(set("seq", ciborium::Value::Integer((-1).into())))).reason(), RejectReason::Malformed);
     assert_eq!(raw(b"\xff\x00garbage".to_vec()).reason(), RejectReason::Malformed);
     assert_eq!(raw(vec![0x82, 0x01, 0x02]).reason(), RejectReason::Malformed, "an array, not a map");
-    assert_eq!(raw(vec![0; ntm_common::wire::MAX_PAYLOAD_BYTES + 1]).reason(), RejectReason::TooLarge);
+    assert_eq!(raw(vec![0; ntm_wire::MAX_PAYLOAD_BYTES + 1]).reason(), RejectReason::TooLarge);
     let err = raw(reencode(set(
         "goal",
         ciborium::Value::Array(vec![

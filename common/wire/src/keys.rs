@@ -2,18 +2,18 @@
 //!
 //! | key | payload | publisher |
 //! |---|---|---|
-//! | `ntm/v1/<fleet>/agent/<agent>/intent` | [`super::AgentIntent`] | agent |
-//! | `ntm/v1/<fleet>/agent/<agent>/state` | [`super::AgentState`] | agent |
-//! | `ntm/v1/<fleet>/agent/<agent>/plan` | [`super::Plan`] | coordinator |
-//! | `ntm/v1/<fleet>/coordinator/status` | [`super::CoordinatorStatus`] | coordinator |
-//! | `ntm/v1/<fleet>/coordinator/rejection` | [`super::Rejection`] | coordinator |
-//! | `ntm/v1/<fleet>/coordinator/plan_service` | query: [`super::PlanRequest`] → [`super::PlanReply`] | coordinator (queryable) |
+//! | `ntm/v1/<fleet>/agent/<agent>/intent` | [`crate::AgentIntent`] | agent |
+//! | `ntm/v1/<fleet>/agent/<agent>/state` | [`crate::AgentState`] | agent |
+//! | `ntm/v1/<fleet>/agent/<agent>/plan` | [`crate::Plan`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/status` | [`crate::CoordinatorStatus`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/rejection` | [`crate::Rejection`] | coordinator |
+//! | `ntm/v1/<fleet>/coordinator/plan_service` | query: [`crate::PlanRequest`] → [`crate::PlanReply`] | coordinator (queryable) |
 //! | `ntm/v1/<fleet>/alive/agent/<agent>` | liveliness token | agent |
 //! | `ntm/v1/<fleet>/alive/coordinator` | liveliness token | coordinator |
 
-use super::Id;
+use crate::Id;
 
-/// The version chunk every key starts with; bumped with [`super::WIRE_VERSION`].
+/// The version chunk every key starts with; bumped with [`crate::WIRE_VERSION`].
 pub const KEY_PREFIX: &str = "ntm/v1";
 /// The fleet id used when none is given.
 pub const DEFAULT_FLEET: &str = "default";
