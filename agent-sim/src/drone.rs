@@ -14,6 +14,9 @@
 //!   flying what it flies (on its pad it stays there) and re-announces its intent at once,
 //!   naming the refused plan's `seq`, so that the coordinator, which kept that motion
 //!   committed until this answer, plans it again from where it really is.
+//! - A `follow` whose first row is not where the drone's own motion puts it at the plan's
+//!   `time_base_s` was made from a fleet state that is no longer true (for instance a
+//!   plan of a coordinator that died after the drone stopped): it is refused the same way.
 //! - When the coordinator's liveliness token vanishes it holds where it is, at once,
 //!   and forgets the plan sequence (a new coordinator counts from 1).
 //! - Kinematics: each step it moves toward where its trajectory says it should be, at
@@ -26,6 +29,9 @@ use ntm_wire::{AgentIntent, AgentMode, AgentState, Id, Plan, PlanAction, WIRE_VE
 
 /// Distance to the goal under which a drone whose plan is over has arrived (nu).
 pub const ARRIVAL_TOLERANCE_NU: f32 = 2e-3;
+/// Distance under which a plan's first row is where the drone will be (nu): the
+/// coordinator starts plans exactly on the motion the drone declared.
+const PLAN_START_TOLERANCE_NU: f32 = 1e-4;
 /// Length of the hover trajectory a hovering drone declares (s); the coordinator holds
 /// the last position beyond it.
 const HOVER_DECLARED_S: f32 = 1.0;
@@ -86,6 +92,8 @@ pub struct Drone {
     pub holds: u64,
     /// Plans refused because they arrived after their `time_base_s`.
     pub late_refused: u64,
+    /// Plans refused because they did not start where the drone will be.
+    pub stale_refused: u64,
     intent_seq: u64,
     state_seq: u64,
 }
@@ -108,6 +116,7 @@ impl Drone {
             plans_received: 0,
             holds: 0,
             late_refused: 0,
+            stale_refused: 0,
             intent_seq: 0,
             state_seq: 0,
         }
@@ -145,6 +154,10 @@ impl Drone {
                 let Ok(trajectory) = ntm_wire::from_rows(&plan.trajectory) else {
                     return Reaction::None;
                 };
+                if (trajectory.first().position - self.position_at(from_s)).norm() > PLAN_START_TOLERANCE_NU {
+                    self.stale_refused += 1;
+                    return Reaction::IntentChanged;
+                }
                 let timed = TimedTrajectory { time_base_s: plan.time_base_s, trajectory };
                 self.pending = Some(Pending { from_s, motion: Some((plan.seq, timed)) });
             }
@@ -174,6 +187,15 @@ impl Drone {
     /// A (new) coordinator appeared: plans count from 1 again.
     pub fn on_coordinator_found(&mut self) {
         self.last_plan_seq = 0;
+    }
+
+    /// Where what the drone will fly (a pending plan from its start on) puts it at `t_s`.
+    fn position_at(&self, t_s: f64) -> Point {
+        match &self.pending {
+            Some(Pending { from_s, motion: Some((_, t)) }) if *from_s <= t_s => t.position_at(t_s),
+            Some(Pending { from_s, motion: None }) if *from_s <= t_s => self.target(*from_s),
+            _ => self.target(t_s),
+        }
     }
 
     /// Where the drone's trajectory wants it at `t_s`.

@@ -55,8 +55,8 @@ pub fn report_text(r: &SwarmReport) -> String {
     let _ = writeln!(out, "inter collisions    {} pairs", r.inter_collisions);
     let _ = writeln!(
         out,
-        "plans               {} received, {} lost (seq gaps), {} holds, {} refused as late",
-        r.plans_received, r.plan_gaps, r.holds, r.late_refused
+        "plans               {} received, {} lost (seq gaps), {} holds, {} refused as late, {} as stale",
+        r.plans_received, r.plan_gaps, r.holds, r.late_refused, r.stale_refused
     );
     let _ = writeln!(out, "round latency ms    {}", spread(&r.round_latency_ms));
     let _ = writeln!(out, "intent→plan ms      {}", spread(&r.intent_to_plan_ms));

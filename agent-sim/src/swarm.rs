@@ -99,6 +99,8 @@ pub struct SwarmReport {
     pub holds: u64,
     /// Plans refused because they arrived after their `time_base_s` (never flown).
     pub late_refused: u64,
+    /// Plans refused because they did not start where the drone would be (never flown).
+    pub stale_refused: u64,
     /// Plans that failed to decode (never expected).
     pub bad_plans: u64,
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
@@ -315,6 +317,7 @@ pub async fn run(
         plan_gaps: drones.iter().map(|d| d.plan_gaps).sum(),
         holds: drones.iter().map(|d| d.holds).sum(),
         late_refused: drones.iter().map(|d| d.late_refused).sum(),
+        stale_refused: drones.iter().map(|d| d.stale_refused).sum(),
         bad_plans,
         intent_to_plan_ms: Spread::of(&latencies_ms),
         round_latency_ms: Spread::of(&round_ms),

@@ -116,3 +116,24 @@ fn a_late_hold_is_refused_and_keep_last_is_never_late() {
     assert_eq!(d.on_plan(&keep, 3.0), Reaction::None);
     assert_eq!((d.late_refused, d.plan_seq()), (1, Some(1)));
 }
+
+#[test]
+fn a_plan_that_does_not_start_where_the_drone_will_be_is_refused() {
+    let mut d = drone();
+    let first = follow(1, 1.0, d.start);
+    d.on_plan(&first, 0.5);
+    fly(&mut d, 0.5, 3.0);
+    // The coordinator dies; the drone stops where it is. A plan the dead coordinator made
+    // from the drone's old motion still arrives, in time, but starts further along.
+    d.on_coordinator_lost();
+    let stopped = d.position;
+    let flown = from_rows(&first.trajectory).expect("rows");
+    let stale = follow(2, 4.0, flown.position_at(3.0));
+    assert_eq!(d.on_plan(&stale, 3.1), Reaction::IntentChanged);
+    assert_eq!((d.stale_refused, d.late_refused), (1, 0));
+    fly(&mut d, 3.1, 6.0);
+    assert!((d.position - stopped).norm() < 1e-6, "it never chases the stale plan: {:?}", d.position);
+    // A plan from where it hovers is taken.
+    assert_eq!(d.on_plan(&follow(3, 6.5, stopped), 6.1), Reaction::IntentChanged);
+    assert_eq!(d.stale_refused, 1);
+}

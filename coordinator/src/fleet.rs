@@ -195,7 +195,7 @@ impl FleetState {
                 let detail = format!(
                     "{what} {:?} is within the safety distance {} nu of an obstacle",
                     [p.x, p.y, p.z],
-                    planner.settings().thresholds.safety_distance_nu
+                    planner.gate_thresholds().safety_distance_nu
                 );
                 return Err((RejectReason::InsideObstacle, detail));
             }

@@ -236,7 +236,7 @@ impl Planner {
         if self.ntm.is_some() { PlannerKind::Ntm } else { PlannerKind::OptimizerOnly }
     }
 
-    /// Whether `p` keeps the safety distance from obstacles.
+    /// Whether `p` keeps the safety distance plus the tracking margin from obstacles.
     pub fn is_free(&self, p: &Point) -> bool {
         self.exact.distance(p) >= self.gate.safety_distance_nu
     }
