@@ -30,8 +30,7 @@ pub fn write_png(path: &Path, scene: &Scene, flown: &[(Id, Vec<[f32; 4]>)]) -> R
             Trajectory::from_arrays(&rows).ok()
         })
         .collect();
-    ntm_models::render::render_png(scene, &trajectories, path)
-        .map_err(|e| SimError::Output(path.to_owned(), e.to_string()))
+    ntm_render::render_png(scene, &trajectories, path).map_err(|e| SimError::Output(path.to_owned(), e.to_string()))
 }
 
 fn spread(s: &Option<Spread>) -> String {

@@ -23,7 +23,7 @@ use zenoh::sample::SampleKind;
 use crate::SimError;
 use crate::drone::{Drone, Reaction};
 use crate::scenario::Mission;
-use crate::world::{Collision, World};
+use crate::world::{Collision, CollisionMonitor};
 
 /// Wall period of the simulation loop.
 const TICK: Duration = Duration::from_millis(5);
@@ -197,7 +197,7 @@ pub async fn run(
         links[i].token = Some(sessions[i].liveliness().declare_token(keys.agent_alive(&drones[i].id)).await?);
         publish_intent(&mut drones[i], &mut links[i], 0.0).await;
     }
-    let mut world = World::new(sdf, scene.bounds, config.thresholds);
+    let mut world = CollisionMonitor::new(sdf, scene.bounds, config.thresholds);
     let mut flown: Vec<Vec<[f32; 4]>> = drones.iter().map(|d| vec![[0.0, d.start.x, d.start.y, d.start.z]]).collect();
     let mut gone = vec![false; n];
     let mut latencies_ms = Vec::new();

@@ -8,6 +8,16 @@ use ntm_common::metrics::{Thresholds, linear_gap_min_nu, segment_collides};
 use ntm_common::{Bounds, ExactSdf, Point};
 use serde::Serialize;
 
+/// What a drone hit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionKind {
+    /// The scene (closer than the safety distance), or it left the flyable volume.
+    Environment,
+    /// Another drone (closer than the inter-agent distance).
+    InterAgent,
+}
+
 /// One collision, as first seen.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Collision {
@@ -15,13 +25,13 @@ pub struct Collision {
     pub t_s: f64,
     /// The drones involved (one for the environment, two for a pair), as indices.
     pub agents: Vec<usize>,
-    /// `environment` or `inter_agent`.
-    pub kind: &'static str,
+    /// What was hit (`environment` or `inter_agent` in the report).
+    pub kind: CollisionKind,
 }
 
 /// The collision monitor.
 #[derive(Debug)]
-pub struct World<'a> {
+pub struct CollisionMonitor<'a> {
     sdf: &'a ExactSdf,
     bounds: Bounds,
     thresholds: Thresholds,
@@ -31,7 +41,7 @@ pub struct World<'a> {
     pub collisions: Vec<Collision>,
 }
 
-impl<'a> World<'a> {
+impl<'a> CollisionMonitor<'a> {
     /// A monitor of the scene `sdf` within `bounds`, with the metrics' thresholds.
     pub fn new(sdf: &'a ExactSdf, bounds: Bounds, thresholds: Thresholds) -> Self {
         Self { sdf, bounds, thresholds, env_hit: BTreeSet::new(), pair_hit: BTreeSet::new(), collisions: Vec::new() }
@@ -55,7 +65,7 @@ impl<'a> World<'a> {
             let Some((a, b)) = m else { continue };
             let out = !self.bounds.contains(a) || !self.bounds.contains(b);
             if (out || segment_collides(a, b, self.sdf, s)) && self.env_hit.insert(i) {
-                self.collisions.push(Collision { t_s: t1_s, agents: vec![i], kind: "environment" });
+                self.collisions.push(Collision { t_s: t1_s, agents: vec![i], kind: CollisionKind::Environment });
             }
         }
         let d = self.thresholds.inter_distance_nu;
@@ -70,7 +80,7 @@ impl<'a> World<'a> {
                 }
                 if linear_gap_min_nu(&(a0 - b0), &(a1 - b1)) < d {
                     self.pair_hit.insert((i, k));
-                    self.collisions.push(Collision { t_s: t1_s, agents: vec![i, k], kind: "inter_agent" });
+                    self.collisions.push(Collision { t_s: t1_s, agents: vec![i, k], kind: CollisionKind::InterAgent });
                 }
             }
         }

@@ -14,6 +14,12 @@ use rayon::prelude::*;
 use crate::frame::{Bounds, Point, Vector};
 use crate::sdf::ExactSdf;
 
+/// How far beyond the flyable volume every scene's grid SDF reaches (nu): trajectories
+/// the optimizer or a network proposes may leave the volume a little before the bounds
+/// term pulls them back, and their samples, gradients and context must stay defined
+/// there (outside the grid, interpolation clamps to its faces).
+pub const SCENE_GRID_MARGIN_NU: f32 = 0.05;
+
 /// The largest grid [`GridSdf::build`] accepts (samples).
 pub const MAX_GRID_SAMPLES: usize = 64 * 1024 * 1024;
 
@@ -50,6 +56,13 @@ pub struct GridSdf {
 }
 
 impl GridSdf {
+    /// The grid SDF of a scene: `sdf` sampled at `spacing_nu` over its flyable volume
+    /// `flyable` grown by [`SCENE_GRID_MARGIN_NU`] — the one grid the optimizer, the
+    /// training losses and the network's context all read.
+    pub fn for_scene(sdf: &ExactSdf, flyable: &Bounds, spacing_nu: f32) -> Result<Self, GridError> {
+        Self::build(sdf, &flyable.grown(SCENE_GRID_MARGIN_NU), spacing_nu)
+    }
+
     /// Samples `sdf` on a grid of spacing `spacing_nu` covering `region` (the grid ends
     /// on or just past `region.max`), in parallel.
     ///

@@ -7,18 +7,21 @@
 //! - [`scene`]: the three built-in procedural scenes, mesh import with normalization,
 //!   OBJ export and the scene fingerprint.
 //! - [`sdf`]: the exact signed distance of a scene mesh (parry3d) and batch queries.
-//! - [`grid_sdf`]: a precomputed grid SDF with trilinear interpolation and its gradient.
+//! - [`grid_sdf`]: a precomputed grid SDF with trilinear interpolation and its gradient;
+//!   [`grid_sdf::GridSdf::for_scene`], the one grid every tool builds of a scene.
 //! - [`sampling`]: seeded free-space sampling of start/goal sets with clearance.
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
 //! - [`cli`]: flag validation errors and logging, shared by every binary (the offline
 //!   `ntm` too, so it lives here rather than in `ntm-net`).
+//! - [`file`]: atomic file writes (temporary file, fsync, rename) for every artifact.
 //! - [`stats`]: percentiles of measured samples (latencies, timings).
 //!
 //! Everything is deterministic: random draws take an explicit seed, the procedural
 //! scenes use `libm` so that they are the same bytes on every machine.
 
 pub mod cli;
+pub mod file;
 pub mod frame;
 pub mod grid_sdf;
 pub mod metrics;

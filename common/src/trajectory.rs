@@ -238,6 +238,13 @@ impl Fleet {
         Ok(Self { trajectories })
     }
 
+    /// A fleet from one `[t_s, x, y, z]` row array per agent; the first invalid
+    /// trajectory is the error (no agent is ever dropped).
+    pub fn from_arrays(rows: &[Vec<[f32; 4]>]) -> Result<Self, TrajectoryError> {
+        let trajectories = rows.iter().map(|r| Trajectory::from_arrays(r)).collect::<Result<_, _>>()?;
+        Ok(Self { trajectories })
+    }
+
     /// Number of agents.
     pub fn len(&self) -> usize {
         self.trajectories.len()

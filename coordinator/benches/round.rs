@@ -82,8 +82,8 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() {
     let scene = Scene::load(ENV).expect("scene");
     let sdf = ExactSdf::new(&scene.mesh).expect("sdf");
-    let weights = ntm_models::ntm::bundled_weights(ENV, 8).expect("bundled weights");
-    let ntm = ntm_models::ntm::Ntm::load(&weights, &scene).expect("model");
+    let weights = ntm_network::bundled_weights(ENV, 8).expect("bundled weights");
+    let ntm = ntm_network::Ntm::load(&weights, &scene).expect("model");
     let with_model = Planner::new(scene.clone(), Some(ntm), settings(10)).expect("planner");
     let baseline = Planner::new(scene.clone(), None, settings(200)).expect("planner");
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());

@@ -44,7 +44,7 @@ pub enum CoordinatorError {
     Scene(Box<ntm_common::scene::SceneError>),
     /// The model could not be loaded.
     #[error("model {0}: {1}")]
-    Model(PathBuf, Box<ntm_models::ntm::NtmError>),
+    Model(PathBuf, Box<ntm_network::NtmError>),
     /// The planner could not be built.
     #[error(transparent)]
     Planner(#[from] PlannerError),
@@ -117,12 +117,12 @@ pub struct RunSummary {
 pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorError> {
     let scene = Scene::load(&config.env).map_err(|e| CoordinatorError::Scene(Box::new(e)))?;
     let path = match &config.model {
-        ModelChoice::Bundled => ntm_models::ntm::bundled_weights(&config.env, 8),
+        ModelChoice::Bundled => ntm_network::bundled_weights(&config.env, 8),
         ModelChoice::Path(p) => Some(p.clone()),
         ModelChoice::None => None,
     };
     let ntm = match path {
-        Some(p) => Some(ntm_models::ntm::Ntm::load(&p, &scene).map_err(|e| CoordinatorError::Model(p, Box::new(e)))?),
+        Some(p) => Some(ntm_network::Ntm::load(&p, &scene).map_err(|e| CoordinatorError::Model(p, Box::new(e)))?),
         None => None,
     };
     Ok(Planner::new(scene, ntm, config.settings)?)
@@ -326,7 +326,11 @@ fn status_of(
         v: WIRE_VERSION,
         coordinator: config.id.clone(),
         round,
-        planner: if outcome.used_network || outcome.is_noop() { planner.kind() } else { wire::Planner::OptimizerOnly },
+        planner: if outcome.used_network || outcome.is_noop() {
+            planner.kind()
+        } else {
+            wire::PlannerKind::OptimizerOnly
+        },
         agents: agents.len() as u32,
         planned: outcome.decisions.len() as u32,
         latency_ms,
@@ -423,7 +427,7 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
     }
     Ok(PlanReply {
         v: WIRE_VERSION,
-        planner: if outcome.used_network { planner.kind() } else { wire::Planner::OptimizerOnly },
+        planner: if outcome.used_network { planner.kind() } else { wire::PlannerKind::OptimizerOnly },
         trajectories,
         valid,
         latency_ms: started.elapsed().as_secs_f64() * 1e3,

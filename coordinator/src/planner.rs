@@ -30,18 +30,15 @@ use std::time::Instant;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, Thresholds, check_fleet, env_collides, pair_collides};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Waypoint};
-use ntm_models::grid::OccupancyGrid;
-use ntm_models::ntm::Ntm;
-use ntm_models::optimizer::{Optimizer, OptimizerConfig};
-use ntm_models::search::astar::{PathQuery, plan_path};
-use ntm_wire::{Id, Planner as PlannerKind};
+use ntm_network::Ntm;
+use ntm_planning::grid::OccupancyGrid;
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
+use ntm_planning::search::astar::{PathQuery, plan_path};
+use ntm_planning::{MapSpec, SceneMaps};
+use ntm_wire::{Id, PlannerKind};
 
-/// Spacing of the optimizer's grid SDF when no model brings one (nu).
-const GRID_NU: f32 = 1.0 / 64.0;
 /// Distance under which an agent's trajectory is taken to end at its goal (nu).
 const AT_GOAL_NU: f32 = 1e-3;
-/// Edge of the fallback search's cells (nu), as in the ground-truth generator.
-const SEARCH_CELL_NU: f32 = 1.0 / 32.0;
 /// The fallback search's proposals keep this much beyond the safety distance (nu).
 const SEARCH_SLACK_NU: f32 = 0.03;
 /// The fallback search's expansion budget per agent.
@@ -50,17 +47,17 @@ const SEARCH_EXPANSIONS: usize = 400_000;
 /// Why the planner could not be built or could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum PlannerError {
-    /// The scene's mesh or grid could not be built.
-    #[error("scene: {0}")]
-    Scene(String),
+    /// The scene's maps could not be built.
+    #[error("the scene's maps")]
+    Scene(#[from] ntm_planning::MapsError),
     /// The model failed.
-    #[error("model: {0}")]
-    Model(#[from] ntm_models::ntm::NtmError),
+    #[error("the model")]
+    Model(#[from] ntm_network::NtmError),
     /// The optimizer failed.
-    #[error("optimizer: {0}")]
-    Optimizer(#[from] ntm_models::optimizer::OptimizerError),
+    #[error("the optimizer")]
+    Optimizer(#[from] ntm_planning::optimizer::OptimizerError),
     /// Trajectories could not be formed (a non-finite input).
-    #[error("trajectory: {0}")]
+    #[error("a trajectory")]
     Trajectory(#[from] ntm_common::trajectory::TrajectoryError),
 }
 
@@ -189,14 +186,6 @@ pub struct Planner {
 impl Planner {
     /// A planner for `scene`, with `ntm` when a model is loaded (else the optimizer alone).
     pub fn new(scene: Scene, ntm: Option<Ntm>, mut settings: PlannerSettings) -> Result<Self, PlannerError> {
-        let exact = ExactSdf::new(&scene.mesh).map_err(|e| PlannerError::Scene(e.to_string()))?;
-        let grid = match &ntm {
-            Some(m) => m.grid_sdf().clone(),
-            None => GridSdf::build(&exact, &scene.bounds.grown(0.05), GRID_NU)
-                .map_err(|e| PlannerError::Scene(e.to_string()))?,
-        };
-        // The gate's continuous checks skip exact queries far from obstacles.
-        let exact = exact.with_bound_grid(std::sync::Arc::new(grid.clone()));
         if let Some(m) = &ntm {
             settings.segments = m.meta().model.waypoints - 1;
         }
@@ -205,9 +194,14 @@ impl Planner {
             inter_distance_nu: settings.thresholds.inter_distance_nu + 2.0 * settings.tracking_margin_nu,
             ..settings.thresholds
         };
-        let margin = OccupancyGrid::margin_for(gate.safety_distance_nu, SEARCH_CELL_NU);
-        let occupancy = OccupancyGrid::from_sdf(&exact, &scene.bounds, SEARCH_CELL_NU, margin)
-            .map_err(|e| PlannerError::Scene(e.to_string()))?;
+        let spec = MapSpec::with_safety(gate.safety_distance_nu);
+        // A loaded model brings the grid SDF it reads its context from: shared, not rebuilt.
+        let SceneMaps { exact, grid_sdf: grid, occupancy } = match &ntm {
+            Some(m) => SceneMaps::build_reusing(&scene, &spec, m.grid_sdf().clone())?,
+            None => SceneMaps::build(&scene, &spec)?,
+        };
+        // The gate's continuous checks skip exact queries far from obstacles.
+        let exact = exact.with_bound_grid(std::sync::Arc::new(grid.clone()));
         Ok(Self { scene, exact, grid, occupancy, ntm, settings, gate })
     }
 

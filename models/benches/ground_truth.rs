@@ -7,11 +7,11 @@ use std::time::Instant;
 
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{Fleet, Scene};
-use ntm_models::dataset::{GenerationConfig, SplitCounts, World, generate};
-use ntm_models::optimizer::Optimizer;
-use ntm_models::search::astar::{PathQuery, astar, plan_path, to_trajectory};
-use ntm_models::search::ecbs::{EcbsConfig, ecbs};
-use ntm_models::search::prioritized::prioritized;
+use ntm_models::dataset::{GenerationConfig, GenerationWorld, SplitCounts, generate};
+use ntm_planning::optimizer::Optimizer;
+use ntm_planning::search::astar::{PathQuery, astar, plan_path, to_trajectory};
+use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
+use ntm_planning::search::prioritized::prioritized;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -34,7 +34,7 @@ fn main() {
     let scene = Scene::builtin("building_forest").expect("scene");
     let cfg = GenerationConfig::new("building_forest", &scene, 8, SplitCounts { train: 1710, val: 317, test: 330 }, 0);
     let t = Instant::now();
-    let world = World::new(scene.clone(), &cfg).expect("world");
+    let world = GenerationWorld::new(scene.clone(), &cfg).expect("world");
     println!("maps (exact SDF, 1/64 nu SDF grid, 1/32 nu search grid): {:.2} s", t.elapsed().as_secs_f64());
     let spec = FreeSpaceSpec {
         clearance_nu: 0.05,

@@ -11,9 +11,10 @@ use candle_nn::{VarBuilder, VarMap};
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{ExactSdf, Fleet, Scene};
-use ntm_models::grid::OccupancyGrid;
-use ntm_models::ntm::model::{ModelConfig, Network, context, seeded_init};
-use ntm_models::search::ecbs::{EcbsConfig, ecbs};
+use ntm_models::train::seeded_init;
+use ntm_network::model::{ModelConfig, Network, context};
+use ntm_planning::grid::OccupancyGrid;
+use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -25,7 +26,7 @@ fn main() {
     let _ = rayon::ThreadPoolBuilder::new().num_threads(1).build_global();
     let scene = Scene::builtin("building_forest").expect("scene");
     let exact = ExactSdf::new(&scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 64.0).expect("grid");
+    let grid = GridSdf::for_scene(&exact, &scene.bounds, 1.0 / 64.0).expect("grid");
     let spec = FreeSpaceSpec {
         clearance_nu: 0.05,
         min_separation_nu: 0.05,
@@ -50,8 +51,7 @@ fn main() {
                 .collect();
             let mut samples = Vec::new();
             // The paper variant at 64 agents takes seconds a pass: fewer repetitions there.
-            let reps =
-                if n * 33 > 1000 && cfg.variant == ntm_models::ntm::model::Variant::FullAttention { 7 } else { 60 };
+            let reps = if n * 33 > 1000 && cfg.variant == ntm_network::model::Variant::FullAttention { 7 } else { 60 };
             for rep in 0..reps {
                 let t = Instant::now();
                 let context = context(&cfg, &grid, &flat, n, &vec![1.0; n])

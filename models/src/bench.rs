@@ -21,12 +21,12 @@ use ntm_common::stats::Spread;
 use ntm_common::{Fleet, Point, Scene};
 use serde::Serialize;
 
-use crate::dataset::{GenerationConfig, Outcome, SplitCounts, World, attempt, spacetime_to_fleet};
-use crate::ntm::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
-use crate::optimizer::{Optimizer, OptimizerConfig};
-use crate::search::astar::{PathQuery, plan_path, to_trajectory};
-use crate::search::ecbs::{EcbsConfig, ecbs};
-use crate::search::prioritized::prioritized;
+use crate::dataset::{GenerationConfig, GenerationWorld, Outcome, SplitCounts, attempt, spacetime_to_fleet};
+use ntm_network::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
+use ntm_planning::search::astar::{PathQuery, plan_path, to_trajectory};
+use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
+use ntm_planning::search::prioritized::prioritized;
 
 /// Why the bench could not run.
 #[derive(Debug, thiserror::Error)]
@@ -35,8 +35,11 @@ pub enum BenchError {
     #[error("{0}")]
     Scene(String),
     /// A model is missing or failed.
-    #[error("model: {0}")]
+    #[error("model")]
     Model(#[from] NtmError),
+    /// The generator produced a trajectory that is not one.
+    #[error("a generated ground truth is invalid")]
+    Trajectory(#[from] ntm_common::trajectory::TrajectoryError),
 }
 
 /// What to run.
@@ -147,15 +150,20 @@ const REFINE_STEPS: usize = 10;
 const FULL_ATTENTION: &str = "full_attention";
 
 /// The bundled model of `env` for `agents` agents, loaded for `world`'s scene.
-fn bundled_model(env: &str, agents: usize, world: &World) -> Result<Ntm, BenchError> {
+fn bundled_model(env: &str, agents: usize, world: &GenerationWorld) -> Result<Ntm, BenchError> {
     let path = bundled_weights(env, agents).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
     Ok(Ntm::load(&path, &world.scene)?)
 }
 
-fn world_for(env: &str, agents: usize, fleets: usize, seed: u64) -> Result<(World, GenerationConfig), BenchError> {
+fn world_for(
+    env: &str,
+    agents: usize,
+    fleets: usize,
+    seed: u64,
+) -> Result<(GenerationWorld, GenerationConfig), BenchError> {
     let scene = Scene::load(env).map_err(|e| BenchError::Scene(e.to_string()))?;
     let cfg = GenerationConfig::new(env, &scene, agents, SplitCounts { train: 0, val: 0, test: fleets }, seed);
-    let world = World::new(scene, &cfg).map_err(|e| BenchError::Scene(e.to_string()))?;
+    let world = GenerationWorld::new(scene, &cfg).map_err(|e| BenchError::Scene(e.to_string()))?;
     Ok((world, cfg))
 }
 
@@ -163,18 +171,12 @@ fn world_for(env: &str, agents: usize, fleets: usize, seed: u64) -> Result<(Worl
 type Query = (Vec<Point>, Vec<Point>, Fleet);
 
 /// Ground-truth fleets from consecutive attempts of the generator.
-fn queries(world: &World, cfg: &GenerationConfig, n: usize) -> Vec<Query> {
+fn queries(world: &GenerationWorld, cfg: &GenerationConfig, n: usize) -> Result<Vec<Query>, BenchError> {
     let mut out = Vec::with_capacity(n);
     let mut k = 0u64;
     while out.len() < n && k < 50 * n as u64 + 50 {
         if let Outcome::Accepted(inst) = attempt(world, cfg, k) {
-            let fleet = Fleet {
-                trajectories: inst
-                    .trajectories
-                    .iter()
-                    .filter_map(|rows| ntm_common::Trajectory::from_arrays(rows).ok())
-                    .collect(),
-            };
+            let fleet = inst.ground_truth()?;
             out.push((
                 inst.starts.iter().map(|p| Point::from(*p)).collect(),
                 inst.goals.iter().map(|p| Point::from(*p)).collect(),
@@ -183,13 +185,13 @@ fn queries(world: &World, cfg: &GenerationConfig, n: usize) -> Vec<Query> {
         }
         k += 1;
     }
-    out
+    Ok(out)
 }
 
 /// Metrics of `fleets` where `None` (a failed method) counts every agent as colliding.
 fn row(
     method: &str,
-    world: &World,
+    world: &GenerationWorld,
     th: &Thresholds,
     fleets: &[Option<Fleet>],
     agents: usize,
@@ -227,21 +229,30 @@ fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
     (out, t.elapsed().as_secs_f64())
 }
 
+/// The multi-agent search baselines of Table 4.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum FleetSearch {
+    /// Prioritized space-time A*.
+    Prioritized,
+    /// ECBS with the suboptimality bound [`ECBS`] sets.
+    Ecbs,
+}
+
 fn search_fleet(
-    world: &World,
+    world: &GenerationWorld,
     cfg: &GenerationConfig,
     starts: &[Point],
     goals: &[Point],
-    use_ecbs: bool,
+    search: FleetSearch,
 ) -> Option<Fleet> {
     let safety = cfg.thresholds.safety_distance_nu;
     let cells = |pts: &[Point]| -> Option<Vec<u32>> {
         pts.iter().map(|p| world.occupancy.entry_cell(p, &world.exact, safety)).collect()
     };
     let (sc, gc) = (cells(starts)?, cells(goals)?);
-    let paths = match use_ecbs {
-        true => ecbs(&world.occupancy, &sc, &gc, &ECBS).ok()?.0,
-        false => prioritized(&world.occupancy, &sc, &gc, cfg.max_expansions).ok()?,
+    let paths = match search {
+        FleetSearch::Ecbs => ecbs(&world.occupancy, &sc, &gc, &ECBS).ok()?.0,
+        FleetSearch::Prioritized => prioritized(&world.occupancy, &sc, &gc, cfg.max_expansions).ok()?,
     };
     spacetime_to_fleet(&world.occupancy, &paths, starts, goals, cfg.segments, cfg.duration_s).ok()
 }
@@ -259,7 +270,7 @@ fn ntm_refined<'m>(ntm: &'m Ntm, refiner: &'m Optimizer<'m>, steps: usize) -> Me
 
 /// The ground truth's row, then one row per method on the same queries (one warm-up each).
 fn measure(
-    world: &World,
+    world: &GenerationWorld,
     th: &Thresholds,
     qs: &[Query],
     agents: usize,
@@ -290,7 +301,7 @@ pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let (world, cfg) = world_for(env, 1, config.single_fleets, config.seed)?;
     let th = cfg.thresholds;
     let ntm = bundled_model(env, 1, &world)?;
-    let qs = queries(&world, &cfg, config.single_fleets);
+    let qs = queries(&world, &cfg, config.single_fleets)?;
     let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     let q = PathQuery {
@@ -338,7 +349,7 @@ pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
         Some(Fleet { trajectories })
     };
     // Fleets whose independent paths conflict: the coordination problems.
-    let inputs: Vec<(Query, Fleet)> = queries(&world, &cfg, 4 * config.fleets)
+    let inputs: Vec<(Query, Fleet)> = queries(&world, &cfg, 4 * config.fleets)?
         .into_iter()
         .filter_map(|qr| {
             let f = independent(&qr.0, &qr.1)?;
@@ -367,7 +378,7 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
     let th = cfg.thresholds;
     let ntm = bundled_model(env, 8, &world)?;
-    let qs = queries(&world, &cfg, config.fleets);
+    let qs = queries(&world, &cfg, config.fleets)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     // The paper-faithful network (one token per waypoint, full attention), when bundled.
     let full = weights_dirs()
@@ -394,16 +405,16 @@ pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError>
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed)?;
     let th = cfg.thresholds;
     let ntm = bundled_model(env, 8, &world)?;
-    let qs = queries(&world, &cfg, config.fleets);
+    let qs = queries(&world, &cfg, config.fleets)?;
     let optimizer = Optimizer::new(&world.grid_sdf, &world.exact, world.scene.bounds, cfg.optimizer);
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     let methods: Vec<(String, Method)> = vec![
-        ("prioritized A*".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, false))),
-        ("ECBS (w = 1.5)".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, true))),
+        ("prioritized A*".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, FleetSearch::Prioritized))),
+        ("ECBS (w = 1.5)".into(), Box::new(|s, g| search_fleet(&world, &cfg, s, g, FleetSearch::Ecbs))),
         (
             "EDG-like (ECBS + optimizer)".into(),
             Box::new(|s, g| {
-                let f = search_fleet(&world, &cfg, s, g, true)?;
+                let f = search_fleet(&world, &cfg, s, g, FleetSearch::Ecbs)?;
                 optimizer.refine(&f, cfg.optimizer_steps).ok().map(|r| r.fleet)
             }),
         ),
@@ -454,7 +465,7 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
                 }
             }
             if n <= ECBS_MAX_AGENTS {
-                let (f, t) = timed(|| search_fleet(&world, &cfg, s, g, true));
+                let (f, t) = timed(|| search_fleet(&world, &cfg, s, g, FleetSearch::Ecbs));
                 searched.push(t);
                 failures += usize::from(f.is_none());
             }
@@ -625,8 +636,8 @@ fn method_table(out: &mut String, t: &SceneTable, paper: &str) {
 
 /// Writes the report's pictures into `dir`: the refined NTM plans of each scene's first
 /// query, CT against agents (log axes), and the collision rates of every method per scene.
-pub fn plots(r: &BenchReport, dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>, crate::render::RenderError> {
-    use crate::render::{bar_chart_png, line_chart_png, render_png};
+pub fn plots(r: &BenchReport, dir: &std::path::Path) -> Result<Vec<std::path::PathBuf>, ntm_render::RenderError> {
+    use ntm_render::{bar_chart_png, line_chart_png, render_png};
     let mut written = Vec::new();
     for t in &r.table4 {
         if let (Ok(scene), Some((_, fleet))) =

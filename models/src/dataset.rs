@@ -18,9 +18,9 @@
 //! whole configuration, counts and rejection counts.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use ntm_common::file::write_atomic;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::Thresholds;
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
@@ -30,11 +30,12 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::grid::OccupancyGrid;
-use crate::optimizer::{Optimizer, OptimizerConfig};
-use crate::search::SpaceTimePath;
-use crate::search::astar::{PathQuery, plan_path, to_trajectory};
-use crate::search::prioritized::prioritized;
+use ntm_planning::grid::OccupancyGrid;
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
+use ntm_planning::search::SpaceTimePath;
+use ntm_planning::search::astar::{PathQuery, plan_path, to_trajectory};
+use ntm_planning::search::prioritized::prioritized;
+use ntm_planning::{MapSpec, SceneMaps};
 
 /// Attempts per resumable chunk.
 pub const CHUNK_ATTEMPTS: usize = 64;
@@ -68,9 +69,18 @@ pub enum DatasetError {
         /// What is wrong.
         detail: String,
     },
-    /// The scene or its maps could not be prepared.
-    #[error("cannot prepare the scene: {0}")]
-    Scene(String),
+    /// The scene's maps could not be built.
+    #[error("cannot prepare the scene")]
+    Scene(#[from] ntm_planning::MapsError),
+    /// A configuration or meta record could not be serialized.
+    #[error("cannot serialize the {what}")]
+    Serialize {
+        /// Which record.
+        what: &'static str,
+        /// serde_json's words.
+        #[source]
+        source: serde_json::Error,
+    },
     /// Too many attempts were rejected.
     #[error(
         "gave up after {attempts} attempts with {accepted} of {wanted} fleets accepted (rejections: {rejections:?})"
@@ -196,6 +206,21 @@ pub struct Instance {
     pub trajectories: Vec<Vec<[f32; 4]>>,
 }
 
+impl Instance {
+    /// The ground truth as a fleet; an invalid row array is the error (a corrupt file,
+    /// never silently one agent fewer).
+    pub fn ground_truth(&self) -> Result<Fleet, ntm_common::trajectory::TrajectoryError> {
+        Fleet::from_arrays(&self.trajectories)
+    }
+
+    /// The straight lines (eq. 2) from the starts to the goals, `segments` segments over
+    /// `duration_s`.
+    pub fn lines(&self, segments: usize, duration_s: f32) -> Result<Fleet, ntm_common::trajectory::TrajectoryError> {
+        let points = |a: &[[f32; 3]]| a.iter().copied().map(Point::from).collect::<Vec<_>>();
+        Fleet::lines(&points(&self.starts), &points(&self.goals), segments, duration_s)
+    }
+}
+
 /// Why an attempt was rejected.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -221,7 +246,7 @@ pub enum Outcome {
 
 /// The scene and the maps one generation run shares across attempts.
 #[derive(Debug)]
-pub struct World {
+pub struct GenerationWorld {
     /// The scene.
     pub scene: Scene,
     /// Its exact SDF (checks).
@@ -232,15 +257,15 @@ pub struct World {
     pub occupancy: OccupancyGrid,
 }
 
-impl World {
+impl GenerationWorld {
     /// Builds the maps of `scene` for `cfg`.
     pub fn new(scene: Scene, cfg: &GenerationConfig) -> Result<Self, DatasetError> {
-        let exact = ExactSdf::new(&scene.mesh).map_err(|e| DatasetError::Scene(e.to_string()))?;
-        let grid_sdf = GridSdf::build(&exact, &scene.bounds.grown(0.05), cfg.sdf_grid_nu)
-            .map_err(|e| DatasetError::Scene(e.to_string()))?;
-        let margin = OccupancyGrid::margin_for(cfg.thresholds.safety_distance_nu, cfg.search_cell_nu);
-        let occupancy = OccupancyGrid::from_sdf(&exact, &scene.bounds, cfg.search_cell_nu, margin)
-            .map_err(|e| DatasetError::Scene(e.to_string()))?;
+        let spec = MapSpec {
+            grid_sdf_nu: cfg.sdf_grid_nu,
+            search_cell_nu: cfg.search_cell_nu,
+            safety_distance_nu: cfg.thresholds.safety_distance_nu,
+        };
+        let SceneMaps { exact, grid_sdf, occupancy } = SceneMaps::build(&scene, &spec)?;
         Ok(Self { scene, exact, grid_sdf, occupancy })
     }
 }
@@ -285,7 +310,7 @@ pub fn spacetime_to_fleet(
 }
 
 /// Runs attempt `k` of the run `cfg` (deterministic in `(cfg, k)`).
-pub fn attempt(world: &World, cfg: &GenerationConfig, k: u64) -> Outcome {
+pub fn attempt(world: &GenerationWorld, cfg: &GenerationConfig, k: u64) -> Outcome {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     rng.set_stream(k);
     let spec = FreeSpaceSpec {
@@ -370,18 +395,6 @@ pub struct DatasetMeta {
     pub counts: SplitCounts,
 }
 
-/// Writes bytes to `path` atomically (temporary file, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let tmp = path.with_extension("tmp");
-    let write = || -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    };
-    write().map_err(io(path))
-}
-
 fn chunk_path(partial: &Path, c: usize) -> PathBuf {
     partial.join(format!("chunk-{c:06}.cbor"))
 }
@@ -389,13 +402,14 @@ fn chunk_path(partial: &Path, c: usize) -> PathBuf {
 /// Generates (or resumes, or confirms) the dataset of `cfg` in `out`; `progress` is told
 /// the number of fleets accepted so far after each chunk.
 pub fn generate(
-    world: &World,
+    world: &GenerationWorld,
     cfg: &GenerationConfig,
     out: &Path,
     progress: &dyn Fn(usize),
 ) -> Result<DatasetMeta, DatasetError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
-    let config_json = serde_json::to_vec_pretty(cfg).map_err(|e| DatasetError::Scene(e.to_string()))?;
+    let config_json =
+        serde_json::to_vec_pretty(cfg).map_err(|source| DatasetError::Serialize { what: "configuration", source })?;
     let meta_path = out.join("meta.json");
     if meta_path.exists() {
         let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
@@ -418,7 +432,7 @@ pub fn generate(
             return Err(DatasetError::ConfigMismatch { path: out.to_owned() });
         }
     } else {
-        write_atomic(&config_path, &config_json)?;
+        write_atomic(&config_path, &config_json).map_err(io(&config_path))?;
     }
     let wanted = cfg.counts.total();
     let max_attempts = 50 * wanted + 10 * CHUNK_ATTEMPTS;
@@ -442,7 +456,7 @@ pub fn generate(
             let mut bytes = Vec::new();
             ciborium::ser::into_writer(&outcomes, &mut bytes)
                 .map_err(|e| DatasetError::Corrupt { path: path.clone(), detail: e.to_string() })?;
-            write_atomic(&path, &bytes)?;
+            write_atomic(&path, &bytes).map_err(io(&path))?;
             outcomes
         };
         for o in outcomes {
@@ -468,10 +482,12 @@ pub fn generate(
         let (mine, tail) = rest.split_at(n);
         rest = tail;
         let bytes = to_safetensors(mine, cfg, split)?;
-        write_atomic(&out.join(format!("{split}.safetensors")), &bytes)?;
+        let split_path = out.join(format!("{split}.safetensors"));
+        write_atomic(&split_path, &bytes).map_err(io(&split_path))?;
     }
-    let meta_json = serde_json::to_vec_pretty(&meta).map_err(|e| DatasetError::Scene(e.to_string()))?;
-    write_atomic(&meta_path, &meta_json)?;
+    let meta_json =
+        serde_json::to_vec_pretty(&meta).map_err(|source| DatasetError::Serialize { what: "meta record", source })?;
+    write_atomic(&meta_path, &meta_json).map_err(io(&meta_path))?;
     std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
     Ok(meta)
 }

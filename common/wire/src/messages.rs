@@ -273,7 +273,7 @@ impl WireMessage for AgentState {
 /// Which planner the coordinator runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Planner {
+pub enum PlannerKind {
     /// The Neural Trajectory Model, then the optimizer, then the safety gate.
     Ntm,
     /// The optimizer alone, then the safety gate (no model loaded).
@@ -291,7 +291,7 @@ pub struct CoordinatorStatus {
     /// The round's id; increases by one per round.
     pub round: u64,
     /// The planner used.
-    pub planner: Planner,
+    pub planner: PlannerKind,
     /// Agents in the round.
     pub agents: u32,
     /// Agents the round replanned (sent a plan); 0 for a round that only looked.
@@ -415,7 +415,7 @@ pub struct PlanReply {
     /// Wire version.
     pub v: u16,
     /// The planner used.
-    pub planner: Planner,
+    pub planner: PlannerKind,
     /// Per agent, `[t_s, x, y, z]` rows (s from the start of the plan, nu).
     #[serde(deserialize_with = "lenient::fleet_rows")]
     pub trajectories: Vec<Vec<[f64; 4]>>,

@@ -1,7 +1,7 @@
 use ntm_common::{Bounds, Point, Trajectory};
 use ntm_wire::{
     AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,
-    PlanReply, PlanRequest, Planner, RejectReason, Rejection, WIRE_VERSION, WireError, WireMessage, decode, encode,
+    PlanReply, PlanRequest, PlannerKind, RejectReason, Rejection, WIRE_VERSION, WireError, WireMessage, decode, encode,
     from_rows, to_rows,
 };
 use proptest::prelude::*;
@@ -227,7 +227,7 @@ fn every_message_round_trips() {
         v: 1,
         coordinator: id("coord"),
         round: 7,
-        planner: Planner::OptimizerOnly,
+        planner: PlannerKind::OptimizerOnly,
         agents: 64,
         planned: 12,
         latency_ms: 3.5,
@@ -249,7 +249,7 @@ fn every_message_round_trips() {
     round(PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]], goals: vec![[0.5, 0.5, 0.5]] });
     round(PlanReply {
         v: 1,
-        planner: Planner::Ntm,
+        planner: PlannerKind::Ntm,
         trajectories: vec![intent().trajectory],
         valid: vec![true],
         latency_ms: 1.5,

@@ -333,7 +333,9 @@ mod bench {
                     }
                 }
             }
-            // The ground truth is clean by construction, and the gated NTM plans stay clean.
+            // The ground truth is clean by construction. (The NTM rows count every agent,
+            // the gate's failures too; that the agents the gate passes are clean is the
+            // eval test's independent recount.)
             assert_eq!(rows[0]["continuous"]["ecr"].as_f64(), Some(0.0));
             assert_eq!(rows[0]["continuous"]["icr"].as_f64(), Some(0.0));
             assert!(rows[5]["method"].as_str().expect("name").starts_with("NTM + 10"));
@@ -348,7 +350,9 @@ mod bench {
             names[..4],
             ["ground truth", "NTM + 0 refinement steps", "NTM + 5 refinement steps", "NTM + 10 refinement steps"]
         );
-        // The paper-faithful network's rows follow when its checkpoint is bundled.
+        // The paper-faithful network's rows follow: its checkpoint is bundled
+        // (models/weights/building_forest-agents8-full_attention.*), so they must be there.
+        assert!(names.len() > 4, "the full-attention rows are missing: {names:?}");
         assert!(names[4..].iter().all(|n| n.starts_with("full attention")), "{names:?}");
         let coordination = report["table6"]["rows"].as_array().expect("table 6");
         assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");

@@ -4,7 +4,7 @@ use std::time::{Duration, Instant};
 
 use ntm_common::metrics::{CheckMode, check_fleet};
 use ntm_common::{Fleet, Scene, Trajectory};
-use ntm_models::dataset::{DatasetError, GenerationConfig, SPLITS, SplitCounts, World, generate, read_split};
+use ntm_models::dataset::{DatasetError, GenerationConfig, GenerationWorld, SPLITS, SplitCounts, generate, read_split};
 
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
@@ -17,10 +17,10 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
-fn small(seed: u64) -> (World, GenerationConfig) {
+fn small(seed: u64) -> (GenerationWorld, GenerationConfig) {
     let scene = Scene::builtin("stonehenge").expect("scene");
     let cfg = GenerationConfig::new("stonehenge", &scene, 3, SplitCounts { train: 100, val: 20, test: 20 }, seed);
-    (World::new(scene, &cfg).expect("world"), cfg)
+    (GenerationWorld::new(scene, &cfg).expect("world"), cfg)
 }
 
 #[test]

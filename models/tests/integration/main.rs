@@ -4,10 +4,8 @@
 mod cli;
 /// Dataset generation: determinism, validity, resumption.
 mod dataset;
-/// The trajectory optimizer: gradients and refinement.
-mod optimizer;
-/// A*, prioritized planning, ECBS: known answers and a brute-force optimum.
-mod search;
+/// The evaluation's independent recount of the gate.
+mod eval;
 
 /// The Neural Trajectory Model: gradients, checkpoints, inference invariants, training.
 mod ntm;

@@ -5,12 +5,12 @@ use candle_nn::{VarBuilder, VarMap};
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, check_fleet};
 use ntm_common::{ExactSdf, Fleet, Point, Scene};
-use ntm_models::dataset::{GenerationConfig, SplitCounts, World, generate, read_split};
-use ntm_models::ntm::model::{ModelConfig, Network, context, neighbor_context, seeded_init};
-use ntm_models::ntm::sdf_tensor::SdfTensor;
-use ntm_models::ntm::train::{TrainConfig, TrainWorld, train};
-use ntm_models::ntm::{CHECKPOINT_FORMAT, CONTEXT_GRID_NU, CheckpointMeta, Ntm, NtmError, plan_and_refine};
-use ntm_models::optimizer::{Optimizer, OptimizerConfig};
+use ntm_models::dataset::{GenerationConfig, GenerationWorld, SplitCounts, generate, read_split};
+use ntm_models::train::{TrainWorld, seeded_init, train};
+use ntm_network::model::{ModelConfig, Network, context, neighbor_context};
+use ntm_network::sdf_tensor::SdfTensor;
+use ntm_network::{CHECKPOINT_FORMAT, CONTEXT_GRID_NU, CheckpointMeta, Ntm, NtmError, TrainConfig, plan_and_refine};
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 
 #[test]
 fn every_parameter_of_both_variants_receives_a_gradient() {
@@ -81,7 +81,7 @@ fn the_neighbor_context_describes_the_other_agents_at_the_same_waypoint() {
     let cfg = ModelConfig::agent_token(2, 1.0);
     let scene = Scene::builtin("stonehenge").expect("scene");
     let exact = ExactSdf::new(&scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 16.0).expect("grid");
+    let grid = GridSdf::for_scene(&exact, &scene.bounds, 1.0 / 16.0).expect("grid");
     let all = context(&cfg, &grid, &flat, 3, &[1.0, 1.0, 0.0]).expect("context");
     assert_eq!(all.len(), 6 * cfg.context_width());
     assert_eq!(&all[cfg.context_width() - width..cfg.context_width()], a0);
@@ -91,7 +91,7 @@ fn the_neighbor_context_describes_the_other_agents_at_the_same_waypoint() {
 fn the_differentiable_sdf_matches_the_grid_sdf_and_its_gradient() {
     let scene = Scene::builtin("stonehenge").expect("scene");
     let exact = ExactSdf::new(&scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 32.0).expect("grid");
+    let grid = GridSdf::for_scene(&exact, &scene.bounds, 1.0 / 32.0).expect("grid");
     let sdf = SdfTensor::new(&grid, &Device::Cpu).expect("tensor");
     let points: Vec<[f32; 3]> =
         (0..50).map(|k| [-0.8 + 0.033 * k as f32, 0.61 - 0.011 * k as f32, 0.013 + 0.0091 * k as f32]).collect();
@@ -119,7 +119,7 @@ struct Fixture {
 fn tiny_dataset() -> Fixture {
     let scene = Scene::builtin("stonehenge").expect("scene");
     let cfg = GenerationConfig::new("stonehenge", &scene, 3, SplitCounts { train: 48, val: 8, test: 8 }, 1);
-    let world = World::new(scene.clone(), &cfg).expect("world");
+    let world = GenerationWorld::new(scene.clone(), &cfg).expect("world");
     let dir = tempfile::tempdir().expect("tmp");
     let data = dir.path().join("data");
     generate(&world, &cfg, &data, &|_| {}).expect("generate");
@@ -129,7 +129,7 @@ fn tiny_dataset() -> Fixture {
 /// Trains 2 epochs, stopping after `stop_after` of them (then a second call resumes).
 fn run_training(fx: &Fixture, out: &Path, stop_after: usize) -> CheckpointMeta {
     let exact = ExactSdf::new(&fx.scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &fx.scene.bounds.grown(0.05), CONTEXT_GRID_NU).expect("grid");
+    let grid = GridSdf::for_scene(&exact, &fx.scene.bounds, CONTEXT_GRID_NU).expect("grid");
     let sdf = SdfTensor::new(&grid, &Device::Cpu).expect("tensor");
     let (train_split, val_split) =
         (read_split(&fx.data, "train").expect("train"), read_split(&fx.data, "val").expect("val"));
@@ -209,7 +209,7 @@ fn training_checkpoints_inference_and_the_gate() {
     assert!(matches!(ntm.plan(&many, &many), Err(NtmError::BadQuery(_))), "more than n_max agents");
     // The gate reports exactly the continuous checks of the refined fleet.
     let exact = ExactSdf::new(&fx.scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &fx.scene.bounds.grown(0.05), CONTEXT_GRID_NU).expect("grid");
+    let grid = GridSdf::for_scene(&exact, &fx.scene.bounds, CONTEXT_GRID_NU).expect("grid");
     let optimizer = Optimizer::new(&grid, &exact, fx.scene.bounds, OptimizerConfig::default());
     let lines = Fleet::lines(&starts, &goals, 32, 32.0).expect("lines");
     for k in [0, 5] {

@@ -1,7 +1,8 @@
-//! The workspace's shape: crate dependencies point one way (`ntm-common` ← `ntm-wire` ←
-//! `ntm-net`; `ntm-common` ← `ntm-models`; all of them ← `coordinator`, `agent-sim` ←
-//! `tests`), no binary crate depends on another, and each crate's normal dependencies,
-//! followed to the end, hold only what its concern needs.
+//! The workspace's shape: crate dependencies point one way (geometry ← wire ← net;
+//! geometry ← planning ← network; geometry ← render; the offline tools, the coordinator
+//! and the simulator on top, each with only the concerns it uses; `tests` above all), no
+//! binary crate depends on another, and each crate's normal dependencies, followed to the
+//! end, hold only what its concern needs.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -21,10 +22,13 @@ fn crate_dependencies_point_one_way() {
         ("ntm-common", &[][..]),
         ("ntm-wire", &["ntm-common"][..]),
         ("ntm-net", &["ntm-wire"][..]),
-        ("ntm-models", &["ntm-common"][..]),
-        ("ntm-coordinator", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models"][..]),
-        ("ntm-agent-sim", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models"][..]),
-        ("ntm-tests", &["ntm-common", "ntm-wire", "ntm-net", "ntm-models", "ntm-coordinator", "ntm-agent-sim"][..]),
+        ("ntm-planning", &["ntm-common"][..]),
+        ("ntm-network", &["ntm-common", "ntm-planning"][..]),
+        ("ntm-render", &["ntm-common"][..]),
+        ("ntm-models", &["ntm-common", "ntm-planning", "ntm-network", "ntm-render"][..]),
+        ("ntm-coordinator", &["ntm-common", "ntm-wire", "ntm-net", "ntm-planning", "ntm-network"][..]),
+        ("ntm-agent-sim", &["ntm-common", "ntm-wire", "ntm-net", "ntm-render"][..]),
+        ("ntm-tests", &["ntm-common", "ntm-wire", "ntm-net", "ntm-coordinator", "ntm-agent-sim"][..]),
     ]);
     assert_eq!(ours, allowed.keys().map(|k| k.to_string()).collect::<BTreeSet<_>>(), "the workspace's crates");
     for p in packages {
@@ -87,8 +91,17 @@ fn each_crate_pulls_in_only_what_its_concern_needs() {
         // Geometry and the wire contract: no network stack, no runtime, no CLI.
         ("ntm-common", &["zenoh", "tokio", "clap"]),
         ("ntm-wire", &["zenoh", "tokio", "clap", "candle-core"]),
+        // Planning and pictures: geometry and arithmetic only.
+        ("ntm-planning", &["zenoh", "tokio", "clap", "candle-core", "plotters"]),
+        ("ntm-render", &["zenoh", "tokio", "clap", "candle-core"]),
+        // The network runs models; it neither trains nor draws nor talks.
+        ("ntm-network", &["zenoh", "tokio", "clap", "plotters", "indicatif", "ntm-models"]),
         // The offline tools never talk to the network.
         ("ntm-models", &["zenoh", "tokio"]),
+        // The coordinator plans and runs models: no plotting, progress bars or training.
+        ("ntm-coordinator", &["plotters", "indicatif", "ntm-models", "ntm-render"]),
+        // The simulator flies and draws: no neural network, no planning.
+        ("ntm-agent-sim", &["candle-core", "candle-nn", "ntm-network", "ntm-planning", "ntm-models"]),
     ];
     for (krate, banned) in forbidden {
         let closure = normal_closure(&meta, krate);
@@ -96,6 +109,11 @@ fn each_crate_pulls_in_only_what_its_concern_needs() {
             assert!(!closure.contains(*b), "{krate} pulls in {b}");
         }
     }
-    // The check sees what it should: the coordinator does reach Zenoh.
-    assert!(normal_closure(&meta, "ntm-coordinator").contains("zenoh"));
+    // The check sees what it should: the coordinator does reach Zenoh and candle, the
+    // tools plotters and candle, the simulator plotters.
+    let coordinator = normal_closure(&meta, "ntm-coordinator");
+    assert!(coordinator.contains("zenoh") && coordinator.contains("candle-core"));
+    let tools = normal_closure(&meta, "ntm-models");
+    assert!(tools.contains("plotters") && tools.contains("candle-core") && tools.contains("indicatif"));
+    assert!(normal_closure(&meta, "ntm-agent-sim").contains("plotters"));
 }

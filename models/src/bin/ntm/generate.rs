@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ntm_common::Scene;
-use ntm_models::dataset::{GenerationConfig, SplitCounts, World, generate};
+use ntm_models::dataset::{GenerationConfig, GenerationWorld, SplitCounts, generate};
 
 #[derive(Debug, Args)]
 pub struct GenerateArgs {
@@ -82,7 +82,7 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
         }
         let cfg = GenerationConfig::new(&args.env, &scene, agents, counts, args.seed);
         let started = Instant::now();
-        let world = World::new(scene.clone(), &cfg)?;
+        let world = GenerationWorld::new(scene.clone(), &cfg)?;
         eprintln!("{}: maps ready in {:.1} s", args.env, started.elapsed().as_secs_f64());
         let bar = ProgressBar::new(counts.total() as u64);
         bar.set_style(

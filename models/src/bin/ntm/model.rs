@@ -1,25 +1,23 @@
 //! `ntm train`, `ntm plan`, `ntm eval`: the Neural Trajectory Model from the command line.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
+use ntm_common::file::write_atomic;
 use ntm_common::grid_sdf::GridSdf;
-use ntm_common::metrics::{CheckMode, Metrics, evaluate};
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
-use ntm_common::{ExactSdf, Fleet, Point, Scene, Trajectory};
-use ntm_models::dataset::{DatasetMeta, Instance, fleets_to_safetensors, read_split, write_atomic};
-use ntm_models::ntm::model::ModelConfig;
-use ntm_models::ntm::sdf_tensor::SdfTensor;
-use ntm_models::ntm::train::{TrainConfig, TrainWorld, train};
-use ntm_models::ntm::{CHECKPOINT_FORMAT, CheckpointMeta, Ntm, bundled_weights, plan_and_refine};
-use ntm_models::optimizer::{Optimizer, OptimizerConfig};
+use ntm_common::{Fleet, Point, Scene, Trajectory};
+use ntm_models::dataset::{DatasetMeta, Instance, Split, fleets_to_safetensors, read_split};
+use ntm_models::eval::{Evaluation, evaluate_model};
+use ntm_models::train::{TrainWorld, train};
+use ntm_network::model::ModelConfig;
+use ntm_network::sdf_tensor::SdfTensor;
+use ntm_network::{CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Ntm, TrainConfig, bundled_weights, plan_and_refine};
+use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 use rand::SeedableRng;
 use sha2::Digest;
-
-/// Spacing of the SDF grid the losses and the optimizer use (nu).
-const SDF_GRID_NU: f32 = ntm_models::ntm::CONTEXT_GRID_NU;
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -74,8 +72,8 @@ fn scene_for(env: &str, fingerprint: &str) -> anyhow::Result<Scene> {
 pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
     let dm = load_meta(&args.data)?;
     let scene = scene_for(&dm.config.env, &dm.config.fingerprint)?;
-    let exact = ExactSdf::new(&scene.mesh)?;
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), SDF_GRID_NU)?;
+    let exact = exact_sdf(&scene)?;
+    let grid = GridSdf::for_scene(&exact, &scene.bounds, GRID_SDF_NU)?;
     let sdf = SdfTensor::new(&grid, &candle_core::Device::Cpu)?;
     let train_split = read_split(&args.data, "train")?;
     let val_split = read_split(&args.data, "val")?;
@@ -119,7 +117,7 @@ pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
     };
     let world =
         TrainWorld { exact: &exact, grid: &grid, sdf: &sdf, bounds: scene.bounds, thresholds: dm.config.thresholds };
-    let mut log = |e: &ntm_models::ntm::train::EpochLog| {
+    let mut log = |e: &EpochLog| {
         let val = e
             .val
             .as_ref()
@@ -185,7 +183,7 @@ pub fn plan_cmd(args: PlanArgs) -> anyhow::Result<()> {
     if args.agents == 0 || args.agents > ntm.meta().n_max {
         bail!("--agents must be between 1 and {} for this model", ntm.meta().n_max);
     }
-    let exact = ExactSdf::new(&scene.mesh)?;
+    let exact = exact_sdf(&scene)?;
     let optimizer =
         Optimizer::new(ntm.grid_sdf(), &exact, scene.bounds, OptimizerConfig::refinement(ntm.meta().thresholds));
     let spec = FreeSpaceSpec {
@@ -251,104 +249,75 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
         bail!("the dataset {} was made for another scene than '{}'", args.data.display(), args.env);
     }
     let ntm = load_model(args.model.as_deref(), &args.env, &scene, dm.config.agents)?;
-    let th = ntm.meta().thresholds;
-    let exact = ExactSdf::new(&scene.mesh)?;
-    let optimizer = Optimizer::new(ntm.grid_sdf(), &exact, scene.bounds, OptimizerConfig::refinement(th));
+    let exact = exact_sdf(&scene)?;
     let test = read_split(&args.data, "test")?;
-    let w = ntm.meta().model.waypoints;
-    let (mut raw, mut refined, mut valid) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut network_s, mut refine_s) = (Vec::new(), Vec::new());
-    let started = Instant::now();
-    for inst in &test.instances {
-        let starts: Vec<Point> = inst.starts.iter().map(|p| Point::from(*p)).collect();
-        let goals: Vec<Point> = inst.goals.iter().map(|p| Point::from(*p)).collect();
-        let lines = Fleet::lines(&starts, &goals, w - 1, ntm.meta().model.duration_s)?;
-        let p = plan_and_refine(&ntm, &optimizer, &lines, args.refine)?;
-        valid.extend((0..starts.len()).map(|i| p.check.valid(i)));
-        network_s.push(p.network_s);
-        refine_s.push(p.refine_s);
-        raw.push(p.raw);
-        refined.push(p.refined);
-    }
-    let truth: Vec<Fleet> = test
-        .instances
-        .iter()
-        .map(|i| Fleet {
-            trajectories: i.trajectories.iter().filter_map(|r| Trajectory::from_arrays(r).ok()).collect(),
-        })
-        .collect();
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied()
-    };
-    let (ct_net, ct_ref) = (median(&mut network_s), median(&mut refine_s));
-    let both = |fleets: &[Fleet], ct: Option<f64>| -> [Metrics; 2] {
-        [CheckMode::Waypoints, CheckMode::Continuous].map(|m| evaluate(fleets, &exact, &scene.bounds, &th, m, ct))
-    };
-    let [gt_w, gt_c] = both(&truth, None);
-    let [raw_w, raw_c] = both(&raw, ct_net);
-    let [ref_w, ref_c] = both(&refined, ct_net.zip(ct_ref).map(|(a, b)| a + b));
-    let total = valid.len();
-    let ok = valid.iter().filter(|&&v| v).count();
-    // Collisions among trajectories the gate called valid (must be 0 by construction; recounted here).
-    let mut valid_bad = 0;
-    let mut k = 0;
-    for f in &refined {
-        let c = ntm_common::metrics::check_fleet(f, &exact, &scene.bounds, &th, CheckMode::Continuous);
-        for i in 0..f.len() {
-            if valid[k + i] && !c.valid(i) {
-                valid_bad += 1;
-            }
-        }
-        k += f.len();
-    }
-    let report = serde_json::json!({
+    let eval = evaluate_model(&ntm, &exact, &scene.bounds, &test, args.refine)?;
+    let r = &eval.report;
+    let mut report = serde_json::json!({
         "env": args.env, "fingerprint": scene.fingerprint(), "model": ntm.meta().env, "variant": ntm.meta().model.variant,
-        "dataset": args.data.display().to_string(), "fleets": test.instances.len(), "agents": dm.config.agents,
-        "thresholds": th, "refine_steps": args.refine,
-        "ground_truth": { "waypoints": gt_w, "continuous": gt_c },
-        "raw": { "waypoints": raw_w, "continuous": raw_c, "td_over_gt": raw_c.td_nu / gt_c.td_nu },
-        "refined": { "waypoints": ref_w, "continuous": ref_c, "td_over_gt": ref_c.td_nu / gt_c.td_nu,
-                     "valid_fraction": ok as f64 / total.max(1) as f64, "collisions_among_valid": valid_bad },
-        "ct_s_median": { "network": ct_net, "refine_and_gate": ct_ref },
-        "wall_s": started.elapsed().as_secs_f64(),
+        "dataset": args.data.display().to_string(), "agents": dm.config.agents,
     });
-    let text = serde_json::to_string_pretty(&report)?;
-    write_atomic(&args.out, text.as_bytes())?;
-    if let Some(dir) = &args.write_trajectories {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        let to_instances = |fleets: &[Fleet]| -> Vec<Instance> {
-            fleets
-                .iter()
-                .zip(&test.instances)
-                .map(|(f, i)| Instance {
-                    starts: i.starts.clone(),
-                    goals: i.goals.clone(),
-                    trajectories: f.trajectories.iter().map(Trajectory::to_arrays).collect(),
-                })
-                .collect()
-        };
-        let (m, n) = (test.instances.len(), dm.config.agents);
-        let info = |kind: &str| serde_json::json!({ "scene": args.env, "fingerprint": scene.fingerprint(), "split": format!("test-{kind}"), "agents": n, "segments": w - 1 });
-        write_atomic(&dir.join("raw.safetensors"), &fleets_to_safetensors(&to_instances(&raw), w, &[], &info("raw"))?)?;
-        let v: Vec<f32> = valid.iter().map(|&b| f32::from(u8::from(b))).collect();
-        write_atomic(
-            &dir.join("refined.safetensors"),
-            &fleets_to_safetensors(&to_instances(&refined), w, &[("valid", vec![m, n], v)], &info("refined"))?,
-        )?;
+    if let (Some(out), serde_json::Value::Object(fields)) = (report.as_object_mut(), serde_json::to_value(r)?) {
+        out.extend(fields);
     }
+    let text = serde_json::to_string_pretty(&report)?;
+    write_atomic(&args.out, text.as_bytes()).with_context(|| format!("cannot write {}", args.out.display()))?;
+    if let Some(dir) = &args.write_trajectories {
+        write_trajectories(dir, &args.env, &scene, &test, &eval, ntm.meta().model.waypoints)?;
+    }
+    let (gt_td, ok, total) =
+        (r.ground_truth.continuous.td_nu, eval.valid.iter().filter(|&&v| v).count(), eval.valid.len());
     println!(
-        "{}: raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid {valid_bad} | network {:.2} ms median -> {}",
+        "{}: raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
         args.env,
-        raw_c.ecr,
-        raw_c.icr,
-        raw_c.td_nu / gt_c.td_nu,
+        r.raw.metrics.continuous.ecr,
+        r.raw.metrics.continuous.icr,
+        r.raw.metrics.continuous.td_nu / gt_td,
         args.refine,
-        ref_c.ecr,
-        ref_c.icr,
-        ref_c.td_nu / gt_c.td_nu,
-        1e3 * ct_net.unwrap_or(0.0),
+        r.refined.metrics.continuous.ecr,
+        r.refined.metrics.continuous.icr,
+        r.refined.metrics.continuous.td_nu / gt_td,
+        r.refined.collisions_among_valid,
+        1e3 * r.ct_s_median.network.unwrap_or(0.0),
         args.out.display()
     );
+    Ok(())
+}
+
+/// `--write-trajectories`: the raw and refined fleets in the dataset format (refined with
+/// the gate's `valid` tensor [M, N]).
+fn write_trajectories(
+    dir: &Path,
+    env: &str,
+    scene: &Scene,
+    test: &Split,
+    eval: &Evaluation,
+    waypoints: usize,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let to_instances = |fleets: &[Fleet]| -> Vec<Instance> {
+        fleets
+            .iter()
+            .zip(&test.instances)
+            .map(|(f, i)| Instance {
+                starts: i.starts.clone(),
+                goals: i.goals.clone(),
+                trajectories: f.trajectories.iter().map(Trajectory::to_arrays).collect(),
+            })
+            .collect()
+    };
+    let m = test.instances.len();
+    let n = test.instances.first().map_or(0, |i| i.starts.len());
+    let info = |kind: &str| serde_json::json!({ "scene": env, "fingerprint": scene.fingerprint(), "split": format!("test-{kind}"), "agents": n, "segments": waypoints - 1 });
+    let raw_path = dir.join("raw.safetensors");
+    write_atomic(&raw_path, &fleets_to_safetensors(&to_instances(&eval.raw), waypoints, &[], &info("raw"))?)
+        .with_context(|| format!("cannot write {}", raw_path.display()))?;
+    let v: Vec<f32> = eval.valid.iter().map(|&b| f32::from(u8::from(b))).collect();
+    let refined_path = dir.join("refined.safetensors");
+    write_atomic(
+        &refined_path,
+        &fleets_to_safetensors(&to_instances(&eval.refined), waypoints, &[("valid", vec![m, n], v)], &info("refined"))?,
+    )
+    .with_context(|| format!("cannot write {}", refined_path.display()))?;
     Ok(())
 }

@@ -81,7 +81,7 @@ pub fn run(cmd: SceneCommand) -> anyhow::Result<()> {
                 None => Vec::new(),
                 Some(path) => fleet_from_split(&path, index)?,
             };
-            ntm_models::render::render_png(&load(&env)?, &fleet, &out)?;
+            ntm_render::render_png(&load(&env)?, &fleet, &out)?;
             eprintln!("wrote {}", out.display());
             Ok(())
         }
@@ -98,11 +98,7 @@ fn fleet_from_split(path: &Path, index: usize) -> anyhow::Result<Vec<ntm_common:
     let Some(instance) = data.instances.get(index) else {
         bail!("{} holds {} fleets; --index {index} is out of range", path.display(), data.instances.len());
     };
-    instance
-        .trajectories
-        .iter()
-        .map(|rows| ntm_common::Trajectory::from_arrays(rows).context("a stored trajectory is invalid"))
-        .collect()
+    Ok(instance.ground_truth().context("a stored trajectory is invalid")?.trajectories)
 }
 
 fn load(env: &str) -> anyhow::Result<Scene> {

@@ -3,11 +3,11 @@ use std::collections::{BinaryHeap, HashMap};
 
 use ntm_common::metrics::segment_collides;
 use ntm_common::{ExactSdf, Point, Scene};
-use ntm_models::grid::{Cell, OccupancyGrid};
-use ntm_models::search::astar::{PathQuery, astar, octile, plan_path, to_trajectory};
-use ntm_models::search::ecbs::{EcbsConfig, ecbs};
-use ntm_models::search::prioritized::prioritized;
-use ntm_models::search::{SearchError, SpaceTimePath, path_cost};
+use ntm_planning::grid::{Cell, OccupancyGrid};
+use ntm_planning::search::astar::{PathQuery, astar, octile, plan_path, to_trajectory};
+use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
+use ntm_planning::search::prioritized::prioritized;
+use ntm_planning::search::{SearchError, SpaceTimePath, path_cost};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -1,18 +1,18 @@
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::{ExactSdf, Fleet, Point, Scene, Trajectory, Vector};
-use ntm_models::optimizer::{Optimizer, OptimizerConfig, OptimizerError};
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig, OptimizerError};
 
-struct World {
+struct Fixture {
     scene: Scene,
     exact: ExactSdf,
     grid: GridSdf,
 }
 
-fn world() -> World {
+fn world() -> Fixture {
     let scene = Scene::builtin("building_forest").expect("scene");
     let exact = ExactSdf::new(&scene.mesh).expect("sdf");
-    let grid = GridSdf::build(&exact, &scene.bounds.grown(0.05), 1.0 / 40.0).expect("grid");
-    World { scene, exact, grid }
+    let grid = GridSdf::for_scene(&exact, &scene.bounds, 1.0 / 40.0).expect("grid");
+    Fixture { scene, exact, grid }
 }
 
 fn line(a: [f32; 3], b: [f32; 3]) -> Trajectory {

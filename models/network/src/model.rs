@@ -15,7 +15,7 @@
 //!
 //! Padded agents are masked out of attention (keys) and ignored by the caller.
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 use serde::{Deserialize, Serialize};
 
@@ -479,34 +479,4 @@ impl Network {
         }
         self.ln_f.forward(&h)
     }
-}
-
-/// Overwrites every variable of `varmap` from a ChaCha8 stream seeded by `seed`, in name
-/// order (candle's CPU generator cannot be seeded): uniform `±1/√fan_in` for weights,
-/// zeros for biases, ones for layer-norm gains, `N(0, 0.02)`-like for positional
-/// embeddings, and a head 100× smaller so that training starts from the input trajectories.
-pub fn seeded_init(varmap: &candle_nn::VarMap, seed: u64, device: &Device) -> Result<()> {
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    for name in names {
-        let var = &data[name];
-        let shape = var.shape().clone();
-        let count = shape.elem_count();
-        let values: Vec<f32> = if name.ends_with(".bias") {
-            vec![0.0; count]
-        } else if name.contains(".ln") || name.starts_with("ln") || name.contains("ln_f") {
-            vec![1.0; count]
-        } else if name.ends_with("pos") {
-            (0..count).map(|_| rng.gen_range(-0.035f32..0.035)).collect()
-        } else {
-            let fan_in = *shape.dims().last().unwrap_or(&1) as f32;
-            let bound = 1.0 / fan_in.sqrt() * if name.starts_with("head") { 0.01 } else { 1.0 };
-            (0..count).map(|_| rng.gen_range(-bound..bound)).collect()
-        };
-        var.set(&Tensor::from_vec(values, shape, device)?)?;
-    }
-    Ok(())
 }

@@ -1,52 +1,59 @@
-//! The Neural Trajectory Model (paper §III): networks, training, inference (Alg. 1) with
-//! optional refinement by the optimizer and the safety gate, checkpoints and the bundled
-//! weights.
+//! The Neural Trajectory Model (paper §III): the networks, their context features,
+//! checkpoints and inference (Alg. 1) with optional refinement by the optimizer and the
+//! safety gate. Training lives with the offline tools (`ntm-models`); this crate is what a
+//! planner needs to run a trained model.
 //!
 //! # Layout
-//! - [`model`]: the two networks (ours, one token per agent; the paper's full attention).
-//! - [`sdf_tensor`]: the grid SDF as a differentiable candle function.
-//! - [`train`]: the training loop, validation, resumable checkpoints.
-//! - this file: checkpoint files, [`Ntm`] (load, plan, coordinate) and
-//!   [`plan_and_refine`] (Alg. 1 with the optimizer and the gate).
-//!
-//! # Checkpoints
-//! `NAME.safetensors` (the weights, keys = the networks' `vb.pp` paths) beside
-//! `NAME.json` ([`CheckpointMeta`]: model hyperparameters, scene fingerprint, T, N, thresholds,
-//! the dataset's SHA-256, seed, command line, training log).
+//! - [`model`]: the two networks (ours, one token per agent; the paper's full attention)
+//!   and their context features.
+//! - [`sdf_tensor`]: the grid SDF as a differentiable candle function (the training
+//!   losses).
+//! - [`checkpoint`]: checkpoint files ([`CheckpointMeta`], reading and atomic writing) and
+//!   the bundled weights.
+//! - this file: [`Ntm`] (load, plan, coordinate) and [`plan_and_refine`] (Alg. 1 with the
+//!   optimizer and the gate).
 
+pub mod checkpoint;
 pub mod model;
 pub mod sdf_tensor;
-pub mod train;
 
-use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
-use ntm_common::metrics::{FleetCheck, Thresholds};
+use ntm_common::grid_sdf::GridSdf;
+use ntm_common::metrics::FleetCheck;
 use ntm_common::{Fleet, Point, Scene, Trajectory};
-use serde::{Deserialize, Serialize};
+use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
+use ntm_planning::optimizer::Optimizer;
 
-use crate::optimizer::Optimizer;
-use model::{ModelConfig, Network};
-use train::{EpochLog, Quality, TrainConfig};
+pub use checkpoint::{
+    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Quality, TrainConfig, bundled_weights, read_meta, weights_dirs,
+};
+use model::Network;
 
 /// Spacing of the grid SDF models read their context from (nu); training uses the same.
-pub const CONTEXT_GRID_NU: f32 = 1.0 / 64.0;
-
-/// The version of the checkpoint files.
-pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const CONTEXT_GRID_NU: f32 = GRID_SDF_NU;
 
 /// Why a model cannot be loaded, trained or run.
 #[derive(Debug, thiserror::Error)]
 pub enum NtmError {
     /// Reading or writing a file failed.
-    #[error("{0}: {1}")]
-    Io(PathBuf, std::io::Error),
+    #[error("{}", .0.display())]
+    Io(PathBuf, #[source] std::io::Error),
     /// A tensor operation failed.
-    #[error("tensor error: {0}")]
+    #[error("tensor operation")]
     Candle(#[from] candle_core::Error),
+    /// A trajectory (the network's input, or a dataset's) is invalid.
+    #[error("invalid trajectory")]
+    Trajectory(#[from] ntm_common::trajectory::TrajectoryError),
+    /// The network produced a trajectory that is not one (not finite).
+    #[error("the network produced an invalid trajectory")]
+    InvalidOutput(#[source] ntm_common::trajectory::TrajectoryError),
+    /// The optimizer refused the network's output.
+    #[error("refinement")]
+    Refine(#[from] ntm_planning::optimizer::OptimizerError),
     /// A checkpoint is corrupt, truncated or does not fit its configuration.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
@@ -64,115 +71,12 @@ pub enum NtmError {
         /// Its fingerprint.
         scene_fingerprint: String,
     },
+    /// The scene's maps cannot be built.
+    #[error("the scene's maps")]
+    Scene(#[source] Box<ntm_planning::MapsError>),
     /// A query the model cannot answer.
     #[error("{0}")]
     BadQuery(String),
-}
-
-/// Everything recorded beside the weights.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointMeta {
-    /// [`CHECKPOINT_FORMAT`].
-    pub format: u32,
-    /// The scene (`--env`).
-    pub env: String,
-    /// The scene's fingerprint.
-    pub fingerprint: String,
-    /// Agents per training fleet.
-    pub agents: usize,
-    /// Most agents one query may have.
-    pub n_max: usize,
-    /// The metrics' thresholds.
-    pub thresholds: Thresholds,
-    /// Network hyperparameters.
-    pub model: ModelConfig,
-    /// Training settings.
-    pub train: TrainConfig,
-    /// SHA-256 of the training split file.
-    pub dataset_sha256: String,
-    /// The dataset folder as given.
-    pub dataset: String,
-    /// The command line that trained it.
-    pub command: String,
-    /// Epochs completed.
-    pub epochs_done: usize,
-    /// Optimizer steps completed.
-    pub steps: usize,
-    /// Validation quality at the last checkpoint.
-    pub val: Option<Quality>,
-    /// Per-epoch log.
-    pub log: Vec<EpochLog>,
-}
-
-/// Reads a checkpoint's JSON.
-pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
-    let bytes = std::fs::read(path).map_err(|e| NtmError::Io(path.to_owned(), e))?;
-    let meta: CheckpointMeta =
-        serde_json::from_slice(&bytes).map_err(|e| NtmError::Checkpoint(format!("{}: {e}", path.display())))?;
-    if meta.format != CHECKPOINT_FORMAT {
-        return Err(NtmError::Checkpoint(format!(
-            "{}: format {} (this build reads {CHECKPOINT_FORMAT})",
-            path.display(),
-            meta.format
-        )));
-    }
-    Ok(meta)
-}
-
-/// Writes tensors as safetensors, atomically (temporary file, then rename).
-pub(crate) fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), NtmError> {
-    let tmp = path.with_extension("tmp");
-    let map: HashMap<String, Tensor> = tensors.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    candle_core::safetensors::save(&map, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| NtmError::Io(path.to_owned(), e))
-}
-
-pub(crate) fn write_checkpoint(
-    weights: &Path,
-    meta_path: &Path,
-    tensors: &BTreeMap<String, Tensor>,
-    meta: &CheckpointMeta,
-) -> Result<(), NtmError> {
-    write_tensors(weights, tensors)?;
-    let json = serde_json::to_vec_pretty(meta).map_err(|e| NtmError::Checkpoint(e.to_string()))?;
-    let tmp = meta_path.with_extension("tmp");
-    std::fs::write(&tmp, json)
-        .and_then(|_| std::fs::rename(&tmp, meta_path))
-        .map_err(|e| NtmError::Io(meta_path.to_owned(), e))
-}
-
-/// Straight-line proposals (eq. 2) for start/goal arrays.
-pub fn lines_for(starts: &[[f32; 3]], goals: &[[f32; 3]], segments: usize, duration_s: f32) -> Vec<Trajectory> {
-    starts
-        .iter()
-        .zip(goals)
-        .filter_map(|(s, g)| Trajectory::line(Point::from(*s), Point::from(*g), segments, duration_s).ok())
-        .collect()
-}
-
-/// The folders searched for bundled weights, in order: `$NTM_WEIGHTS_DIR`, `weights/`
-/// beside the executable, and this crate's `weights/`.
-pub fn weights_dirs() -> Vec<PathBuf> {
-    let mut dirs = Vec::new();
-    if let Some(d) = std::env::var_os("NTM_WEIGHTS_DIR") {
-        dirs.push(PathBuf::from(d));
-    }
-    if let Some(exe_dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_owned)) {
-        dirs.push(exe_dir.join("weights"));
-    }
-    dirs.push(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights"));
-    dirs
-}
-
-/// The bundled weights of `env` for `agents` agents (eight-agent models serve any count
-/// up to their `n_max`), if present.
-pub fn bundled_weights(env: &str, agents: usize) -> Option<PathBuf> {
-    let names = if agents == 1 {
-        vec![format!("{env}-agents1.safetensors"), format!("{env}-agents8.safetensors")]
-    } else {
-        vec![format!("{env}-agents8.safetensors")]
-    };
-    weights_dirs().into_iter().flat_map(|d| names.iter().map(move |n| d.join(n))).find(|p| p.exists())
 }
 
 /// The device inference runs on: the first CUDA GPU when built with the `cuda` feature
@@ -192,7 +96,7 @@ pub struct Ntm {
     meta: CheckpointMeta,
     device: Device,
     /// The scene's grid SDF, for the inputs' context.
-    grid: ntm_common::grid_sdf::GridSdf,
+    grid: GridSdf,
 }
 
 impl Ntm {
@@ -219,9 +123,9 @@ impl Ntm {
         };
         let vb = VarBuilder::from_buffered_safetensors(bytes, DType::F32, &device).map_err(bad)?;
         let net = Network::new(&meta.model, vb).map_err(bad)?;
-        let exact = ntm_common::ExactSdf::new(&scene.mesh).map_err(|e| NtmError::BadQuery(e.to_string()))?;
-        let grid = ntm_common::grid_sdf::GridSdf::build(&exact, &scene.bounds.grown(0.05), CONTEXT_GRID_NU)
-            .map_err(|e| NtmError::BadQuery(e.to_string()))?;
+        let exact = exact_sdf(scene).map_err(|e| NtmError::Scene(Box::new(e)))?;
+        let grid = GridSdf::for_scene(&exact, &scene.bounds, CONTEXT_GRID_NU)
+            .map_err(|e| NtmError::Scene(Box::new(ntm_planning::MapsError::GridSdf(e))))?;
         Ok(Self { net, meta, device, grid })
     }
 
@@ -232,7 +136,7 @@ impl Ntm {
 
     /// The scene's grid SDF the model reads its context from (built at load; the
     /// optimizer can share it).
-    pub fn grid_sdf(&self) -> &ntm_common::grid_sdf::GridSdf {
+    pub fn grid_sdf(&self) -> &GridSdf {
         &self.grid
     }
 
@@ -262,8 +166,7 @@ impl Ntm {
         let resampled: Vec<Trajectory> = inputs
             .iter()
             .map(|t| if t.waypoints().len() == w { Ok(t.clone()) } else { t.resampled(w - 1) })
-            .collect::<Result<_, _>>()
-            .map_err(|e| NtmError::BadQuery(e.to_string()))?;
+            .collect::<Result<_, _>>()?;
         let flat: Vec<f32> = resampled
             .iter()
             .flat_map(|t| t.waypoints().iter().flat_map(|p| [p.position.x, p.position.y, p.position.z]))
@@ -288,16 +191,14 @@ impl Ntm {
                         [p.t_s, out[o], out[o + 1], out[o + 2]]
                     })
                     .collect();
-                Trajectory::from_arrays(&rows)
-                    .map_err(|e| NtmError::BadQuery(format!("the network produced an invalid trajectory: {e}")))
+                Trajectory::from_arrays(&rows).map_err(NtmError::InvalidOutput)
             })
             .collect()
     }
 
     /// Planning (Alg. 1 lines 1–2): straight lines from `starts` to `goals`, through the network.
     pub fn plan(&self, starts: &[Point], goals: &[Point]) -> Result<Fleet, NtmError> {
-        let lines = Fleet::lines(starts, goals, self.meta.model.waypoints - 1, self.meta.model.duration_s)
-            .map_err(|e| NtmError::BadQuery(e.to_string()))?;
+        let lines = Fleet::lines(starts, goals, self.meta.model.waypoints - 1, self.meta.model.duration_s)?;
         Ok(Fleet { trajectories: self.infer(&lines.trajectories)? })
     }
 
@@ -332,7 +233,7 @@ pub fn plan_and_refine(ntm: &Ntm, optimizer: &Optimizer, input: &Fleet, k: usize
     let raw = ntm.coordinate(input)?;
     let network_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let r = optimizer.refine(&raw, k).map_err(|e| NtmError::BadQuery(e.to_string()))?;
+    let r = optimizer.refine(&raw, k)?;
     Ok(Planned {
         raw,
         refined: r.fleet,

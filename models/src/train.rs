@@ -27,96 +27,14 @@ use ntm_common::metrics::{CheckMode, Thresholds, evaluate};
 use ntm_common::{Bounds, ExactSdf, Fleet, Trajectory};
 use rand::{Rng, SeedableRng, seq::SliceRandom};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
-use super::model::{ModelConfig, Network, seeded_init};
-use super::sdf_tensor::SdfTensor;
-use super::{CheckpointMeta, NtmError, lines_for};
-use crate::dataset::{Instance, Split};
 use ntm_common::grid_sdf::GridSdf;
+use ntm_network::checkpoint::{read_meta, write_checkpoint, write_tensors};
+use ntm_network::model::{ModelConfig, Network};
+use ntm_network::sdf_tensor::SdfTensor;
+use ntm_network::{CheckpointMeta, EpochLog, NtmError, Quality, TrainConfig};
 
-/// Training settings (all recorded in the checkpoint).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainConfig {
-    /// Passes over the training split.
-    pub epochs: usize,
-    /// Fleets per step.
-    pub batch_size: usize,
-    /// Peak learning rate.
-    pub learning_rate: f64,
-    /// Linear warm-up steps.
-    pub warmup_steps: usize,
-    /// AdamW weight decay.
-    pub weight_decay: f64,
-    /// λ1..λ4: ground truth, environment (and bounds), inter-agent, distance.
-    pub lambdas: [f64; 4],
-    /// Extra clearance asked by the hinge losses (nu).
-    pub margin_nu: f32,
-    /// Share of batches whose inputs are perturbed ground truth instead of lines.
-    pub perturbed_share: f64,
-    /// Probability of masking out each agent (at least one stays).
-    pub agent_dropout: f64,
-    /// Validate every this many epochs (and at the end).
-    pub val_every: usize,
-    /// The seed of initialization, shuffling and augmentation.
-    pub seed: u64,
-    /// Points inside each segment where the environment hinge is also applied, evenly
-    /// spaced (1: the midpoint). (Absent in older files: 1.)
-    #[serde(default = "one")]
-    pub env_samples_per_segment: usize,
-    /// Whether the inter-agent hinge is also applied at segment midpoints (where agents
-    /// crossing between waypoints meet). (Absent in older files: no.)
-    #[serde(default)]
-    pub inter_midpoints: bool,
-}
-
-fn one() -> usize {
-    1
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        Self {
-            epochs: 60,
-            batch_size: 32,
-            learning_rate: 2e-3,
-            warmup_steps: 200,
-            weight_decay: 1e-4,
-            lambdas: [1.0, 150.0, 30.0, 0.2],
-            margin_nu: 0.05,
-            perturbed_share: 0.3,
-            agent_dropout: 0.15,
-            val_every: 5,
-            seed: 0,
-            env_samples_per_segment: 3,
-            inter_midpoints: true,
-        }
-    }
-}
-
-/// Raw-output quality on a split (continuous checks).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Quality {
-    /// Environment collision rate.
-    pub ecr: f64,
-    /// Inter-agent collision rate.
-    pub icr: f64,
-    /// Mean travel distance over the ground truth's.
-    pub td_ratio: f64,
-}
-
-/// One line of the training log.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EpochLog {
-    /// Epoch (1-based).
-    pub epoch: usize,
-    /// Mean training loss.
-    pub loss: f64,
-    /// Validation quality, on validation epochs.
-    pub val: Option<Quality>,
-    /// Seconds since the start of training (this process).
-    pub elapsed_s: f64,
-}
+use crate::dataset::{Instance, Split};
 
 /// AdamW whose moments can be saved (candle's keeps them private).
 struct AdamW {
@@ -228,7 +146,7 @@ fn make_batch(
     dropout: f64,
     rng: &mut ChaCha8Rng,
     dev: &Device,
-) -> candle_core::Result<Batch> {
+) -> Result<Batch, NtmError> {
     let (w, duration_s) = (cfg.waypoints, cfg.duration_s);
     let (b, n) = (instances.len(), instances[0].starts.len());
     let mut input = Vec::with_capacity(b * n * w * 3);
@@ -238,7 +156,7 @@ fn make_batch(
         let rows: Vec<Vec<[f32; 4]>> = if perturbed {
             inst.trajectories.iter().map(|t| perturb(t, rng)).collect()
         } else {
-            lines_for(&inst.starts, &inst.goals, w - 1, duration_s).iter().map(Trajectory::to_arrays).collect()
+            inst.lines(w - 1, duration_s)?.trajectories.iter().map(Trajectory::to_arrays).collect()
         };
         input.extend(positions(&rows));
         gt.extend(positions(&inst.trajectories));
@@ -250,7 +168,7 @@ fn make_batch(
         };
         valid.extend(keep);
     }
-    let context = super::model::context(cfg, grid, &input, n, &valid)
+    let context = ntm_network::model::context(cfg, grid, &input, n, &valid)
         .map(|c| Tensor::from_vec(c, (b, n, w, cfg.context_width()), dev))
         .transpose()?;
     Ok(Batch {
@@ -309,7 +227,7 @@ fn loss(net: &Network, batch: &Batch, world: &TrainWorld, cfg: &TrainConfig) -> 
 }
 
 /// Runs the network on every fleet of `instances` (lines in) and returns the raw outputs.
-pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Device) -> candle_core::Result<Vec<Fleet>> {
+pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Device) -> Result<Vec<Fleet>, NtmError> {
     let cfg = net.config();
     let w = cfg.waypoints;
     let mut out = Vec::with_capacity(instances.len());
@@ -339,16 +257,11 @@ pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Devi
 }
 
 /// ECR / ICR / TD ratio of `fleets` against `truth` (continuous checks, in parallel).
-pub fn quality(fleets: &[Fleet], truth: &[Instance], world: &TrainWorld) -> Quality {
-    let truth: Vec<Fleet> = truth
-        .iter()
-        .map(|i| Fleet {
-            trajectories: i.trajectories.iter().filter_map(|rows| Trajectory::from_arrays(rows).ok()).collect(),
-        })
-        .collect();
+pub fn quality(fleets: &[Fleet], truth: &[Instance], world: &TrainWorld) -> Result<Quality, NtmError> {
+    let truth: Vec<Fleet> = truth.iter().map(Instance::ground_truth).collect::<Result<_, _>>()?;
     let m = |f: &[Fleet]| evaluate(f, world.exact, &world.bounds, &world.thresholds, CheckMode::Continuous, None);
     let (pred, gt) = (m(fleets), m(&truth));
-    Quality { ecr: pred.ecr, icr: pred.icr, td_ratio: pred.td_nu / gt.td_nu.max(1e-12) }
+    Ok(Quality { ecr: pred.ecr, icr: pred.icr, td_ratio: pred.td_nu / gt.td_nu.max(1e-12) })
 }
 
 /// Where a training run writes: `model.safetensors`, `model.json`, `train_state.safetensors`.
@@ -381,7 +294,7 @@ pub fn train(
     let (weights_path, meta_path, state_path) = checkpoint_paths(out);
     let mut start_epoch = 0;
     if meta_path.exists() && state_path.exists() {
-        let previous = super::read_meta(&meta_path)?;
+        let previous = read_meta(&meta_path)?;
         if previous.model != meta.model
             || previous.train != meta.train
             || previous.dataset_sha256 != meta.dataset_sha256
@@ -427,7 +340,7 @@ pub fn train(
         let done = epoch + 1;
         let mut validate = done % cfg.val_every.max(1) == 0 || done == cfg.epochs;
         let val = if validate {
-            Some(quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world))
+            Some(quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world)?)
         } else {
             None
         };
@@ -442,7 +355,7 @@ pub fn train(
         if !go_on && !validate {
             // Stopping: validate and checkpoint this epoch even though it is not due.
             validate = true;
-            let q = quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world);
+            let q = quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world)?;
             if let Some(last) = meta.log.last_mut() {
                 last.val = Some(q);
             }
@@ -455,14 +368,43 @@ pub fn train(
             let weights: BTreeMap<String, Tensor> =
                 data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
             drop(data);
-            super::write_checkpoint(&weights_path, &meta_path, &weights, &meta)?;
+            write_checkpoint(&weights_path, &meta_path, &weights, &meta)?;
             let mut state: BTreeMap<String, Tensor> = weights;
             state.extend(opt.state());
-            super::write_tensors(&state_path, &state)?;
+            write_tensors(&state_path, &state)?;
         }
         if !go_on {
             break;
         }
     }
     Ok(meta)
+}
+
+/// Overwrites every variable of `varmap` from a ChaCha8 stream seeded by `seed`, in name
+/// order (candle's CPU generator cannot be seeded): uniform `±1/√fan_in` for weights,
+/// zeros for biases, ones for layer-norm gains, `N(0, 0.02)`-like for positional
+/// embeddings, and a head 100× smaller so that training starts from the input trajectories.
+pub fn seeded_init(varmap: &VarMap, seed: u64, device: &Device) -> candle_core::Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &data[name];
+        let shape = var.shape().clone();
+        let count = shape.elem_count();
+        let values: Vec<f32> = if name.ends_with(".bias") {
+            vec![0.0; count]
+        } else if name.contains(".ln") || name.starts_with("ln") || name.contains("ln_f") {
+            vec![1.0; count]
+        } else if name.ends_with("pos") {
+            (0..count).map(|_| rng.gen_range(-0.035f32..0.035)).collect()
+        } else {
+            let fan_in = *shape.dims().last().unwrap_or(&1) as f32;
+            let bound = 1.0 / fan_in.sqrt() * if name.starts_with("head") { 0.01 } else { 1.0 };
+            (0..count).map(|_| rng.gen_range(-bound..bound)).collect()
+        };
+        var.set(&Tensor::from_vec(values, shape, device)?)?;
+    }
+    Ok(())
 }

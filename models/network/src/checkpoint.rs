@@ -1,0 +1,196 @@
+//! Checkpoint files: `NAME.safetensors` (the weights, keys = the networks' `vb.pp`
+//! paths) beside `NAME.json` ([`CheckpointMeta`]: the model's hyperparameters, the scene's
+//! fingerprint, T, N, thresholds, the training settings and log, the dataset's SHA-256,
+//! the command line); where the bundled weights are found.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::Tensor;
+use ntm_common::file::write_atomic;
+use ntm_common::metrics::Thresholds;
+use serde::{Deserialize, Serialize};
+
+use crate::NtmError;
+use crate::model::ModelConfig;
+
+/// The version of the checkpoint files.
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+/// Everything recorded beside the weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// [`CHECKPOINT_FORMAT`].
+    pub format: u32,
+    /// The scene (`--env`).
+    pub env: String,
+    /// The scene's fingerprint.
+    pub fingerprint: String,
+    /// Agents per training fleet.
+    pub agents: usize,
+    /// Most agents one query may have.
+    pub n_max: usize,
+    /// The metrics' thresholds.
+    pub thresholds: Thresholds,
+    /// Network hyperparameters.
+    pub model: ModelConfig,
+    /// Training settings.
+    pub train: TrainConfig,
+    /// SHA-256 of the training split file.
+    pub dataset_sha256: String,
+    /// The dataset folder as given.
+    pub dataset: String,
+    /// The command line that trained it.
+    pub command: String,
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Optimizer steps completed.
+    pub steps: usize,
+    /// Validation quality at the last checkpoint.
+    pub val: Option<Quality>,
+    /// Per-epoch log.
+    pub log: Vec<EpochLog>,
+}
+
+/// Reads a checkpoint's JSON.
+pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
+    let bytes = std::fs::read(path).map_err(|e| NtmError::Io(path.to_owned(), e))?;
+    let meta: CheckpointMeta =
+        serde_json::from_slice(&bytes).map_err(|e| NtmError::Checkpoint(format!("{}: {e}", path.display())))?;
+    if meta.format != CHECKPOINT_FORMAT {
+        return Err(NtmError::Checkpoint(format!(
+            "{}: format {} (this build reads {CHECKPOINT_FORMAT})",
+            path.display(),
+            meta.format
+        )));
+    }
+    Ok(meta)
+}
+
+/// Writes `tensors` as safetensors to `path` atomically ([`write_atomic`]).
+pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), NtmError> {
+    let bytes = safetensors::serialize(tensors.iter(), None)
+        .map_err(|e| NtmError::Checkpoint(format!("{}: cannot serialize the tensors: {e}", path.display())))?;
+    write_atomic(path, &bytes).map_err(|e| NtmError::Io(path.to_owned(), e))
+}
+
+/// Writes a checkpoint: the weights, then the JSON beside them (each atomically; the JSON
+/// last, so that a JSON always describes weights already on disk).
+pub fn write_checkpoint(
+    weights: &Path,
+    meta_path: &Path,
+    tensors: &BTreeMap<String, Tensor>,
+    meta: &CheckpointMeta,
+) -> Result<(), NtmError> {
+    write_tensors(weights, tensors)?;
+    let json = serde_json::to_vec_pretty(meta).map_err(|e| NtmError::Checkpoint(e.to_string()))?;
+    write_atomic(meta_path, &json).map_err(|e| NtmError::Io(meta_path.to_owned(), e))
+}
+
+/// The folders searched for bundled weights, in order: `$NTM_WEIGHTS_DIR`, `weights/`
+/// beside the executable, and `models/weights/` of this source tree.
+pub fn weights_dirs() -> Vec<PathBuf> {
+    let mut dirs = Vec::new();
+    if let Some(d) = std::env::var_os("NTM_WEIGHTS_DIR") {
+        dirs.push(PathBuf::from(d));
+    }
+    if let Some(exe_dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_owned)) {
+        dirs.push(exe_dir.join("weights"));
+    }
+    dirs.push(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../weights"));
+    dirs
+}
+
+/// The bundled weights of `env` for `agents` agents (eight-agent models serve any count
+/// up to their `n_max`), if present.
+pub fn bundled_weights(env: &str, agents: usize) -> Option<PathBuf> {
+    let names = if agents == 1 {
+        vec![format!("{env}-agents1.safetensors"), format!("{env}-agents8.safetensors")]
+    } else {
+        vec![format!("{env}-agents8.safetensors")]
+    };
+    weights_dirs().into_iter().flat_map(|d| names.iter().map(move |n| d.join(n))).find(|p| p.exists())
+}
+
+/// Training settings (all recorded in the checkpoint).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Passes over the training split.
+    pub epochs: usize,
+    /// Fleets per step.
+    pub batch_size: usize,
+    /// Peak learning rate.
+    pub learning_rate: f64,
+    /// Linear warm-up steps.
+    pub warmup_steps: usize,
+    /// AdamW weight decay.
+    pub weight_decay: f64,
+    /// λ1..λ4: ground truth, environment (and bounds), inter-agent, distance.
+    pub lambdas: [f64; 4],
+    /// Extra clearance asked by the hinge losses (nu).
+    pub margin_nu: f32,
+    /// Share of batches whose inputs are perturbed ground truth instead of lines.
+    pub perturbed_share: f64,
+    /// Probability of masking out each agent (at least one stays).
+    pub agent_dropout: f64,
+    /// Validate every this many epochs (and at the end).
+    pub val_every: usize,
+    /// The seed of initialization, shuffling and augmentation.
+    pub seed: u64,
+    /// Points inside each segment where the environment hinge is also applied, evenly
+    /// spaced (1: the midpoint). (Absent in older files: 1.)
+    #[serde(default = "one")]
+    pub env_samples_per_segment: usize,
+    /// Whether the inter-agent hinge is also applied at segment midpoints (where agents
+    /// crossing between waypoints meet). (Absent in older files: no.)
+    #[serde(default)]
+    pub inter_midpoints: bool,
+}
+
+fn one() -> usize {
+    1
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 60,
+            batch_size: 32,
+            learning_rate: 2e-3,
+            warmup_steps: 200,
+            weight_decay: 1e-4,
+            lambdas: [1.0, 150.0, 30.0, 0.2],
+            margin_nu: 0.05,
+            perturbed_share: 0.3,
+            agent_dropout: 0.15,
+            val_every: 5,
+            seed: 0,
+            env_samples_per_segment: 3,
+            inter_midpoints: true,
+        }
+    }
+}
+
+/// Raw-output quality on a split (continuous checks).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Quality {
+    /// Environment collision rate.
+    pub ecr: f64,
+    /// Inter-agent collision rate.
+    pub icr: f64,
+    /// Mean travel distance over the ground truth's.
+    pub td_ratio: f64,
+}
+
+/// One line of the training log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Mean training loss.
+    pub loss: f64,
+    /// Validation quality, on validation epochs.
+    pub val: Option<Quality>,
+    /// Seconds since the start of training (this process).
+    pub elapsed_s: f64,
+}
