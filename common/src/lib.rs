@@ -14,7 +14,7 @@
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
 //! - [`cli`]: flag validation errors and logging, shared by every binary (the offline
 //!   `ntm` too, so it lives here rather than in `ntm-net`).
-//! - [`file`]: atomic file writes (temporary file, fsync, rename) for every artifact.
+//! - [`file`](mod@file): atomic file writes (temporary file, fsync, rename) for every artifact.
 //! - [`stats`]: percentiles of measured samples (latencies, timings).
 //!
 //! Everything is deterministic: random draws take an explicit seed, the procedural

@@ -17,9 +17,9 @@ use crate::planner::{Decision, Planner, RoundAgent, RoundOutcome};
 /// start differs from its id's registered start comes from another drone.
 const SAME_START_NU: f32 = 1e-4;
 /// Wall time the clock observations must span before their rate is trusted.
-const CLOCK_SPAN: Duration = Duration::from_millis(300);
+pub const CLOCK_SPAN: Duration = Duration::from_millis(300);
 /// Wall time after a lone observation at which the clock is taken to run in real time.
-const CLOCK_PATIENCE: Duration = Duration::from_secs(1);
+pub const CLOCK_PATIENCE: Duration = Duration::from_secs(1);
 /// Distance under which an intent's trajectory ends at its goal (nu).
 const SAME_END_NU: f32 = 1e-3;
 /// Distance under which an intent's row repeats our plan's row (nu): the wire carries

@@ -8,7 +8,7 @@
 //! - [`train`]: the training loop (losses, AdamW, validation, resumable checkpoints).
 //! - [`eval`]: a model on a test split: metrics of the raw and refined outputs, the gate
 //!   recounted independently.
-//! - [`bench`]: `ntm bench`, the paper's experiment tables regenerated (Tables 3 to 7, plots).
+//! - [`bench`](mod@bench): `ntm bench`, the paper's experiment tables regenerated (Tables 3 to 7, plots).
 //! - `src/bin/ntm/`: the `ntm` binary: `main.rs` parses arguments and dispatches;
 //!   `scene.rs`, `generate.rs`, `model.rs` and `bench.rs` hold the subcommands.
 

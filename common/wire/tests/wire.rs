@@ -1,3 +1,6 @@
+//! The wire contract from the outside: golden CBOR bytes, round trips, and every bound
+//! a decoder enforces (each rejection with its reason).
+
 use ntm_common::{Bounds, Point, Trajectory};
 use ntm_wire::{
     AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,

@@ -85,7 +85,7 @@ const CONTEXT_SCALE_NU: f32 = 0.1;
 
 /// The length scales of [`neighbor_context`] (nu): near (about the inter-agent safety
 /// distance) and far.
-const NEIGHBOR_SCALES_NU: [f32; 2] = [0.06, 0.2];
+pub const NEIGHBOR_SCALES_NU: [f32; 2] = [0.06, 0.2];
 
 /// Values per waypoint of [`neighbor_context`].
 const NEIGHBOR_WIDTH: usize = 4 * NEIGHBOR_SCALES_NU.len() + 4;
