@@ -9,7 +9,8 @@
 //! - [`scenario`]: missions drawn in free space from a seed, or read from a file.
 //! - [`swarm`]: N drones on N sessions on one simulation clock ([`swarm::run`]).
 //! - [`monitor`]: subscribes to a fleet's plans, states and status and prints a table.
-//! - [`output`]: the flown trajectories as a file and as a PNG; the report's text.
+//! - [`output`]: the flown trajectories as a file and as a PNG; the report as a file and
+//!   as text (every file written atomically).
 //! - [`cli`]: the binary's flags and their validation.
 
 pub mod cli;
@@ -20,24 +21,63 @@ pub mod scenario;
 pub mod swarm;
 pub mod world;
 
-/// Why the simulator stopped with an error.
+use std::path::PathBuf;
+
+/// Why the simulator stopped with an error. Each variant keeps its cause as a source;
+/// the messages say what was being done (the binary prints the chain).
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// The configuration cannot be used.
     #[error("config: {0}")]
     Config(String),
-    /// The missions cannot be drawn or read.
-    #[error("scenario: {0}")]
-    Scenario(String),
+    /// The missions cannot be drawn.
+    #[error("sampling {n} missions")]
+    Sampling {
+        /// How many were asked for.
+        n: usize,
+        /// Why sampling gave up.
+        #[source]
+        source: ntm_common::sampling::SamplingError,
+    },
+    /// A drawn mission's id is not a valid id (the prefix is at fault).
+    #[error("naming the drawn missions")]
+    MissionId(#[source] ntm_wire::InvalidId),
+    /// The scenario file cannot be read or used.
+    #[error("scenario {}", .path.display())]
+    Scenario {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: scenario::ScenarioError,
+    },
     /// The scene could not be loaded.
     #[error("scene: {0}")]
     Scene(String),
     /// Zenoh failed.
     #[error(transparent)]
     Net(#[from] ntm_net::NetError),
-    /// Writing an output failed.
-    #[error("{0}: {1}")]
-    Output(std::path::PathBuf, String),
+    /// An output could not be encoded as JSON.
+    #[error("encoding {} as JSON", .path.display())]
+    Encode {
+        /// The file it was meant for.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// An output file could not be written (or its picture read back).
+    #[error("writing {}", .path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The picture of the flown trajectories could not be drawn (the cause names the file).
+    #[error("drawing the flown trajectories")]
+    Render(#[source] ntm_render::RenderError),
 }
 
 impl From<zenoh::Error> for SimError {

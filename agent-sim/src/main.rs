@@ -46,7 +46,7 @@ fn shutdown_on_signal() -> CancellationToken {
 
 fn load_scene(env: &str) -> anyhow::Result<(Scene, ExactSdf)> {
     let scene = Scene::load(env).with_context(|| format!("loading scene {env}"))?;
-    let sdf = ExactSdf::new(&scene.mesh).map_err(|e| anyhow::anyhow!("scene {env}: {e}"))?;
+    let sdf = ExactSdf::new(&scene.mesh).with_context(|| format!("scene {env}"))?;
     Ok((scene, sdf))
 }
 
@@ -71,8 +71,7 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
     }
     print!("{}", output::report_text(&report));
     if let Some(p) = &a.report {
-        let json = serde_json::to_string_pretty(&report)?;
-        std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+        output::write_report(p, &report)?;
     }
     write_outputs(&a.output, &scene, &report.flown)?;
     Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)

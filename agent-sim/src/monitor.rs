@@ -2,12 +2,16 @@
 //! table; it keeps what the states say was flown, for a file and a picture.
 
 use std::collections::BTreeMap;
+use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 use ntm_common::Scene;
 use ntm_net as net;
-use ntm_wire::{self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, Rejection};
+use ntm_wire::{
+    self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, Rejection, WireMessage,
+};
 use tokio_util::sync::CancellationToken;
+use zenoh::sample::Sample;
 
 use crate::SimError;
 
@@ -79,7 +83,8 @@ impl MonitorReport {
 }
 
 /// Watches the fleet of `config` on `session` until `shutdown`, the arrival count or
-/// the timeout; prints the table to stderr every `config.every`.
+/// the timeout; prints the table to stderr every `config.every`. A payload that does not
+/// decode is counted and dropped; a subscriber that closes ends the watch.
 pub async fn run(
     session: &zenoh::Session,
     scene: &Scene,
@@ -87,69 +92,93 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> Result<MonitorReport, SimError> {
     let keys = FleetKeys::new(&config.fleet);
-    let limits = Limits { bounds: scene.bounds };
     let states = session.declare_subscriber(keys.states()).with(net::queue()).await?;
     let plans = session.declare_subscriber(keys.plans()).with(net::queue()).await?;
     let status = session.declare_subscriber(keys.status()).with(net::queue()).await?;
     let rejections = session.declare_subscriber(keys.rejections()).with(net::queue()).await?;
-    let mut report = MonitorReport::default();
-    let mut flown: BTreeMap<Id, Vec<[f32; 4]>> = BTreeMap::new();
+    let mut watch = Watch::new(scene);
     let started = Instant::now();
     let mut ticker = tokio::time::interval(config.every);
     loop {
-        tokio::select! {
-            _ = shutdown.cancelled() => break,
-            s = states.recv_async() => {
-                let Ok(s) = s else { break };
-                match wire::decode::<AgentState>(&s.payload().to_bytes(), &limits) {
-                    Ok(st) => {
-                        report.modes.insert(st.agent.clone(), st.mode);
-                        let rows = flown.entry(st.agent).or_default();
-                        let t = st.t_s as f32;
-                        if rows.last().is_none_or(|r| r[0] < t) {
-                            rows.push([t, st.position[0] as f32, st.position[1] as f32, st.position[2] as f32]);
-                        }
-                    }
-                    Err(_) => report.undecodable += 1,
-                }
-            }
-            s = plans.recv_async() => {
-                let Ok(s) = s else { break };
-                match wire::decode::<Plan>(&s.payload().to_bytes(), &limits) {
-                    Ok(_) => report.plans += 1,
-                    Err(_) => report.undecodable += 1,
-                }
-            }
-            s = status.recv_async() => {
-                let Ok(s) = s else { break };
-                match wire::decode::<CoordinatorStatus>(&s.payload().to_bytes(), &limits) {
-                    Ok(st) => {
-                        report.planning_rounds += u64::from(st.planned > 0);
-                        report.last_status = Some(st);
-                    }
-                    Err(_) => report.undecodable += 1,
-                }
-            }
-            s = rejections.recv_async() => {
-                let Ok(s) = s else { break };
-                match wire::decode::<Rejection>(&s.payload().to_bytes(), &limits) {
-                    Ok(r) => {
-                        report.rejections += 1;
-                        eprintln!("rejected {} ({:?}): {}", r.key, r.reason, r.detail);
-                    }
-                    Err(_) => report.undecodable += 1,
-                }
-            }
-            _ = ticker.tick() => {
-                eprintln!("{}", report.table());
-                if config.until_arrived.is_some_and(|n| report.arrived() >= n)
-                    || config.timeout.is_some_and(|t| started.elapsed() >= t)
-                {
-                    break;
-                }
-            }
+        let flow = tokio::select! {
+            _ = shutdown.cancelled() => ControlFlow::Break(()),
+            s = states.recv_async() => watch.on_sample(s, Watch::on_state),
+            s = plans.recv_async() => watch.on_sample(s, Watch::on_plan),
+            s = status.recv_async() => watch.on_sample(s, Watch::on_status),
+            s = rejections.recv_async() => watch.on_sample(s, Watch::on_rejection),
+            _ = ticker.tick() => watch.on_tick(config, started),
+        };
+        if flow.is_break() {
+            break;
         }
     }
-    report.flown = flown.into_iter().collect();
-    Ok(report)
+    Ok(watch.finish())
+}
+
+/// The monitor's state: what it saw so far.
+struct Watch {
+    /// What a decoded message must respect (the scene's flyable volume).
+    limits: Limits,
+    /// The counts and latest modes and status.
+    report: MonitorReport,
+    /// Per drone, its reported positions so far (sorted by id for the report).
+    flown: BTreeMap<Id, Vec<[f32; 4]>>,
+}
+
+impl Watch {
+    fn new(scene: &Scene) -> Self {
+        Self { limits: Limits { bounds: scene.bounds }, report: MonitorReport::default(), flown: BTreeMap::new() }
+    }
+
+    /// Decodes a received sample and hands it to `handle`; counts what does not decode.
+    /// A closed subscriber (`Err`) ends the watch.
+    fn on_sample<M: WireMessage, E>(&mut self, sample: Result<Sample, E>, handle: fn(&mut Self, M)) -> ControlFlow<()> {
+        let Ok(sample) = sample else { return ControlFlow::Break(()) };
+        match wire::decode::<M>(&sample.payload().to_bytes(), &self.limits) {
+            Ok(m) => handle(self, m),
+            Err(_) => self.report.undecodable += 1,
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// A drone's state: its mode, and a point of what it flew (in time order only).
+    fn on_state(&mut self, st: AgentState) {
+        self.report.modes.insert(st.agent.clone(), st.mode);
+        let rows = self.flown.entry(st.agent).or_default();
+        let t = st.t_s as f32;
+        if rows.last().is_none_or(|r| r[0] < t) {
+            rows.push([t, st.position[0] as f32, st.position[1] as f32, st.position[2] as f32]);
+        }
+    }
+
+    fn on_plan(&mut self, _: Plan) {
+        self.report.plans += 1;
+    }
+
+    fn on_status(&mut self, st: CoordinatorStatus) {
+        self.report.planning_rounds += u64::from(st.planned > 0);
+        self.report.last_status = Some(st);
+    }
+
+    fn on_rejection(&mut self, r: Rejection) {
+        self.report.rejections += 1;
+        eprintln!("rejected {} ({:?}): {}", r.key, r.reason, r.detail);
+    }
+
+    /// Prints the table; ends the watch once enough drones arrived or time is up.
+    fn on_tick(&self, config: &MonitorConfig, started: Instant) -> ControlFlow<()> {
+        eprintln!("{}", self.report.table());
+        if config.until_arrived.is_some_and(|n| self.report.arrived() >= n)
+            || config.timeout.is_some_and(|t| started.elapsed() >= t)
+        {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+
+    fn finish(mut self) -> MonitorReport {
+        self.report.flown = self.flown.into_iter().collect();
+        self.report
+    }
 }

@@ -1,9 +1,11 @@
 //! What the simulator and the monitor write: flown trajectories (JSON), a PNG of them,
-//! and the report's text.
+//! the report (JSON) and its text. Every file is written atomically: a crash never leaves
+//! a truncated one under its final name.
 
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use ntm_common::file::write_atomic;
 use ntm_common::stats::Spread;
 use ntm_common::{Scene, Trajectory};
 use ntm_wire::Id;
@@ -12,15 +14,24 @@ use crate::SimError;
 use crate::swarm::SwarmReport;
 
 /// Writes `flown` (per drone, `[t_s, x, y, z]` rows, mission s and nu) as JSON:
-/// `{"<id>": [[t, x, y, z], ...], ...}`.
+/// `{"<id>": [[t, x, y, z], ...], ...}`, atomically.
 pub fn write_flown(path: &Path, flown: &[(Id, Vec<[f32; 4]>)]) -> Result<(), SimError> {
     let map: serde_json::Map<String, serde_json::Value> =
         flown.iter().map(|(id, rows)| (id.to_string(), serde_json::json!(rows))).collect();
-    let text = serde_json::to_string(&map).map_err(|e| SimError::Output(path.to_owned(), e.to_string()))?;
-    std::fs::write(path, text).map_err(|e| SimError::Output(path.to_owned(), e.to_string()))
+    let text = serde_json::to_string(&map).map_err(|source| SimError::Encode { path: path.to_owned(), source })?;
+    write(path, text.as_bytes())
 }
 
-/// Draws the scene with the flown trajectories (drones with fewer than two points are skipped).
+/// Writes the report as pretty JSON (the flown trajectories are not part of it), atomically.
+pub fn write_report(path: &Path, report: &SwarmReport) -> Result<(), SimError> {
+    let text =
+        serde_json::to_string_pretty(report).map_err(|source| SimError::Encode { path: path.to_owned(), source })?;
+    write(path, text.as_bytes())
+}
+
+/// Draws the scene with the flown trajectories (drones with fewer than two points are
+/// skipped). The renderer writes a file itself, so it draws into a temporary file next to
+/// `path` (same extension: it picks the format) that is then written atomically.
 pub fn write_png(path: &Path, scene: &Scene, flown: &[(Id, Vec<[f32; 4]>)]) -> Result<(), SimError> {
     let trajectories: Vec<Trajectory> = flown
         .iter()
@@ -30,7 +41,26 @@ pub fn write_png(path: &Path, scene: &Scene, flown: &[(Id, Vec<[f32; 4]>)]) -> R
             Trajectory::from_arrays(&rows).ok()
         })
         .collect();
-    ntm_render::render_png(scene, &trajectories, path).map_err(|e| SimError::Output(path.to_owned(), e.to_string()))
+    let drawn = drawing_for(path);
+    let result = ntm_render::render_png(scene, &trajectories, &drawn)
+        .map_err(SimError::Render)
+        .and_then(|()| std::fs::read(&drawn).map_err(|source| SimError::Write { path: drawn.clone(), source }))
+        .and_then(|bytes| write(path, &bytes));
+    // Best effort: a leftover drawing is harmless but untidy.
+    let _ = std::fs::remove_file(&drawn);
+    result
+}
+
+/// Where [`write_png`] draws: `a/b.png` → `a/b.draft.png`.
+fn drawing_for(path: &Path) -> PathBuf {
+    match path.extension() {
+        Some(ext) => path.with_extension(format!("draft.{}", ext.to_string_lossy())),
+        None => path.with_extension("draft"),
+    }
+}
+
+fn write(path: &Path, bytes: &[u8]) -> Result<(), SimError> {
+    write_atomic(path, bytes).map_err(|source| SimError::Write { path: path.to_owned(), source })
 }
 
 fn spread(s: &Option<Spread>) -> String {

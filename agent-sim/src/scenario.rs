@@ -38,13 +38,13 @@ pub fn sample_missions(
 ) -> Result<Vec<Mission>, SimError> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let (starts, goals) = sample_start_goal_sets(sdf, &scene.bounds, n, &FreeSpaceSpec::default(), &mut rng)
-        .map_err(|e| SimError::Scenario(format!("sampling {n} missions: {e}")))?;
+        .map_err(|source| SimError::Sampling { n, source })?;
     starts
         .into_iter()
         .zip(goals)
         .enumerate()
         .map(|(i, (start, goal))| {
-            let id = Id::try_from(format!("{prefix}{i:03}")).map_err(|e| SimError::Scenario(e.to_string()))?;
+            let id = Id::try_from(format!("{prefix}{i:03}")).map_err(SimError::MissionId)?;
             Ok(Mission { id, start, goal })
         })
         .collect()
@@ -64,6 +64,59 @@ struct Entry {
     goal: [f32; 3],
 }
 
+/// What is wrong with a scenario file (the error around it names the file).
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// It cannot be read.
+    #[error("cannot be read")]
+    Read(#[source] std::io::Error),
+    /// It is not JSON of the scenario's shape.
+    #[error("is not a scenario")]
+    Parse(#[source] serde_json::Error),
+    /// It names no drone.
+    #[error("no agents")]
+    Empty,
+    /// A drone's id is not a valid id.
+    #[error("agents[{index}]")]
+    Id {
+        /// The drone's place in the file.
+        index: usize,
+        /// Why the id is invalid.
+        #[source]
+        source: ntm_wire::InvalidId,
+    },
+    /// Two drones share an id.
+    #[error("agents[{index}]: duplicate id {id}")]
+    DuplicateId {
+        /// The second drone's place in the file.
+        index: usize,
+        /// The id.
+        id: Id,
+    },
+    /// A start or goal is not finite or not in the flyable volume.
+    #[error("agents[{index}].{field} {point:?} is not in the flyable volume")]
+    OutOfBounds {
+        /// The drone's place in the file.
+        index: usize,
+        /// `start` or `goal`: the JSON field.
+        field: &'static str,
+        /// The point (nu).
+        point: [f32; 3],
+    },
+    /// A start or goal is closer to an obstacle than the safety distance.
+    #[error("agents[{index}].{field} {point:?} is within {safety_distance_nu} nu of an obstacle")]
+    NearObstacle {
+        /// The drone's place in the file.
+        index: usize,
+        /// `start` or `goal`: the JSON field.
+        field: &'static str,
+        /// The point (nu).
+        point: [f32; 3],
+        /// The safety distance (nu).
+        safety_distance_nu: f32,
+    },
+}
+
 /// Reads and checks a scenario file (see the module doc).
 pub fn read_missions(
     path: &Path,
@@ -71,26 +124,35 @@ pub fn read_missions(
     sdf: &ExactSdf,
     safety_distance_nu: f32,
 ) -> Result<Vec<Mission>, SimError> {
-    let bad = |detail: String| SimError::Scenario(format!("{}: {detail}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    let file: File = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    parse_missions(path, scene, sdf, safety_distance_nu)
+        .map_err(|source| SimError::Scenario { path: path.to_owned(), source })
+}
+
+fn parse_missions(
+    path: &Path,
+    scene: &Scene,
+    sdf: &ExactSdf,
+    safety_distance_nu: f32,
+) -> Result<Vec<Mission>, ScenarioError> {
+    let text = std::fs::read_to_string(path).map_err(ScenarioError::Read)?;
+    let file: File = serde_json::from_str(&text).map_err(ScenarioError::Parse)?;
     if file.agents.is_empty() {
-        return Err(bad("no agents".into()));
+        return Err(ScenarioError::Empty);
     }
     let mut missions: Vec<Mission> = Vec::with_capacity(file.agents.len());
-    for (i, e) in file.agents.into_iter().enumerate() {
-        let id = Id::try_from(e.id).map_err(|x| bad(format!("agents[{i}]: {x}")))?;
+    for (index, e) in file.agents.into_iter().enumerate() {
+        let id = Id::try_from(e.id).map_err(|source| ScenarioError::Id { index, source })?;
         if missions.iter().any(|m| m.id == id) {
-            return Err(bad(format!("agents[{i}]: duplicate id {id}")));
+            return Err(ScenarioError::DuplicateId { index, id });
         }
         let mut points = [Point::origin(); 2];
-        for (k, (what, c)) in [("start", e.start), ("goal", e.goal)].into_iter().enumerate() {
-            let p = Point::from(c);
-            if !c.iter().all(|v| v.is_finite()) || !scene.bounds.contains(&p) {
-                return Err(bad(format!("agents[{i}].{what} {c:?} is not in the flyable volume")));
+        for (k, (field, point)) in [("start", e.start), ("goal", e.goal)].into_iter().enumerate() {
+            let p = Point::from(point);
+            if !point.iter().all(|v| v.is_finite()) || !scene.bounds.contains(&p) {
+                return Err(ScenarioError::OutOfBounds { index, field, point });
             }
             if sdf.distance(&p) < safety_distance_nu {
-                return Err(bad(format!("agents[{i}].{what} {c:?} is within {safety_distance_nu} nu of an obstacle")));
+                return Err(ScenarioError::NearObstacle { index, field, point, safety_distance_nu });
             }
             points[k] = p;
         }

@@ -8,13 +8,15 @@
 //! and its status (for the report's round latencies).
 
 use std::collections::BTreeMap;
+use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
+use ntm_common::cli::error_chain;
 use ntm_common::metrics::Thresholds;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene};
 use ntm_net::{self as net, Urgency};
-use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan};
+use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan, WireError};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -121,23 +123,12 @@ pub struct SwarmReport {
     pub flown: Vec<(Id, Vec<[f32; 4]>)>,
 }
 
-enum Event {
-    Plan(usize, Instant, Vec<u8>),
-    Coordinator(bool),
-    Status(Vec<u8>),
-}
-
-struct Link {
-    token: Option<zenoh::liveliness::LivelinessToken>,
-    intent: zenoh::pubsub::Publisher<'static>,
-    state: zenoh::pubsub::Publisher<'static>,
-    _plans: zenoh::pubsub::Subscriber<()>,
-    /// Request intents awaiting a plan: `seq` → when it was published.
-    requests: BTreeMap<u64, Instant>,
-}
-
 /// Flies the swarm of `config` over `sessions` (one per drone, in mission order) in
 /// `scene` until every drone has arrived or left, the timeout, or `shutdown`.
+///
+/// Setting up (subscribers, publishers, the first liveliness tokens) and a late joiner's
+/// token are fatal when Zenoh refuses them; a message that cannot be used is logged and
+/// dropped.
 pub async fn run(
     sessions: &[zenoh::Session],
     scene: &Scene,
@@ -145,200 +136,486 @@ pub async fn run(
     config: &SwarmConfig,
     shutdown: CancellationToken,
 ) -> Result<SwarmReport, SimError> {
+    validate(sessions.len(), config)?;
+    let keys = FleetKeys::new(&config.fleet);
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+    let drones = connect(sessions, &keys, config, &tx).await?;
+    let _coordinator = watch_coordinator(&sessions[0], &keys, tx).await?;
+    let mut swarm = Swarm::new(drones, keys, scene, sdf, config);
+    swarm.join_at_start().await?;
+    let mut ticker = tokio::time::interval(TICK);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let ending = loop {
+        let flow = tokio::select! {
+            _ = shutdown.cancelled() => ControlFlow::Break(Ending::Shutdown),
+            ev = rx.recv() => swarm.on_event(ev).await,
+            _ = ticker.tick() => swarm.on_tick(Instant::now()).await?,
+        };
+        if let ControlFlow::Break(ending) = flow {
+            break ending;
+        }
+    };
+    Ok(swarm.finish(ending))
+}
+
+/// What the subscribers' callbacks hand to the loop.
+enum Event {
+    /// A plan on drone `.0`'s key, received at `.1` (wall).
+    Plan(usize, Instant, Vec<u8>),
+    /// The coordinator's liveliness token appeared (`true`) or vanished.
+    Coordinator(bool),
+    /// A coordinator status.
+    Status(Vec<u8>),
+}
+
+/// Why the loop ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Ending {
+    /// Every drone arrived or left.
+    Done,
+    /// The configured wall-time limit passed first.
+    TimedOut,
+    /// The caller's shutdown token was cancelled.
+    Shutdown,
+    /// The event channel closed (it cannot while the subscribers live).
+    Closed,
+}
+
+/// Why one event was dropped: logged, counted where the report counts it, and never the
+/// end of the run.
+#[derive(Debug, thiserror::Error)]
+enum Dropped {
+    /// A payload on a drone's plan key did not decode.
+    #[error("a plan for {drone} does not decode")]
+    BadPlan {
+        /// The drone whose key it came on.
+        drone: Id,
+        /// Why.
+        #[source]
+        source: WireError,
+    },
+    /// A plan on a drone's key named another drone.
+    #[error("a plan on {drone}'s key names {named}")]
+    WrongAgent {
+        /// The drone whose key it came on.
+        drone: Id,
+        /// The drone the plan names.
+        named: Id,
+    },
+    /// A coordinator status did not decode.
+    #[error("a coordinator status does not decode")]
+    BadStatus(#[source] WireError),
+}
+
+/// One drone's own Zenoh endpoints.
+struct Link<'a> {
+    /// Its own session: every drone is a separate participant, as a real one would be.
+    session: &'a zenoh::Session,
+    /// Its liveliness token while it is in the fleet; dropping it tells the coordinator
+    /// it is gone. `Some` after arrival only until the arrival is announced, once.
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    /// Where its intents go.
+    intent: zenoh::pubsub::Publisher<'static>,
+    /// Where its states go.
+    state: zenoh::pubsub::Publisher<'static>,
+    /// Held only to stay subscribed: its callback feeds the loop's channel.
+    _plans: zenoh::pubsub::Subscriber<()>,
+}
+
+/// One simulated drone: the drone itself, its link, and what the swarm tracks about it.
+struct SimDrone<'a> {
+    /// The drone, free of the network: what it flies and how it reacts to messages.
+    drone: Drone,
+    /// Its Zenoh endpoints.
+    link: Link<'a>,
+    /// When it joins (mission s) if it joins late; `None`: it starts with the swarm.
+    join_at_s: Option<f64>,
+    /// When it leaves mid-mission (mission s), if it does.
+    leave_at_s: Option<f64>,
+    /// Whether it has joined: before that it has no token, publishes nothing, ignores
+    /// plans and is not in the airspace.
+    joined: bool,
+    /// Whether it left mid-mission as configured: it flies no more and counts as done.
+    gone: bool,
+    /// Request intents awaiting a plan: `seq` → when it was published (wall), for the
+    /// intent→plan latencies.
+    requests: BTreeMap<u64, Instant>,
+    /// Its flown trajectory `[t_s, x, y, z]` (mission s, nu), every `RECORD_EVERY_S`.
+    flown: Vec<[f32; 4]>,
+}
+
+impl SimDrone<'_> {
+    /// Joined and not gone: it takes plans and tells the fleet.
+    fn in_fleet(&self) -> bool {
+        self.joined && !self.gone
+    }
+
+    /// In the air now: joined, not gone, not arrived.
+    fn active(&self) -> bool {
+        self.in_fleet() && self.drone.on_mission()
+    }
+
+    /// Nothing left to fly: joined, and gone or arrived.
+    fn done(&self) -> bool {
+        self.joined && (self.gone || !self.drone.on_mission())
+    }
+
+    /// Enters the fleet at mission time `now_s`: its token, then its intent.
+    async fn join(&mut self, keys: &FleetKeys, now_s: f64) -> Result<(), SimError> {
+        self.joined = true;
+        let key = keys.agent_alive(&self.drone.id);
+        self.link.token = Some(self.link.session.liveliness().declare_token(key).await?);
+        self.publish_intent(now_s).await;
+        Ok(())
+    }
+
+    /// Leaves the fleet if its departure is due by mission time `t_s` (in flight only).
+    fn leave_if_due(&mut self, t_s: f64) {
+        if self.leave_at_s.is_some_and(|at| at <= t_s) && !self.gone && self.drone.on_mission() {
+            self.gone = true;
+            self.link.token = None;
+        }
+    }
+
+    /// Publishes its intent at mission time `now_s`.
+    async fn publish_intent(&mut self, now_s: f64) {
+        let request =
+            matches!(self.drone.mode, AgentMode::Waiting | AgentMode::Holding) && self.drone.plan_seq().is_none();
+        let intent = self.drone.intent(now_s);
+        if request {
+            self.requests.insert(intent.seq, Instant::now());
+        }
+        net::put(&self.link.intent, &intent).await;
+    }
+
+    /// Publishes its state at mission time `now_s`.
+    async fn publish_state(&mut self, now_s: f64) {
+        let state = self.drone.state(now_s);
+        net::put(&self.link.state, &state).await;
+    }
+}
+
+/// Validates what the swarm is asked to fly before anything is declared.
+fn validate(sessions: usize, config: &SwarmConfig) -> Result<(), SimError> {
     let n = config.missions.len();
-    if sessions.len() != n || n == 0 {
-        return Err(SimError::Config(format!("{} sessions for {n} drones", sessions.len())));
+    if sessions != n || n == 0 {
+        return Err(SimError::Config(format!("{sessions} sessions for {n} drones")));
     }
     if let Some(&(i, _)) = config.joins.iter().chain(&config.departures).find(|(i, t)| *i >= n || !t.is_finite()) {
         return Err(SimError::Config(format!("a join or departure names drone {i} of {n}, or a non-finite time")));
     }
-    let keys = FleetKeys::new(&config.fleet);
-    let limits = Limits { bounds: scene.bounds };
-    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
-    let mut drones: Vec<Drone> =
-        config.missions.iter().map(|m| Drone::new(m.id.clone(), m.start, m.goal, config.max_speed_nu_per_s)).collect();
-    let mut links = Vec::with_capacity(n);
-    for (i, (s, d)) in sessions.iter().zip(&drones).enumerate() {
+    Ok(())
+}
+
+/// The earliest time `schedule` names for drone `i` (mission s): a drone named twice
+/// joins (or leaves) at the first of its times.
+fn earliest(schedule: &[(usize, f64)], i: usize) -> Option<f64> {
+    schedule.iter().filter(|&&(k, _)| k == i).map(|&(_, t)| t).reduce(f64::min)
+}
+
+/// The drones of `config`, each with its publishers and its plan subscriber on its own
+/// session (tokens come when they join).
+async fn connect<'a>(
+    sessions: &'a [zenoh::Session],
+    keys: &FleetKeys,
+    config: &SwarmConfig,
+    tx: &mpsc::UnboundedSender<Event>,
+) -> Result<Vec<SimDrone<'a>>, SimError> {
+    let mut drones = Vec::with_capacity(sessions.len());
+    for (i, (session, m)) in sessions.iter().zip(&config.missions).enumerate() {
+        let drone = Drone::new(m.id.clone(), m.start, m.goal, config.max_speed_nu_per_s);
         let tx = tx.clone();
-        let plans = s
-            .declare_subscriber(keys.plan(&d.id))
+        let plans = session
+            .declare_subscriber(keys.plan(&drone.id))
             .callback(move |sample| {
                 let _ = tx.send(Event::Plan(i, Instant::now(), sample.payload().to_bytes().into_owned()));
             })
             .await?;
-        links.push(Link {
+        let link = Link {
+            session,
             token: None,
-            intent: net::publisher(s, keys.intent(&d.id), Urgency::Data).await?,
-            state: net::publisher(s, keys.state(&d.id), Urgency::Data).await?,
+            intent: net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?,
+            state: net::publisher(session, keys.state(&drone.id), Urgency::Data).await?,
             _plans: plans,
+        };
+        drones.push(SimDrone {
+            flown: vec![[0.0, drone.start.x, drone.start.y, drone.start.z]],
+            drone,
+            link,
+            join_at_s: earliest(&config.joins, i),
+            leave_at_s: earliest(&config.departures, i),
+            joined: false,
+            gone: false,
             requests: BTreeMap::new(),
         });
     }
-    let coordinator_tx = tx.clone();
-    let _coordinator = sessions[0]
+    Ok(drones)
+}
+
+/// Subscribes `session` to the coordinator's liveliness token (with history, so that a
+/// coordinator already up is seen) and to its status; returns the subscribers to hold.
+async fn watch_coordinator(
+    session: &zenoh::Session,
+    keys: &FleetKeys,
+    tx: mpsc::UnboundedSender<Event>,
+) -> Result<[zenoh::pubsub::Subscriber<()>; 2], SimError> {
+    let alive_tx = tx.clone();
+    let alive = session
         .liveliness()
         .declare_subscriber(keys.coordinator_alive())
         .history(true)
         .callback(move |s| {
-            let _ = coordinator_tx.send(Event::Coordinator(s.kind() == SampleKind::Put));
+            let _ = alive_tx.send(Event::Coordinator(s.kind() == SampleKind::Put));
         })
         .await?;
-    let _status = sessions[0]
+    let status = session
         .declare_subscriber(keys.status())
         .callback(move |s| {
             let _ = tx.send(Event::Status(s.payload().to_bytes().into_owned()));
         })
         .await?;
+    Ok([alive, status])
+}
 
-    let clock = SimClock::start(config.speedup);
-    let started = Instant::now();
-    let mut joined: Vec<bool> = (0..n).map(|i| !config.joins.iter().any(|&(k, _)| k == i)).collect();
-    for i in (0..n).filter(|&i| joined[i]) {
-        links[i].token = Some(sessions[i].liveliness().declare_token(keys.agent_alive(&drones[i].id)).await?);
-        publish_intent(&mut drones[i], &mut links[i], 0.0).await;
+/// The loop's state: the drones, the clock, the world model and what the report counts.
+struct Swarm<'a> {
+    /// What to fly.
+    config: &'a SwarmConfig,
+    /// The fleet's key expressions.
+    keys: FleetKeys,
+    /// What a decoded message must respect (the scene's flyable volume).
+    limits: Limits,
+    /// Mission time: wall time since the start times the speedup.
+    clock: SimClock,
+    /// When the swarm started (wall), for the timeout and the report.
+    started: Instant,
+    /// The drones, in mission order (their index is the world model's).
+    drones: Vec<SimDrone<'a>>,
+    /// The continuous collision checks of the actual motion.
+    world: CollisionMonitor<'a>,
+    /// Mission time simulated so far (s): the simulation catches up with the clock in
+    /// steps of at most `max_step_s`.
+    sim_t_s: f64,
+    /// When the flown trajectories next get a point (mission s).
+    next_record_s: f64,
+    /// Wall time between two states of a drone.
+    state_period: Duration,
+    /// When the drones next publish their states (wall).
+    next_state: Instant,
+    /// When the drones next publish an unprompted intent (wall).
+    next_intent: Instant,
+    /// Plans that failed to decode or named another drone.
+    bad_plans: u64,
+    /// Intent→plan latencies (wall ms).
+    latencies_ms: Vec<f64>,
+    /// The coordinator's planning-round latencies from its status (ms).
+    round_ms: Vec<f64>,
+}
+
+impl<'a> Swarm<'a> {
+    /// The swarm at mission time 0 (the clock starts now).
+    fn new(
+        drones: Vec<SimDrone<'a>>,
+        keys: FleetKeys,
+        scene: &Scene,
+        sdf: &'a ExactSdf,
+        config: &'a SwarmConfig,
+    ) -> Self {
+        let started = Instant::now();
+        Self {
+            config,
+            keys,
+            limits: Limits { bounds: scene.bounds },
+            clock: SimClock::start(config.speedup),
+            started,
+            drones,
+            world: CollisionMonitor::new(sdf, scene.bounds, config.thresholds),
+            sim_t_s: 0.0,
+            next_record_s: RECORD_EVERY_S,
+            state_period: Duration::from_secs_f64(1.0 / config.state_rate_hz),
+            next_state: started,
+            next_intent: started + config.intent_period,
+            bad_plans: 0,
+            latencies_ms: Vec::new(),
+            round_ms: Vec::new(),
+        }
     }
-    let mut world = CollisionMonitor::new(sdf, scene.bounds, config.thresholds);
-    let mut flown: Vec<Vec<[f32; 4]>> = drones.iter().map(|d| vec![[0.0, d.start.x, d.start.y, d.start.z]]).collect();
-    let mut gone = vec![false; n];
-    let mut latencies_ms = Vec::new();
-    let mut round_ms = Vec::new();
-    let mut bad_plans = 0u64;
-    let (mut sim_t, mut next_record) = (0.0f64, RECORD_EVERY_S);
-    let state_period = Duration::from_secs_f64(1.0 / config.state_rate_hz);
-    let (mut next_state, mut next_intent) = (started, started + config.intent_period);
-    let mut ticker = tokio::time::interval(TICK);
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut timed_out = false;
-    loop {
-        tokio::select! {
-            _ = shutdown.cancelled() => break,
-            ev = rx.recv() => match ev {
-                None => break,
-                Some(Event::Plan(i, at, bytes)) => {
-                    let plan = match wire::decode::<Plan>(&bytes, &limits) {
-                        Ok(p) if p.agent == drones[i].id => p,
-                        _ => { bad_plans += 1; continue; }
-                    };
-                    if let Some(sent) = links[i].requests.remove(&plan.intent_seq) {
-                        latencies_ms.push(at.duration_since(sent).as_secs_f64() * 1e3);
+
+    /// Joins every drone that does not join late, at mission time 0.
+    async fn join_at_start(&mut self) -> Result<(), SimError> {
+        for d in self.drones.iter_mut().filter(|d| d.join_at_s.is_none()) {
+            d.join(&self.keys, 0.0).await?;
+        }
+        Ok(())
+    }
+
+    /// Handles one event from the channel; `None` (closed) ends the loop.
+    async fn on_event(&mut self, event: Option<Event>) -> ControlFlow<Ending> {
+        let handled = match event {
+            None => return ControlFlow::Break(Ending::Closed),
+            Some(Event::Plan(i, at, bytes)) => self.on_plan(i, at, &bytes).await,
+            Some(Event::Coordinator(up)) => {
+                self.on_coordinator(up).await;
+                Ok(())
+            }
+            Some(Event::Status(bytes)) => self.on_status(&bytes),
+        };
+        if let Err(e) = handled {
+            // Debug level: a flood of bad payloads must not flood the log.
+            tracing::debug!("dropped: {}", error_chain(&e));
+        }
+        ControlFlow::Continue(())
+    }
+
+    /// A plan arrived on drone `i`'s key at `at` (wall).
+    async fn on_plan(&mut self, i: usize, at: Instant, bytes: &[u8]) -> Result<(), Dropped> {
+        let d = &mut self.drones[i];
+        let plan = match wire::decode::<Plan>(bytes, &self.limits) {
+            Ok(p) if p.agent == d.drone.id => p,
+            Ok(p) => {
+                self.bad_plans += 1;
+                return Err(Dropped::WrongAgent { drone: d.drone.id.clone(), named: p.agent });
+            }
+            Err(source) => {
+                self.bad_plans += 1;
+                return Err(Dropped::BadPlan { drone: d.drone.id.clone(), source });
+            }
+        };
+        if let Some(sent) = d.requests.remove(&plan.intent_seq) {
+            self.latencies_ms.push(at.duration_since(sent).as_secs_f64() * 1e3);
+        }
+        if d.in_fleet() && d.drone.on_plan(&plan, self.clock.at(at)) == Reaction::IntentChanged {
+            d.publish_intent(self.clock.at(Instant::now())).await;
+        }
+        Ok(())
+    }
+
+    /// The coordinator appeared (`up`) or vanished: the drones in the air hold or count
+    /// plans afresh, forget their open requests and re-announce their intents.
+    async fn on_coordinator(&mut self, up: bool) {
+        let now = self.clock.at(Instant::now());
+        for d in self.drones.iter_mut().filter(|d| d.active()) {
+            if up {
+                d.drone.on_coordinator_found();
+            } else {
+                d.drone.on_coordinator_lost();
+            }
+            d.requests.clear();
+            d.publish_intent(now).await;
+        }
+    }
+
+    /// A coordinator status arrived: a planning round's latency for the report.
+    fn on_status(&mut self, bytes: &[u8]) -> Result<(), Dropped> {
+        let status = wire::decode::<CoordinatorStatus>(bytes, &self.limits).map_err(Dropped::BadStatus)?;
+        if status.planned > 0 {
+            self.round_ms.push(status.latency_ms);
+        }
+        Ok(())
+    }
+
+    /// The simulation tick at `wall`: joins due, the simulation up to now, arrivals, the
+    /// periodic states and intents; ends the loop when every drone is done or time is up.
+    /// A late joiner whose token Zenoh refuses is fatal: the coordinator would never see it.
+    async fn on_tick(&mut self, wall: Instant) -> Result<ControlFlow<Ending>, SimError> {
+        let now = self.clock.at(wall);
+        self.join_due(now).await?;
+        self.simulate_until(now);
+        self.announce_arrivals(now).await;
+        if wall >= self.next_state {
+            self.next_state = wall + self.state_period;
+            for d in self.drones.iter_mut().filter(|d| d.active()) {
+                d.publish_state(now).await;
+            }
+        }
+        if wall >= self.next_intent {
+            self.next_intent = wall + self.config.intent_period;
+            for d in self.drones.iter_mut().filter(|d| d.active()) {
+                d.publish_intent(now).await;
+            }
+        }
+        Ok(if self.drones.iter().all(SimDrone::done) {
+            ControlFlow::Break(Ending::Done)
+        } else if wall.duration_since(self.started) >= self.config.timeout {
+            ControlFlow::Break(Ending::TimedOut)
+        } else {
+            ControlFlow::Continue(())
+        })
+    }
+
+    /// Joins the late drones whose time has come by mission time `now_s`.
+    async fn join_due(&mut self, now_s: f64) -> Result<(), SimError> {
+        for d in &mut self.drones {
+            if d.join_at_s.is_some_and(|at| at <= now_s) && !d.joined {
+                d.join(&self.keys, now_s).await?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Steps the simulation to mission time `now_s`, at most `max_step_s` at a time: the
+    /// departures due, every drone's motion, the world model's check, the flown points.
+    fn simulate_until(&mut self, now_s: f64) {
+        while self.sim_t_s < now_s {
+            let t1 = (self.sim_t_s + self.config.max_step_s).min(now_s);
+            for d in &mut self.drones {
+                d.leave_if_due(t1);
+            }
+            let moves: Vec<_> = self
+                .drones
+                .iter_mut()
+                .map(|d| if d.in_fleet() { d.drone.step(self.sim_t_s, t1) } else { None })
+                .collect();
+            self.world.check_step(t1, &moves);
+            self.sim_t_s = t1;
+            if self.sim_t_s >= self.next_record_s {
+                self.next_record_s += RECORD_EVERY_S;
+                for (d, m) in self.drones.iter_mut().zip(&moves) {
+                    if let Some((_, p)) = m {
+                        d.flown.push([self.sim_t_s as f32, p.x, p.y, p.z]);
                     }
-                    if joined[i] && !gone[i] && drones[i].on_plan(&plan, clock.at(at)) == Reaction::IntentChanged {
-                        publish_intent(&mut drones[i], &mut links[i], clock.at(Instant::now())).await;
-                    }
-                }
-                Some(Event::Coordinator(up)) => {
-                    let now = clock.at(Instant::now());
-                    for i in active(&joined, &gone, &drones) {
-                        if up { drones[i].on_coordinator_found() } else { drones[i].on_coordinator_lost(); }
-                        links[i].requests.clear();
-                        publish_intent(&mut drones[i], &mut links[i], now).await;
-                    }
-                }
-                Some(Event::Status(bytes)) => {
-                    if let Ok(s) = wire::decode::<CoordinatorStatus>(&bytes, &limits)
-                        && s.planned > 0
-                    {
-                        round_ms.push(s.latency_ms);
-                    }
-                }
-            },
-            _ = ticker.tick() => {
-                let wall = Instant::now();
-                let now = clock.at(wall);
-                for &(i, at) in &config.joins {
-                    if at <= now && !joined[i] {
-                        joined[i] = true;
-                        links[i].token = Some(sessions[i].liveliness().declare_token(keys.agent_alive(&drones[i].id)).await?);
-                        publish_intent(&mut drones[i], &mut links[i], now).await;
-                    }
-                }
-                while sim_t < now {
-                    let t1 = (sim_t + config.max_step_s).min(now);
-                    for &(i, at) in &config.departures {
-                        if at <= t1 && !gone[i] && drones[i].on_mission() {
-                            gone[i] = true;
-                            links[i].token = None;
-                        }
-                    }
-                    let moves: Vec<_> = (0..n).map(|i| if gone[i] || !joined[i] { None } else { drones[i].step(sim_t, t1) }).collect();
-                    world.check_step(t1, &moves);
-                    sim_t = t1;
-                    if sim_t >= next_record {
-                        next_record += RECORD_EVERY_S;
-                        for (i, m) in moves.iter().enumerate() {
-                            if let Some((_, p)) = m {
-                                flown[i].push([sim_t as f32, p.x, p.y, p.z]);
-                            }
-                        }
-                    }
-                }
-                for i in 0..n {
-                    if joined[i] && !gone[i] && !drones[i].on_mission() && links[i].token.is_some() {
-                        // Arrived: tell the fleet once, land, leave.
-                        let state = drones[i].state(now);
-                        net::put(&links[i].state, &state).await;
-                        links[i].token = None;
-                    }
-                }
-                if wall >= next_state {
-                    next_state = wall + state_period;
-                    for i in active(&joined, &gone, &drones) {
-                        let state = drones[i].state(now);
-                        net::put(&links[i].state, &state).await;
-                    }
-                }
-                if wall >= next_intent {
-                    next_intent = wall + config.intent_period;
-                    for i in active(&joined, &gone, &drones) {
-                        publish_intent(&mut drones[i], &mut links[i], now).await;
-                    }
-                }
-                if (0..n).all(|i| joined[i] && (gone[i] || !drones[i].on_mission())) {
-                    break;
-                }
-                if wall.duration_since(started) >= config.timeout {
-                    timed_out = true;
-                    break;
                 }
             }
         }
     }
-    for l in &mut links {
-        l.token = None;
-    }
-    Ok(SwarmReport {
-        agents: n,
-        arrived: drones.iter().filter(|d| d.mode == AgentMode::Arrived).count(),
-        departed: gone.iter().filter(|&&g| g).count(),
-        env_collisions: world.env_collisions(),
-        inter_collisions: world.inter_collisions(),
-        collisions: world.collisions.clone(),
-        plans_received: drones.iter().map(|d| d.plans_received).sum(),
-        plan_gaps: drones.iter().map(|d| d.plan_gaps).sum(),
-        holds: drones.iter().map(|d| d.holds).sum(),
-        late_refused: drones.iter().map(|d| d.late_refused).sum(),
-        stale_refused: drones.iter().map(|d| d.stale_refused).sum(),
-        bad_plans,
-        intent_to_plan_ms: Spread::of(&latencies_ms),
-        round_latency_ms: Spread::of(&round_ms),
-        rounds_seen: round_ms.len() as u64,
-        mission_s: sim_t,
-        wall_s: started.elapsed().as_secs_f64(),
-        timed_out,
-        flown: drones.iter().map(|d| d.id.clone()).zip(flown).collect(),
-    })
-}
 
-async fn publish_intent(drone: &mut Drone, link: &mut Link, now_s: f64) {
-    let request = matches!(drone.mode, AgentMode::Waiting | AgentMode::Holding) && drone.plan_seq().is_none();
-    let intent = drone.intent(now_s);
-    if request {
-        link.requests.insert(intent.seq, Instant::now());
+    /// Drones that arrived since the last tick: tell the fleet once, land, leave.
+    async fn announce_arrivals(&mut self, now_s: f64) {
+        for d in &mut self.drones {
+            if d.in_fleet() && !d.drone.on_mission() && d.link.token.is_some() {
+                d.publish_state(now_s).await;
+                d.link.token = None;
+            }
+        }
     }
-    net::put(&link.intent, &intent).await;
-}
 
-/// Drones in the air now: joined, not gone, not arrived.
-fn active(joined: &[bool], gone: &[bool], drones: &[Drone]) -> Vec<usize> {
-    (0..drones.len()).filter(|&i| joined[i] && !gone[i] && drones[i].on_mission()).collect()
+    /// The report, once the loop ended with `ending`; every drone leaves the fleet.
+    fn finish(mut self, ending: Ending) -> SwarmReport {
+        for d in &mut self.drones {
+            d.link.token = None;
+        }
+        let drones = &self.drones;
+        let sum = |count: fn(&Drone) -> u64| -> u64 { drones.iter().map(|d| count(&d.drone)).sum() };
+        SwarmReport {
+            agents: drones.len(),
+            arrived: drones.iter().filter(|d| d.drone.mode == AgentMode::Arrived).count(),
+            departed: drones.iter().filter(|d| d.gone).count(),
+            env_collisions: self.world.env_collisions(),
+            inter_collisions: self.world.inter_collisions(),
+            collisions: self.world.collisions.clone(),
+            plans_received: sum(|d| d.plans_received),
+            plan_gaps: sum(|d| d.plan_gaps),
+            holds: sum(|d| d.holds),
+            late_refused: sum(|d| d.late_refused),
+            stale_refused: sum(|d| d.stale_refused),
+            bad_plans: self.bad_plans,
+            intent_to_plan_ms: Spread::of(&self.latencies_ms),
+            round_latency_ms: Spread::of(&self.round_ms),
+            rounds_seen: self.round_ms.len() as u64,
+            mission_s: self.sim_t_s,
+            wall_s: self.started.elapsed().as_secs_f64(),
+            timed_out: ending == Ending::TimedOut,
+            flown: self.drones.into_iter().map(|d| (d.drone.id, d.flown)).collect(),
+        }
+    }
 }

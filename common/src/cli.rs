@@ -1,4 +1,5 @@
-//! What every ntm binary shares at its edge: flag validation errors and logging.
+//! What every ntm binary shares at its edge: flag validation errors, logging, and the
+//! one way an error and its causes are written out.
 
 /// A flag value that cannot be used.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -27,4 +28,17 @@ pub fn init_logging() {
         )
         .with_writer(std::io::stderr)
         .init();
+}
+
+/// `e` and its causes, `: `-separated, as anyhow's `{:#}` prints them: for logs, and for
+/// the details a server sends its clients (which cannot walk `source()` over the wire).
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
 }

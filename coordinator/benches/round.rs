@@ -56,7 +56,7 @@ fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usiz
         total.push(t.elapsed().as_secs_f64() * 1e3);
         network.push(o.network_s * 1e3);
         planned = o.decisions.len();
-        valid = o.decisions.iter().filter(|(_, d, _)| matches!(d, Decision::Follow(_))).count();
+        valid = o.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
     }
     (Spread::of(&total).expect("samples"), Spread::of(&network).expect("samples"), planned, valid)
 }
@@ -65,11 +65,11 @@ fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usiz
 fn after_start(planner: &Planner, agents: &[RoundAgent]) -> Vec<RoundAgent> {
     let o = planner.round(agents, 1.0, None).expect("round");
     let mut next = agents.to_vec();
-    for (seq, (i, d, _)) in o.decisions.iter().enumerate() {
-        if let Decision::Follow(plan) = d {
-            next[*i].committed = plan.clone();
-            next[*i].following = Some(seq as u64 + 1);
-            next[*i].grounded = false;
+    for (seq, d) in o.decisions.iter().enumerate() {
+        if let Decision::Follow(plan) = &d.decision {
+            next[d.index].committed = plan.clone();
+            next[d.index].following = Some(seq as u64 + 1);
+            next[d.index].grounded = false;
         }
     }
     next

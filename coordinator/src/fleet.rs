@@ -11,7 +11,7 @@ use ntm_wire::{
     WIRE_VERSION,
 };
 
-use crate::planner::{Decision, Planner, RoundAgent, RoundOutcome};
+use crate::planner::{AgentDecision, Decision, Planner, RoundAgent, RoundOutcome};
 
 /// Distance under which two starts are the same mission start (nu): an intent whose
 /// start differs from its id's registered start comes from another drone.
@@ -61,11 +61,16 @@ struct Awaiting {
     followed: Option<(u64, TimedTrajectory)>,
 }
 
+/// What a round needs of an agent's latest accepted intent.
 #[derive(Clone, Debug)]
 struct AcceptedIntent {
+    /// Its `seq`: older or repeated intents are ignored, and plans echo it.
     seq: u64,
+    /// The agent's mission start (nu): an intent from elsewhere is another drone.
     start: Point,
+    /// Where it is going (nu).
     goal: Point,
+    /// It waits on its pad: no obstacle until a plan takes it up.
     grounded: bool,
 }
 
@@ -74,8 +79,9 @@ struct AcceptedIntent {
 /// real time).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct MissionClock {
-    /// The first and the latest (wall, mission) observation.
+    /// The first (wall, mission s) observation: the rate is measured from it.
     first: Option<(Instant, f64)>,
+    /// The latest (wall, mission s) observation: the mission time is extrapolated from it.
     latest: Option<(Instant, f64)>,
 }
 
@@ -118,14 +124,18 @@ impl MissionClock {
 /// The fleet as the coordinator sees it.
 #[derive(Debug)]
 pub struct FleetState {
+    /// The fleet's keys: which agent a sample's key names.
     keys: FleetKeys,
+    /// The bounds every payload is checked against.
     limits: Limits,
+    /// Every agent known (its token up, or an intent seen) and not gone since, by id:
+    /// sorted, so that rounds plan in id order.
     members: BTreeMap<Id, Member>,
     /// Something changed that a round should look at.
     pub dirty: bool,
     /// The mission clock.
     pub clock: MissionClock,
-    /// Payloads rejected since start.
+    /// Intents and states rejected since start (the plan service counts its own).
     pub rejected_total: u64,
 }
 
@@ -168,7 +178,7 @@ impl FleetState {
         })
     }
 
-    /// Counts a rejection made elsewhere (the plan service).
+    /// Counts a rejection made elsewhere (a state that [`FleetState::on_state`] refused).
     pub fn count_rejection(&mut self) {
         self.rejected_total += 1;
     }
@@ -264,8 +274,8 @@ impl FleetState {
     /// Agents that left during the round get none.
     pub fn apply(&mut self, round: u64, agents: &[RoundAgent], outcome: &RoundOutcome) -> Vec<Plan> {
         let mut plans = Vec::with_capacity(outcome.decisions.len());
-        for (i, decision, _) in &outcome.decisions {
-            let Some(agent) = agents.get(*i) else { continue };
+        for AgentDecision { index, decision, .. } in &outcome.decisions {
+            let Some(agent) = agents.get(*index) else { continue };
             let Some(member) = self.members.get_mut(&agent.id) else { continue };
             let Some(intent_seq) = member.intent.as_ref().map(|x| x.seq) else { continue };
             let already_holding = member.failures > 0 && member.following.is_none();

@@ -9,7 +9,9 @@
 //!   what each agent is committed to fly, plan sequence numbers, the mission clock.
 //! - [`run`]: the network loop: declares the subscribers, the queryable and the
 //!   liveliness token, triggers rounds (on change and by period, never overlapping) and
-//!   publishes their plans and status.
+//!   publishes their plans and status. The loop's state is a private `Coordinator` with
+//!   one handler per event; an event whose handling fails is logged, never the end of the
+//!   loop.
 //! - [`cli`]: the binary's flags and their validation into a [`CoordinatorConfig`].
 //!
 //! The binary (`src/main.rs`) opens the session and calls [`run`].
@@ -18,42 +20,50 @@ pub mod cli;
 pub mod fleet;
 pub mod planner;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque, btree_map};
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use ntm_common::Scene;
 use ntm_common::TimedTrajectory;
+use ntm_common::cli::error_chain;
 use ntm_net as net;
 use ntm_wire::{
     self as wire, CoordinatorStatus, FleetKeys, Id, Limits, PlanReply, PlanRequest, RejectReason, Rejection,
     WIRE_VERSION,
 };
+use tokio::sync::Semaphore;
+use tokio::task::{JoinError, JoinHandle};
 use tokio_util::sync::CancellationToken;
-use zenoh::sample::SampleKind;
+use tokio_util::task::TaskTracker;
+use zenoh::pubsub::Publisher;
+use zenoh::query::Query;
+use zenoh::sample::{Sample, SampleKind};
 
 use crate::fleet::FleetState;
 use crate::planner::{Decision, Planner, PlannerError, PlannerSettings, RoundAgent, RoundOutcome};
 
-/// Why the coordinator stopped with an error.
+/// What went wrong: in starting the coordinator (then [`run`] returns it), or in handling
+/// one event (then it is logged and the loop goes on).
 #[derive(Debug, thiserror::Error)]
 pub enum CoordinatorError {
     /// The scene could not be loaded.
-    #[error("scene: {0}")]
-    Scene(Box<ntm_common::scene::SceneError>),
-    /// The model could not be loaded.
-    #[error("model {0}: {1}")]
-    Model(PathBuf, Box<ntm_network::NtmError>),
-    /// The planner could not be built.
+    #[error("loading the scene")]
+    Scene(#[source] Box<ntm_common::scene::SceneError>),
+    /// The model at this path could not be loaded.
+    #[error("loading the model {}", .0.display())]
+    Model(PathBuf, #[source] Box<ntm_network::NtmError>),
+    /// The planner could not be built, or a round failed.
     #[error(transparent)]
     Planner(#[from] PlannerError),
     /// Zenoh failed.
     #[error(transparent)]
     Net(#[from] net::NetError),
-    /// A blocking task panicked or was cancelled.
-    #[error("planning task: {0}")]
-    Task(String),
+    /// A blocking planning task panicked or was cancelled.
+    #[error("a planning task")]
+    Task(#[from] JoinError),
 }
 
 impl From<zenoh::Error> for CoordinatorError {
@@ -105,7 +115,7 @@ pub struct RunSummary {
     pub planning_rounds: u64,
     /// Plans published.
     pub plans: u64,
-    /// Payloads rejected.
+    /// Payloads rejected: intents, states and plan-service requests.
     pub rejected_total: u64,
     /// Rounds dropped because they finished after their plans would have taken effect.
     pub late_rounds: u64,
@@ -138,7 +148,18 @@ const LEAD_WINDOW: usize = 16;
 const SERVICE_BUDGET: Duration = Duration::from_secs(2);
 
 /// A finished round, handed back from the blocking pool.
-type RoundResult = Result<(Vec<RoundAgent>, RoundOutcome, Instant), PlannerError>;
+#[derive(Debug)]
+struct FinishedRound {
+    /// The agents it planned, as they were when it started: the decisions index into them.
+    agents: Vec<RoundAgent>,
+    /// What it decided.
+    outcome: RoundOutcome,
+    /// When it started (wall): its latency and the next rounds' lead are measured from here.
+    started: Instant,
+}
+
+/// What the blocking pool hands back for a round.
+type RoundResult = Result<FinishedRound, PlannerError>;
 
 /// Runs the coordinator on `session` until `shutdown` is cancelled (see the crate doc).
 /// `planner` is loaded by the caller ([`load_planner`]) so that a restart need not reload it.
@@ -149,157 +170,287 @@ pub async fn run(
     shutdown: CancellationToken,
 ) -> Result<RunSummary, CoordinatorError> {
     let keys = FleetKeys::new(&config.fleet);
-    let limits = Limits { bounds: planner.scene().bounds };
-    let mut fleet = FleetState::new(keys.clone(), limits);
-    let mut summary = RunSummary::default();
-
     // Listen first, then announce: agents republish their intents when the token appears.
     let alive_sub =
         session.liveliness().declare_subscriber(keys.agents_alive()).history(true).with(net::queue()).await?;
     let intent_sub = session.declare_subscriber(keys.intents()).with(net::queue()).await?;
     let state_sub = session.declare_subscriber(keys.states()).with(net::queue()).await?;
     let queryable = session.declare_queryable(keys.plan_service()).with(net::queue()).await?;
-    let status_pub = net::publisher(&session, keys.status(), net::Urgency::Data).await?;
-    let rejection_pub = Arc::new(net::publisher(&session, keys.rejections(), net::Urgency::Interactive).await?);
-    let mut plan_pubs: BTreeMap<Id, zenoh::pubsub::Publisher<'static>> = BTreeMap::new();
-    let token = session.liveliness().declare_token(keys.coordinator_alive()).await?;
-    tracing::info!(env = %config.env, fleet = %config.fleet, planner = ?planner.kind(), "coordinator up");
-
     let mut tick = tokio::time::interval(config.period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut running: Option<tokio::task::JoinHandle<RoundResult>> = None;
-    let mut round_id: u64 = 0;
-    // Wall time of the last planning rounds: a plan that arrives after its time base is
-    // refused by its agent, so plans start as far ahead as rounds really take.
-    let mut recent_rounds: std::collections::VecDeque<Duration> = std::collections::VecDeque::new();
-    let tasks = tokio_util::task::TaskTracker::new();
-    // One-shot requests plan one at a time beside the rounds: a flood of queries waits
-    // instead of taking every core from the fleet.
-    let service_slots = Arc::new(tokio::sync::Semaphore::new(1));
+    let mut coordinator = Coordinator::new(session.clone(), keys.clone(), config, planner).await?;
+    let token = session.liveliness().declare_token(keys.coordinator_alive()).await?;
+    coordinator.announce();
     loop {
-        tokio::select! {
+        let handled = tokio::select! {
             _ = shutdown.cancelled() => break,
-            s = alive_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                let put = s.kind() == SampleKind::Put;
-                if let Some(id) = fleet.on_liveliness(s.key_expr().as_str(), put) {
-                    if put {
-                        if let std::collections::btree_map::Entry::Vacant(slot) = plan_pubs.entry(id) {
-                            let key = keys.plan(slot.key());
-                            slot.insert(net::publisher(&session, key, net::Urgency::Interactive).await?);
-                        }
-                    } else {
-                        plan_pubs.remove(&id);
-                    }
-                }
-            }
-            s = intent_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                let bytes = s.payload().to_bytes();
-                if let Err(rejection) = fleet.on_intent(s.key_expr().as_str(), &bytes, &planner, Instant::now()) {
-                    tracing::warn!(key = %rejection.key, reason = ?rejection.reason, "{}", rejection.detail);
-                    net::put(&rejection_pub, &rejection).await;
-                }
-            }
-            s = state_sub.recv_async() => {
-                let Ok(s) = s else { break };
-                if let Err(e) = fleet.on_state(&s.payload().to_bytes(), Instant::now()) {
-                    fleet.count_rejection();
-                    let rejection = Rejection { v: WIRE_VERSION, agent: keys.agent_of(s.key_expr().as_str()), key: s.key_expr().to_string(), reason: e.reason(), detail: e.to_string() };
-                    net::put(&rejection_pub, &rejection).await;
-                }
-            }
-            q = queryable.recv_async() => {
-                let Ok(query) = q else { break };
-                let planner = planner.clone();
-                let rejection_pub = rejection_pub.clone();
-                let slots = service_slots.clone();
-                tasks.spawn(async move {
-                    let Ok(_slot) = slots.acquire_owned().await else { return };
-                    serve_query(query, planner, limits, rejection_pub).await
-                });
-            }
-            _ = tick.tick() => fleet.dirty = true,
-            done = async {
-                match running.as_mut() {
-                    Some(handle) => handle.await,
-                    None => std::future::pending().await,
-                }
-            } => {
-                running = None;
-                let (agents, outcome, started) = done.map_err(|e| CoordinatorError::Task(e.to_string()))??;
-                let took = started.elapsed();
-                if recent_rounds.len() == LEAD_WINDOW {
-                    recent_rounds.pop_front();
-                }
-                recent_rounds.push_back(took);
-                let wall = Instant::now();
-                let margin_s = fleet.clock.rate(wall).unwrap_or(1.0) * DELIVERY_MARGIN.as_secs_f64();
-                if !outcome.is_noop() && fleet.clock.now_s(wall).is_some_and(|now_s| now_s + margin_s > outcome.t0_s) {
-                    // Its plans would reach their agents after they take effect, and be
-                    // refused: plan again at once, with a lead sized for this round.
-                    tracing::info!(took_ms = took.as_secs_f64() * 1e3, "round finished after its plans' start; replanning");
-                    summary.late_rounds += 1;
-                    fleet.dirty = true;
-                } else {
-                    round_id += 1;
-                    let plans = fleet.apply(round_id, &agents, &outcome);
-                    for plan in &plans {
-                        if let Some(p) = plan_pubs.get(&plan.agent) {
-                            net::put(p, plan).await;
-                        }
-                    }
-                    let latency_ms = started.elapsed().as_secs_f64() * 1e3;
-                    let status = status_of(&config, &planner, round_id, &agents, &outcome, latency_ms, fleet.rejected_total);
-                    net::put(&status_pub, &status).await;
-                    summary.rounds += 1;
-                    if !plans.is_empty() {
-                        summary.planning_rounds += 1;
-                        summary.plans += plans.len() as u64;
-                        summary.latencies_ms.push(latency_ms);
-                    }
-                }
-                // Held agents are tried again by the periodic rounds, not at once: what
-                // blocks them (another agent passing) needs time to move on.
+            s = alive_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_liveliness(&s).await }
+            s = intent_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_intent(&s).await; Ok(()) }
+            s = state_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_state(&s).await; Ok(()) }
+            q = queryable.recv_async() => { let Ok(q) = q else { break }; coordinator.on_query(q); Ok(()) }
+            _ = tick.tick() => { coordinator.on_tick(); Ok(()) }
+            done = coordinator.round_finished() => coordinator.on_round_finished(done).await,
+        };
+        if let Err(e) = handled {
+            tracing::warn!("an event could not be handled; the coordinator goes on: {}", error_chain(&e));
+        }
+        coordinator.start_round_if_due();
+    }
+    let summary = coordinator.shutdown().await;
+    drop(token);
+    Ok(summary)
+}
+
+/// The network loop's state: what [`run`] keeps between events, one method per event.
+#[derive(Debug)]
+struct Coordinator {
+    /// The session, to declare a plan publisher for each agent that appears.
+    session: zenoh::Session,
+    /// The fleet's key expressions: plan keys per agent, agents named by a key.
+    keys: FleetKeys,
+    /// The round budget, the least lead and the id the statuses carry.
+    config: CoordinatorConfig,
+    /// What the rounds plan with (shared with the blocking pool and the plan service).
+    planner: Arc<Planner>,
+    /// Members, intents, commitments and the mission clock: what a round plans from.
+    fleet: FleetState,
+    /// Where every round's status goes.
+    status_pub: Publisher<'static>,
+    /// Where rejected intents and states are reported (the plan service shares it).
+    rejection_pub: Arc<Publisher<'static>>,
+    /// A plan publisher per live agent, declared when its token appears, so that a round's
+    /// plans go out without declaring anything.
+    plan_pubs: BTreeMap<Id, Publisher<'static>>,
+    /// What the run did so far, returned at shutdown.
+    summary: RunSummary,
+    /// The round in the blocking pool, if one runs: rounds never overlap.
+    running: Option<JoinHandle<RoundResult>>,
+    /// The last published round's id (+1 per round that publishes).
+    round_id: u64,
+    /// Wall time of the last planning rounds: a plan that arrives after its time base is
+    /// refused by its agent, so plans start as far ahead as rounds really take.
+    recent_rounds: VecDeque<Duration>,
+    /// The plan service's requests in flight, waited for at shutdown.
+    tasks: TaskTracker,
+    /// What the plan service's tasks share with the loop.
+    service: Arc<PlanService>,
+}
+
+impl Coordinator {
+    /// Declares the publishers of status and rejections; an empty fleet.
+    async fn new(
+        session: zenoh::Session,
+        keys: FleetKeys,
+        config: CoordinatorConfig,
+        planner: Arc<Planner>,
+    ) -> Result<Self, CoordinatorError> {
+        let limits = Limits { bounds: planner.scene().bounds };
+        let status_pub = net::publisher(&session, keys.status(), net::Urgency::Data).await?;
+        let rejection_pub = Arc::new(net::publisher(&session, keys.rejections(), net::Urgency::Interactive).await?);
+        let service = Arc::new(PlanService {
+            planner: Arc::clone(&planner),
+            limits,
+            rejection_pub: Arc::clone(&rejection_pub),
+            slots: Semaphore::new(1),
+            rejected_total: AtomicU64::new(0),
+        });
+        Ok(Self {
+            session,
+            fleet: FleetState::new(keys.clone(), limits),
+            keys,
+            config,
+            planner,
+            status_pub,
+            rejection_pub,
+            plan_pubs: BTreeMap::new(),
+            summary: RunSummary::default(),
+            running: None,
+            round_id: 0,
+            recent_rounds: VecDeque::new(),
+            tasks: TaskTracker::new(),
+            service,
+        })
+    }
+
+    /// Logs that the coordinator is up.
+    fn announce(&self) {
+        let config = &self.config;
+        tracing::info!(env = %config.env, fleet = %config.fleet, planner = ?self.planner.kind(), "coordinator up");
+    }
+
+    /// An agent's liveliness token appeared or vanished: it joins (with a plan publisher)
+    /// or leaves the fleet.
+    async fn on_liveliness(&mut self, sample: &Sample) -> Result<(), CoordinatorError> {
+        let put = sample.kind() == SampleKind::Put;
+        let Some(id) = self.fleet.on_liveliness(sample.key_expr().as_str(), put) else { return Ok(()) };
+        if !put {
+            self.plan_pubs.remove(&id);
+        } else if let btree_map::Entry::Vacant(slot) = self.plan_pubs.entry(id) {
+            let key = self.keys.plan(slot.key());
+            slot.insert(net::publisher(&self.session, key, net::Urgency::Interactive).await?);
+        }
+        Ok(())
+    }
+
+    /// An intent: taken in, or rejected (logged and published).
+    async fn on_intent(&mut self, sample: &Sample) {
+        let bytes = sample.payload().to_bytes();
+        if let Err(rejection) = self.fleet.on_intent(sample.key_expr().as_str(), &bytes, &self.planner, Instant::now())
+        {
+            tracing::warn!(key = %rejection.key, reason = ?rejection.reason, "{}", rejection.detail);
+            net::put(&self.rejection_pub, &rejection).await;
+        }
+    }
+
+    /// A state: feeds the mission clock, or is rejected (counted and published).
+    async fn on_state(&mut self, sample: &Sample) {
+        if let Err(e) = self.fleet.on_state(&sample.payload().to_bytes(), Instant::now()) {
+            self.fleet.count_rejection();
+            let key = sample.key_expr().to_string();
+            let rejection = Rejection {
+                v: WIRE_VERSION,
+                agent: self.keys.agent_of(&key),
+                key,
+                reason: e.reason(),
+                detail: e.to_string(),
+            };
+            net::put(&self.rejection_pub, &rejection).await;
+        }
+    }
+
+    /// A plan-service query: answered by a task of its own, beside the loop.
+    fn on_query(&self, query: Query) {
+        let service = Arc::clone(&self.service);
+        self.tasks.spawn(async move {
+            let Ok(_slot) = service.slots.acquire().await else { return };
+            serve_query(query, &service).await
+        });
+    }
+
+    /// The period passed: the next round looks at the fleet even if nothing changed.
+    fn on_tick(&mut self) {
+        self.fleet.dirty = true;
+    }
+
+    /// Resolves when the running round finishes; never while none runs.
+    async fn round_finished(&mut self) -> Result<RoundResult, JoinError> {
+        match self.running.as_mut() {
+            Some(handle) => handle.await,
+            None => std::future::pending().await,
+        }
+    }
+
+    /// The running round finished: its plans and status are published, unless they would
+    /// arrive too late (then the fleet is planned again at once).
+    async fn on_round_finished(&mut self, done: Result<RoundResult, JoinError>) -> Result<(), CoordinatorError> {
+        self.running = None;
+        let round = done??;
+        let took = round.started.elapsed();
+        if self.recent_rounds.len() == LEAD_WINDOW {
+            self.recent_rounds.pop_front();
+        }
+        self.recent_rounds.push_back(took);
+        if self.arrives_late(&round.outcome) {
+            // Its plans would reach their agents after they take effect, and be
+            // refused: plan again at once, with a lead sized for this round.
+            tracing::info!(took_ms = took.as_secs_f64() * 1e3, "round finished after its plans' start; replanning");
+            self.summary.late_rounds += 1;
+            self.fleet.dirty = true;
+        } else {
+            self.publish(&round).await;
+        }
+        // Held agents are tried again by the periodic rounds, not at once: what
+        // blocks them (another agent passing) needs time to move on.
+        Ok(())
+    }
+
+    /// Whether the plans of `outcome` would reach their agents after they take effect.
+    fn arrives_late(&self, outcome: &RoundOutcome) -> bool {
+        let wall = Instant::now();
+        let margin_s = self.fleet.clock.rate(wall).unwrap_or(1.0) * DELIVERY_MARGIN.as_secs_f64();
+        !outcome.is_noop() && self.fleet.clock.now_s(wall).is_some_and(|now_s| now_s + margin_s > outcome.t0_s)
+    }
+
+    /// Records a round's decisions in the fleet and publishes its plans and its status.
+    async fn publish(&mut self, round: &FinishedRound) {
+        self.round_id += 1;
+        let plans = self.fleet.apply(self.round_id, &round.agents, &round.outcome);
+        for plan in &plans {
+            if let Some(p) = self.plan_pubs.get(&plan.agent) {
+                net::put(p, plan).await;
             }
         }
+        let latency_ms = round.started.elapsed().as_secs_f64() * 1e3;
+        let rejected_total = self.rejected_total();
+        let status = status_of(
+            &self.config,
+            &self.planner,
+            self.round_id,
+            &round.agents,
+            &round.outcome,
+            latency_ms,
+            rejected_total,
+        );
+        net::put(&self.status_pub, &status).await;
+        self.summary.rounds += 1;
+        if !plans.is_empty() {
+            self.summary.planning_rounds += 1;
+            self.summary.plans += plans.len() as u64;
+            self.summary.latencies_ms.push(latency_ms);
+        }
+    }
+
+    /// Starts a round in the blocking pool when something changed, none runs, and the
+    /// mission clock is known.
+    fn start_round_if_due(&mut self) {
         let wall = Instant::now();
         // The first round waits for the mission clock's rate: plans must not start late.
-        if let (None, true, Some(now_s), Some(rate)) =
-            (&running, fleet.dirty, fleet.clock.now_s(wall), fleet.clock.rate(wall))
-        {
-            fleet.dirty = false;
-            let agents = fleet.round_agents();
-            if !agents.is_empty() {
-                // The round finishes within its budget; its plans take effect after that
-                // and their delivery, on the mission clock.
-                let slowest = recent_rounds.iter().copied().fold(config.round_budget, Duration::max);
-                let lead_s = config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64());
-                let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
-                let t0_s = latest + lead_s;
-                let deadline = wall + config.round_budget;
-                let planner = planner.clone();
-                running = Some(tokio::task::spawn_blocking(move || {
-                    let outcome = planner.round(&agents, t0_s, Some(deadline))?;
-                    Ok((agents, outcome, wall))
-                }));
-            }
+        let (None, true, Some(now_s), Some(rate)) =
+            (&self.running, self.fleet.dirty, self.fleet.clock.now_s(wall), self.fleet.clock.rate(wall))
+        else {
+            return;
+        };
+        self.fleet.dirty = false;
+        let agents = self.fleet.round_agents();
+        if agents.is_empty() {
+            return;
         }
+        // The round finishes within its budget; its plans take effect after that
+        // and their delivery, on the mission clock.
+        let slowest = self.recent_rounds.iter().copied().fold(self.config.round_budget, Duration::max);
+        let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64());
+        let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
+        let t0_s = latest + lead_s;
+        let deadline = wall + self.config.round_budget;
+        let planner = Arc::clone(&self.planner);
+        self.running = Some(tokio::task::spawn_blocking(move || {
+            let outcome = planner.round(&agents, t0_s, Some(deadline))?;
+            Ok(FinishedRound { agents, outcome, started: wall })
+        }));
     }
-    if let Some(r) = running.take() {
-        r.abort();
+
+    /// Payloads rejected since start: the fleet's intents and states, and plan requests.
+    fn rejected_total(&self) -> u64 {
+        self.fleet.rejected_total + self.service.rejected_total.load(Ordering::Relaxed)
     }
-    tasks.close();
-    tasks.wait().await;
-    drop(token);
-    summary.rejected_total = fleet.rejected_total;
-    tracing::info!(
-        rounds = summary.rounds,
-        plans = summary.plans,
-        rejected = summary.rejected_total,
-        "coordinator down"
-    );
-    Ok(summary)
+
+    /// Stops: drops the running round, waits for the plan service's requests in flight,
+    /// and returns what the run did.
+    async fn shutdown(mut self) -> RunSummary {
+        if let Some(r) = self.running.take() {
+            r.abort();
+        }
+        self.tasks.close();
+        self.tasks.wait().await;
+        self.summary.rejected_total = self.rejected_total();
+        tracing::info!(
+            rounds = self.summary.rounds,
+            plans = self.summary.plans,
+            rejected = self.summary.rejected_total,
+            "coordinator down"
+        );
+        self.summary
+    }
 }
 
 fn status_of(
@@ -315,8 +466,8 @@ fn status_of(
         let mut v: Vec<Id> = outcome
             .decisions
             .iter()
-            .filter(|(_, d, _)| pick(d))
-            .filter_map(|(i, _, _)| agents.get(*i))
+            .filter(|d| pick(&d.decision))
+            .filter_map(|d| agents.get(d.index))
             .map(|a| a.id.clone())
             .collect();
         v.sort();
@@ -344,29 +495,45 @@ fn status_of(
     }
 }
 
-/// Answers one plan-service query: a [`PlanReply`], or an error reply carrying a
-/// [`Rejection`] (also published on the rejection key).
-async fn serve_query(
-    query: zenoh::query::Query,
+/// What the plan service's tasks share with the loop.
+#[derive(Debug)]
+struct PlanService {
+    /// What requests are planned with.
     planner: Arc<Planner>,
+    /// The bounds every request is checked against.
     limits: Limits,
-    rejection_pub: Arc<zenoh::pubsub::Publisher<'static>>,
-) {
+    /// Where refused requests are reported, beside their error replies.
+    rejection_pub: Arc<Publisher<'static>>,
+    /// One-shot requests plan one at a time beside the rounds: a flood of queries waits
+    /// instead of taking every core from the fleet.
+    slots: Semaphore,
+    /// Requests refused since start: counted by the tasks, added to the fleet's count in
+    /// every status and in the summary.
+    rejected_total: AtomicU64,
+}
+
+/// Answers one plan-service query: a [`PlanReply`], or an error reply carrying a
+/// [`Rejection`] (also published on the rejection key, and counted).
+async fn serve_query(query: Query, service: &PlanService) {
     let key = query.key_expr().to_string();
     let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+    let (planner, limits) = (Arc::clone(&service.planner), service.limits);
     let answer = tokio::task::spawn_blocking(move || plan_request(&planner, &bytes, &limits)).await;
-    let result = match answer {
-        Ok(r) => r,
-        Err(e) => Err((RejectReason::Malformed, format!("planning task failed: {e}"))),
-    };
+    let result = answer.unwrap_or_else(|e| Err((RejectReason::Internal, error_chain(&CoordinatorError::Task(e)))));
     let sent = match result {
         Ok(reply) => match wire::encode(&reply) {
             Ok(b) => query.reply(key.clone(), b).await,
             Err(e) => query.reply_err(e.to_string()).await,
         },
         Err((reason, detail)) => {
+            if reason == RejectReason::Internal {
+                tracing::error!(%key, "the plan service failed: {detail}");
+            }
+            // Counted before the reply: once a client has it, every later status and the summary
+            // include it.
+            service.rejected_total.fetch_add(1, Ordering::Relaxed);
             let rejection = Rejection { v: WIRE_VERSION, agent: None, key: key.clone(), reason, detail };
-            net::put(&rejection_pub, &rejection).await;
+            net::put(&service.rejection_pub, &rejection).await;
             match wire::encode(&rejection) {
                 Ok(b) => query.reply_err(b).await,
                 Err(e) => query.reply_err(e.to_string()).await,
@@ -379,37 +546,19 @@ async fn serve_query(
 }
 
 /// The plan service's work: decode, check, plan every agent from hovering at its start.
+/// A refusal carries its reason: the request's fault, or [`RejectReason::Internal`] when
+/// the planner failed.
 pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<PlanReply, (RejectReason, String)> {
     let started = Instant::now();
     let req: PlanRequest = wire::decode(bytes, limits).map_err(|e| (e.reason(), e.to_string()))?;
-    let mut agents = Vec::with_capacity(req.starts.len());
-    for (i, (s, g)) in req.starts.iter().zip(&req.goals).enumerate() {
-        let (start, goal) = (wire::to_point(s), wire::to_point(g));
-        for (what, p) in [("starts", start), ("goals", goal)] {
-            if !planner.is_free(&p) {
-                return Err((
-                    RejectReason::InsideObstacle,
-                    format!("{what}[{i}] is within the safety distance of an obstacle"),
-                ));
-            }
-        }
-        let id = Id::try_from(format!("q{i}")).map_err(|e| (RejectReason::Malformed, e.to_string()))?;
-        agents.push(RoundAgent {
-            id,
-            goal,
-            committed: TimedTrajectory::hover(start, 0.0, 1.0),
-            following: None,
-            failures: 0,
-            grounded: true,
-            unconfirmed: false,
-            prior: None,
-        });
-    }
+    let mut agents = request_agents(planner, &req)?;
     let plan = |agents: &[RoundAgent]| {
-        planner.round(agents, 0.0, Some(started + SERVICE_BUDGET)).map_err(|e| (RejectReason::Malformed, e.to_string()))
+        planner
+            .round(agents, 0.0, Some(started + SERVICE_BUDGET))
+            .map_err(|e| (RejectReason::Internal, format!("planning: {}", error_chain(&e))))
     };
     let valid_count =
-        |o: &RoundOutcome| o.decisions.iter().filter(|(_, d, _)| matches!(d, Decision::Follow(_))).count();
+        |o: &RoundOutcome| o.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
     let mut outcome = plan(&agents)?;
     if valid_count(&outcome) < agents.len() {
         // The fallback a live fleet gets on its next round: A* proposals, more steps.
@@ -421,9 +570,9 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
     }
     let mut trajectories = vec![Vec::new(); agents.len()];
     let mut valid = vec![false; agents.len()];
-    for (i, decision, candidate) in &outcome.decisions {
-        trajectories[*i] = wire::to_rows(&candidate.trajectory);
-        valid[*i] = matches!(decision, Decision::Follow(_));
+    for d in &outcome.decisions {
+        trajectories[d.index] = wire::to_rows(&d.candidate.trajectory);
+        valid[d.index] = matches!(d.decision, Decision::Follow(_));
     }
     Ok(PlanReply {
         v: WIRE_VERSION,
@@ -432,4 +581,34 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
         valid,
         latency_ms: started.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// A request's agents, each hovering at its start: refused if a start or a goal is too
+/// close to an obstacle.
+fn request_agents(planner: &Planner, req: &PlanRequest) -> Result<Vec<RoundAgent>, (RejectReason, String)> {
+    let mut agents = Vec::with_capacity(req.starts.len());
+    for (i, (s, g)) in req.starts.iter().zip(&req.goals).enumerate() {
+        let (start, goal) = (wire::to_point(s), wire::to_point(g));
+        for (what, p) in [("starts", start), ("goals", goal)] {
+            if !planner.is_free(&p) {
+                return Err((
+                    RejectReason::InsideObstacle,
+                    format!("{what}[{i}] is within the safety distance of an obstacle"),
+                ));
+            }
+        }
+        // Ours, not the request's: `q{i}` is a valid id for every index a request can have.
+        let id = Id::try_from(format!("q{i}")).map_err(|e| (RejectReason::Internal, e.to_string()))?;
+        agents.push(RoundAgent {
+            id,
+            goal,
+            committed: TimedTrajectory::hover(start, 0.0, 1.0),
+            following: None,
+            failures: 0,
+            grounded: true,
+            unconfirmed: false,
+            prior: None,
+        });
+    }
+    Ok(agents)
 }

@@ -13,7 +13,7 @@
 //! 4. NTM de-conflict (Alg. 1, the proposals in place of lines) on the whole fleet, then
 //!    the optimizer (Alg. 2) moving only the replanned agents (`refine_steps`, or
 //!    `fallback_steps` when an A* proposal is in the round).
-//! 5. The safety gate: continuous environment check, speed limit, and continuous
+//! 5. The safety gate ([`Planner::safety_gate`]): continuous environment check, speed limit, and continuous
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
 //!    not yet answered its latest plan). Agents taking off from their pads are dropped
@@ -22,13 +22,17 @@
 //!    against that motion when it was committed. Only an agent flying a path of its own
 //!    holds where it is at `t0` instead. The agents that pass are checked again against
 //!    the failed ones' motions until nothing changes.
+//! 6. A decision per replanned agent (follow what passed, else keep_last or hold), and
+//!    the collisions left among the committed motion.
+//!
+//! [`Planner::round`] runs these steps in order, one private method or function each.
 //!
 //! Nothing that failed a check is ever returned as [`Decision::Follow`].
 
 use std::time::Instant;
 
 use ntm_common::grid_sdf::GridSdf;
-use ntm_common::metrics::{CheckMode, Thresholds, check_fleet, env_collides, pair_collides};
+use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, env_collides, pair_collides};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Waypoint};
 use ntm_network::Ntm;
 use ntm_planning::grid::OccupancyGrid;
@@ -139,14 +143,25 @@ pub enum Decision {
     KeepLast(u64),
 }
 
+/// What a round decided for one replanned agent.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentDecision {
+    /// The agent: its index into the round's agents.
+    pub index: usize,
+    /// What it is told.
+    pub decision: Decision,
+    /// The trajectory the planner made for it (time base: the round's start), kept even
+    /// when it failed the gate: the plan service returns it with `valid: false`.
+    pub candidate: TimedTrajectory,
+}
+
 /// The outcome of a round.
 #[derive(Clone, Debug)]
 pub struct RoundOutcome {
     /// The round's start on the mission clock (s): plans begin here.
     pub t0_s: f64,
-    /// Per replanned agent (index into the round's agents): its decision and the
-    /// candidate trajectory the planner made for it (even when it failed the gate).
-    pub decisions: Vec<(usize, Decision, TimedTrajectory)>,
+    /// Per replanned agent, in the order of the round's agents.
+    pub decisions: Vec<AgentDecision>,
     /// Colliding pairs among the agents' truths before the round.
     pub conflicts_before: u32,
     /// Colliding pairs among the committed motion after the round.
@@ -168,16 +183,90 @@ impl RoundOutcome {
     pub fn is_noop(&self) -> bool {
         self.decisions.is_empty()
     }
+
+    /// A round at `t0_s` that has replanned nobody (yet): the fleet as `before` found it.
+    fn unchanged(t0_s: f64, before: &FleetCheck) -> Self {
+        let mut outcome = Self {
+            t0_s,
+            decisions: Vec::new(),
+            conflicts_before: before.pairs.len() as u32,
+            conflicts_after: 0,
+            ecr_after: 0.0,
+            icr_after: 0.0,
+            used_network: false,
+            steps: 0,
+            network_s: 0.0,
+        };
+        outcome.record_after(before);
+        outcome
+    }
+
+    /// Records the collisions among the committed motion after the round.
+    fn record_after(&mut self, after: &FleetCheck) {
+        let n = after.env.len();
+        self.conflicts_after = after.pairs.len() as u32;
+        self.ecr_after = rate(after.env.iter().filter(|&&e| e).count(), n);
+        self.icr_after = rate(after.inter.iter().filter(|&&e| e).count(), n);
+    }
+}
+
+/// One agent as the safety gate ([`Planner::safety_gate`]) sees it. Every trajectory is
+/// in the scene frame (nu), its times relative to the round's start `t0` (s).
+#[derive(Clone, Copy, Debug)]
+pub struct GateAgent<'a> {
+    /// The trajectory the round planned for it: up for the gate. `None` for a fixed agent
+    /// (not replanned), which keeps `fallback`.
+    pub candidate: Option<&'a Trajectory>,
+    /// What it flies unless its candidate passes: a fixed agent's committed motion; for a
+    /// replanned agent, the motion it keeps or holds when refused.
+    pub fallback: &'a Trajectory,
+    /// It waits on its pad: no obstacle to the others unless its candidate passes (which
+    /// sends it up).
+    pub grounded: bool,
+    /// Motion it may still fly instead of `fallback` (it has not answered its latest plan):
+    /// every other candidate keeps clear of it too.
+    pub prior: Option<&'a Trajectory>,
+}
+
+/// The safety gate's verdict on one agent.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GateVerdict {
+    /// Not replanned: its fallback stays committed (the others were gated against it).
+    Fixed,
+    /// Its candidate passed every check: it may follow it.
+    Passed,
+    /// Its candidate fails on its own: the environment check or the speed limit.
+    Unsafe,
+    /// Its candidate comes too close to another agent's committed motion or prior.
+    Conflicts,
+}
+
+/// What the safety gate decided, per agent in the order of its input.
+#[derive(Clone, Debug)]
+pub struct Gated {
+    /// Its verdict.
+    pub verdicts: Vec<GateVerdict>,
+    /// What it is committed to fly after the round: its candidate where that passed, its
+    /// fallback elsewhere (times relative to `t0`, nu).
+    pub committed: Vec<Trajectory>,
+    /// It stays on its pad after the round (grounded and not sent up): no obstacle.
+    pub stays_down: Vec<bool>,
 }
 
 /// The scene, its distance fields, the model (if any) and the settings.
 #[derive(Debug)]
 pub struct Planner {
+    /// The scene: its bounds are the flyable volume.
     scene: Scene,
+    /// The exact signed distance: the gate's and the optimizer's collision checks.
     exact: ExactSdf,
+    /// The grid signed distance: the optimizer's gradients (and the model's context).
     grid: GridSdf,
+    /// The occupancy grid the fallback search plans on.
     occupancy: OccupancyGrid,
+    /// The model, if one is loaded (else the optimizer alone).
     ntm: Option<Ntm>,
+    /// The settings in force (`segments` from the model when one is loaded).
     settings: PlannerSettings,
     /// The distances every plan keeps: the settings' thresholds plus the tracking margin.
     gate: Thresholds,
@@ -244,7 +333,7 @@ impl Planner {
         Optimizer::new(&self.grid, &self.exact, self.scene.bounds, cfg)
     }
 
-    /// One round starting at mission time `t0_s` (see the module doc).
+    /// One round starting at mission time `t0_s` (see the module doc for its steps).
     /// The optimizer stops stepping at `deadline` (the gate still runs).
     pub fn round(
         &self,
@@ -252,172 +341,199 @@ impl Planner {
         t0_s: f64,
         deadline: Option<Instant>,
     ) -> Result<RoundOutcome, PlannerError> {
-        let th = self.gate;
-        let n = agents.len();
+        let grounded: Vec<bool> = agents.iter().map(|a| a.grounded).collect();
+        let mut truths = self.truths(agents, t0_s);
+        let before = self.check(&truths.trajectories, &grounded);
+        let replan = who_is_replanned(agents, &truths.trajectories, &before);
+        let mut outcome = RoundOutcome::unchanged(t0_s, &before);
+        if !replan.contains(&true) {
+            return Ok(outcome);
+        }
+        let proposals = self.proposals(agents, &replan, &mut truths)?;
+        let candidates = self.refine(&proposals, &replan, deadline, &mut outcome)?;
+        // Step 5: the gate, against the fixed agents' truths, the fallbacks and the priors.
+        let span_s = (truths.until_s - t0_s) as f32;
+        let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
+            .map(|i| replan[i].then(|| fallback(&agents[i], &truths.trajectories[i], span_s)))
+            .collect();
+        let priors: Vec<Option<Trajectory>> =
+            agents.iter().map(|a| Some(a.prior.as_ref()?.remainder(t0_s, truths.until_s))).collect();
+        let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
+            .map(|i| GateAgent {
+                candidate: replan[i].then_some(&candidates[i]),
+                fallback: fallbacks[i].as_ref().map_or(&truths.trajectories[i], |f| &f.motion),
+                grounded: grounded[i],
+                prior: priors[i].as_ref(),
+            })
+            .collect();
+        let gated = self.safety_gate(&gate_agents);
+        log_refusals(agents, &candidates, &gated.verdicts);
+        outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, t0_s);
+        outcome.record_after(&self.check(&gated.committed, &gated.stays_down));
+        Ok(outcome)
+    }
+
+    /// Step 1: every agent's truth from `t0_s` on.
+    fn truths(&self, agents: &[RoundAgent], t0_s: f64) -> Truths {
         // Truths must cover every plan this round can make: an agent whose declared motion
         // ends (hovering) stays where it ended, and is checked there, for as long as the
         // longest horizon any agent could get.
         let longest_horizon_s = agents
             .iter()
-            .map(|a| {
-                let path = proposal_path(&a.committed.remainder(t0_s, t0_s), a.goal);
-                path_length(&path) / self.settings.cruise_speed_nu_per_s
-            })
+            .map(|a| self.flight_time_s(&proposal_path(&a.committed.remainder(t0_s, t0_s), a.goal)))
             .fold(self.settings.min_horizon_s, f32::max);
         let until_s = agents
             .iter()
             .flat_map(|a| std::iter::once(&a.committed).chain(&a.prior))
             .map(TimedTrajectory::end_s)
             .fold(t0_s + f64::from(longest_horizon_s), f64::max);
-        let mut truths: Vec<Trajectory> = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
-        let grounded: Vec<bool> = agents.iter().map(|a| a.grounded).collect();
-        let before = self.check(&truths, &grounded);
-        let conflicts_before = before.pairs.len() as u32;
-        let at_goal = |a: &RoundAgent, t: &Trajectory| (t.last().position - a.goal).norm() <= AT_GOAL_NU;
-        let replan: Vec<bool> = (0..n)
-            .map(|i| {
-                !agents[i].unconfirmed
-                    && (agents[i].following.is_none() || !before.valid(i) || !at_goal(&agents[i], &truths[i]))
-            })
-            .collect();
-        let mut outcome = RoundOutcome {
-            t0_s,
-            decisions: Vec::new(),
-            conflicts_before,
-            conflicts_after: conflicts_before,
-            ecr_after: rate(before.env.iter().filter(|&&e| e).count(), n),
-            icr_after: rate(before.inter.iter().filter(|&&e| e).count(), n),
-            used_network: false,
-            steps: 0,
-            network_s: 0.0,
-        };
-        if !replan.contains(&true) {
-            return Ok(outcome);
-        }
+        let trajectories = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
+        Truths { t0_s, until_s, trajectories }
+    }
 
-        // Proposals on one grid over a common horizon.
+    /// Step 3: proposals on one grid over a common horizon (the truths are extended to
+    /// cover it).
+    fn proposals(
+        &self,
+        agents: &[RoundAgent],
+        replan: &[bool],
+        truths: &mut Truths,
+    ) -> Result<Proposals, PlannerError> {
         let segments = self.settings.segments;
         // Agents that failed before search for a path around obstacles instead of a line.
-        let escalated: Vec<bool> = (0..n).map(|i| replan[i] && agents[i].failures > 0).collect();
-        let paths: Vec<Vec<Point>> = (0..n)
+        let escalated: Vec<bool> = agents.iter().zip(replan).map(|(a, &r)| r && a.failures > 0).collect();
+        let paths: Vec<Option<Vec<Point>>> = (0..agents.len())
             .map(|i| {
-                match escalated[i] {
-                    true => self.search(truths[i].first().position, agents[i].goal),
-                    false => None,
-                }
-                .unwrap_or_else(|| proposal_path(&truths[i], agents[i].goal))
+                replan[i].then(|| {
+                    match escalated[i] {
+                        true => self.search(truths.trajectories[i].first().position, agents[i].goal),
+                        false => None,
+                    }
+                    .unwrap_or_else(|| proposal_path(&truths.trajectories[i], agents[i].goal))
+                })
             })
             .collect();
-        let horizon_s = (0..n)
-            .filter(|&i| replan[i])
-            .map(|i| path_length(&paths[i]) / self.settings.cruise_speed_nu_per_s)
-            .fold(self.settings.min_horizon_s, f32::max);
+        let horizon_s =
+            paths.iter().flatten().map(|p| self.flight_time_s(p)).fold(self.settings.min_horizon_s, f32::max);
         // A* detours can be longer than any line: then the truths must reach further.
-        let until_s = until_s.max(t0_s + f64::from(horizon_s));
-        if until_s > truths.iter().map(|t| t0_s + f64::from(t.last().t_s)).fold(t0_s, f64::max) {
-            truths = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
-        }
-        let priors: Vec<(usize, Trajectory)> = agents
+        truths.reach(agents, truths.t0_s + f64::from(horizon_s));
+        let trajectories = paths
             .iter()
-            .enumerate()
-            .filter_map(|(j, a)| Some((j, a.prior.as_ref()?.remainder(t0_s, until_s))))
-            .collect();
-        let proposals = Fleet {
-            trajectories: (0..n)
-                .map(|i| match replan[i] {
-                    true => Trajectory::along_path(&paths[i], segments, 0.0, horizon_s),
-                    false => sampled(&truths[i], segments, horizon_s),
-                })
-                .collect::<Result<_, _>>()?,
-        };
-        let mut input = proposals.clone();
-        if let Some(ntm) = self.ntm.as_ref().filter(|m| n <= m.meta().n_max) {
+            .zip(&truths.trajectories)
+            .map(|(path, truth)| match path {
+                Some(path) => Trajectory::along_path(path, segments, 0.0, horizon_s),
+                None => sampled(truth, segments, horizon_s),
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Proposals { fleet: Fleet { trajectories }, escalated })
+    }
+
+    /// Step 4: NTM de-conflict on the whole fleet (when a model is loaded and the fleet
+    /// is within its agent limit), then the optimizer moving only the replanned agents.
+    /// Records the network's time and the steps in `outcome`; returns every agent's
+    /// candidate (times relative to `t0`).
+    fn refine(
+        &self,
+        proposals: &Proposals,
+        replan: &[bool],
+        deadline: Option<Instant>,
+        outcome: &mut RoundOutcome,
+    ) -> Result<Vec<Trajectory>, PlannerError> {
+        let mut input = proposals.fleet.clone();
+        if let Some(ntm) = self.ntm.as_ref().filter(|m| replan.len() <= m.meta().n_max) {
             let t = Instant::now();
-            let raw = ntm.coordinate(&proposals)?;
+            let raw = ntm.coordinate(&proposals.fleet)?;
             outcome.network_s = t.elapsed().as_secs_f64();
             outcome.used_network = true;
             for (i, traj) in raw.trajectories.into_iter().enumerate() {
-                if replan[i] && !escalated[i] {
+                if replan[i] && !proposals.escalated[i] {
                     input.trajectories[i] = traj;
                 }
             }
         }
-        let steps = if escalated.contains(&true) { self.settings.fallback_steps } else { self.settings.refine_steps };
-        let refined = self.optimizer().refine_until(&input, &replan, steps, deadline)?;
-        outcome.steps = refined.steps;
-        let candidates = refined.fleet.trajectories;
-
-        // The gate.
-        let hover =
-            |i: usize| TimedTrajectory::hover(truths[i].first().position, 0.0, (until_s - t0_s) as f32).trajectory;
-        // What an agent that fails flies instead: its truth, when that can be kept (our
-        // plan: keep_last; standing still: a hold is the same motion). Every other
-        // committed motion was gated against it, so keeping it changes nothing for them,
-        // even when a re-check of its remainder now flags it. Only an agent flying a path
-        // of its own hovers where it is at t0 instead, and the candidates are checked
-        // against that hover.
-        let keeps_truth: Vec<bool> =
-            (0..n).map(|i| agents[i].following.is_some() || is_stationary(&truths[i])).collect();
-        let fallback = |i: usize| if keeps_truth[i] { truths[i].clone() } else { hover(i) };
-        let mut committed: Vec<Trajectory> = truths.clone();
-        let mut valid = vec![false; n];
-        for i in (0..n).filter(|&i| replan[i]) {
-            valid[i] = !env_collides(
-                &candidates[i],
-                &self.exact,
-                &self.scene.bounds,
-                th.safety_distance_nu,
-                CheckMode::Continuous,
-            ) && max_speed_nu_per_s(&candidates[i]) <= self.settings.max_speed_nu_per_s;
-            committed[i] = if valid[i] { candidates[i].clone() } else { fallback(i) };
-        }
-        // Agents still on the ground after this round (not sent up) are no obstacles.
-        let stays_down = |j: usize, valid: &[bool]| grounded[j] && !valid[j];
-        let collides_with_others = |i: usize, committed: &[Trajectory], valid: &[bool]| {
-            (0..n).any(|j| {
-                j != i
-                    && !stays_down(j, valid)
-                    && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous)
-            }) || priors
-                .iter()
-                .any(|(j, prior)| *j != i && pair_collides(&committed[i], prior, &th, CheckMode::Continuous))
+        let steps = match proposals.escalated.contains(&true) {
+            true => self.settings.fallback_steps,
+            false => self.settings.refine_steps,
         };
-        for i in (0..n).filter(|&i| replan[i] && !valid[i]) {
-            tracing::debug!(agent = %agents[i].id, speed = max_speed_nu_per_s(&candidates[i]), "fails the environment or speed check");
-        }
+        let refined = self.optimizer().refine_until(&input, replan, steps, deadline)?;
+        outcome.steps = refined.steps;
+        Ok(refined.fleet.trajectories)
+    }
+
+    /// Step 5, the safety gate: which candidates may be followed.
+    ///
+    /// # Behaviour
+    /// A candidate passes when it keeps the safety distance plus the tracking margin from
+    /// obstacles and stays in bounds (continuous check), stays under the speed limit, and
+    /// keeps the inter-agent distance (continuous check) from every other agent's
+    /// committed motion and from every other agent's prior. An agent that stays on its pad
+    /// (grounded, and not sent up) is no obstacle. A candidate that fails is replaced by
+    /// its agent's fallback, and the candidates that passed are checked again against it
+    /// until nothing changes; candidates that take off from a pad are dropped before
+    /// airborne ones.
+    ///
+    /// # Arguments
+    /// `agents`: every agent of the round, replanned or fixed (see [`GateAgent`]).
+    ///
+    /// # Returns
+    /// Per agent, in input order: its verdict, what it is committed to fly, whether it
+    /// stays down. Nothing that failed a check is [`GateVerdict::Passed`].
+    pub fn safety_gate(&self, agents: &[GateAgent<'_>]) -> Gated {
+        let th = self.gate;
+        let mut verdicts: Vec<GateVerdict> = agents
+            .iter()
+            .map(|a| match a.candidate {
+                None => GateVerdict::Fixed,
+                Some(c) if self.passes_alone(c) => GateVerdict::Passed,
+                Some(_) => GateVerdict::Unsafe,
+            })
+            .collect();
+        let mut committed: Vec<Trajectory> = agents
+            .iter()
+            .zip(&verdicts)
+            .map(|(a, v)| match (v, a.candidate) {
+                (GateVerdict::Passed, Some(c)) => c.clone(),
+                _ => a.fallback.clone(),
+            })
+            .collect();
+        // Agents still on the ground after this round (not sent up) are no obstacles.
+        let down = |j: usize, verdicts: &[GateVerdict]| agents[j].grounded && verdicts[j] != GateVerdict::Passed;
+        let collides_with_others = |i: usize, committed: &[Trajectory], verdicts: &[GateVerdict]| {
+            agents.iter().enumerate().filter(|&(j, _)| j != i).any(|(j, other)| {
+                (!down(j, verdicts) && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous))
+                    || other.prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
+            })
+        };
         // Agents on their pads give way first: they wait safely where they are, while an
         // airborne agent dropped for a take-off that then fails itself would hover in the
         // way of that take-off, and the two would hold each other forever.
-        let conflicting = |on_pad: bool, committed: &[Trajectory], valid: &[bool]| {
-            (0..n)
-                .find(|&i| replan[i] && valid[i] && grounded[i] == on_pad && collides_with_others(i, committed, valid))
+        let conflicting = |on_pad: bool, committed: &[Trajectory], verdicts: &[GateVerdict]| {
+            (0..agents.len()).find(|&i| {
+                verdicts[i] == GateVerdict::Passed
+                    && agents[i].grounded == on_pad
+                    && collides_with_others(i, committed, verdicts)
+            })
         };
-        while let Some(i) = conflicting(true, &committed, &valid).or_else(|| conflicting(false, &committed, &valid)) {
-            tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion");
-            valid[i] = false;
-            committed[i] = fallback(i);
+        while let Some(i) =
+            conflicting(true, &committed, &verdicts).or_else(|| conflicting(false, &committed, &verdicts))
+        {
+            verdicts[i] = GateVerdict::Conflicts;
+            committed[i] = agents[i].fallback.clone();
         }
-        for i in (0..n).filter(|&i| replan[i]) {
-            let decision = if valid[i] {
-                Decision::Follow(TimedTrajectory { time_base_s: t0_s, trajectory: candidates[i].clone() })
-            } else {
-                match agents[i].following.filter(|_| keeps_truth[i]) {
-                    Some(seq) => Decision::KeepLast(seq),
-                    None => Decision::Hold(truths[i].first().position),
-                }
-            };
-            outcome.decisions.push((
-                i,
-                decision,
-                TimedTrajectory { time_base_s: t0_s, trajectory: candidates[i].clone() },
-            ));
-        }
-        let down: Vec<bool> = (0..n).map(|j| stays_down(j, &valid)).collect();
-        let after = self.check(&committed, &down);
-        outcome.conflicts_after = after.pairs.len() as u32;
-        outcome.ecr_after = rate(after.env.iter().filter(|&&e| e).count(), n);
-        outcome.icr_after = rate(after.inter.iter().filter(|&&e| e).count(), n);
-        Ok(outcome)
+        let stays_down = (0..agents.len()).map(|j| down(j, &verdicts)).collect();
+        Gated { verdicts, committed, stays_down }
+    }
+
+    /// Whether `t` passes the checks that need no other agent: the continuous
+    /// environment check and the speed limit.
+    fn passes_alone(&self, t: &Trajectory) -> bool {
+        !env_collides(t, &self.exact, &self.scene.bounds, self.gate.safety_distance_nu, CheckMode::Continuous)
+            && max_speed_nu_per_s(t) <= self.settings.max_speed_nu_per_s
+    }
+
+    /// The time (s) a path takes at the cruise speed the horizon is sized for.
+    fn flight_time_s(&self, path: &[Point]) -> f32 {
+        path_length(path) / self.settings.cruise_speed_nu_per_s
     }
 
     /// A* (shortcut) from `from` to `goal` keeping the safety distance, if one is found.
@@ -432,7 +548,7 @@ impl Planner {
 
     /// The continuous checks of `trajectories`, leaving out pairs with an agent on the
     /// ground (`grounded[i]`): it is not in the airspace.
-    fn check(&self, trajectories: &[Trajectory], grounded: &[bool]) -> ntm_common::metrics::FleetCheck {
+    fn check(&self, trajectories: &[Trajectory], grounded: &[bool]) -> FleetCheck {
         let fleet = Fleet { trajectories: trajectories.to_vec() };
         let mut c = check_fleet(&fleet, &self.exact, &self.scene.bounds, &self.gate, CheckMode::Continuous);
         c.pairs.retain(|&(i, k)| !grounded[i] && !grounded[k]);
@@ -443,6 +559,117 @@ impl Planner {
         }
         c
     }
+}
+
+/// Every agent's truth from the round's start on: what it flies if nothing changes.
+#[derive(Debug)]
+struct Truths {
+    /// The round's start on the mission clock (s).
+    t0_s: f64,
+    /// The mission time (s) the truths reach: the end of every committed and prior
+    /// motion, and at least the longest horizon a plan of the round can get.
+    until_s: f64,
+    /// Per agent: times relative to `t0_s` (s), positions in the scene frame (nu).
+    trajectories: Vec<Trajectory>,
+}
+
+impl Truths {
+    /// Makes the truths reach mission time `until_s` (recomputed only if they end before).
+    fn reach(&mut self, agents: &[RoundAgent], until_s: f64) {
+        self.until_s = self.until_s.max(until_s);
+        let ends_s = self.trajectories.iter().map(|t| self.t0_s + f64::from(t.last().t_s)).fold(self.t0_s, f64::max);
+        if self.until_s > ends_s {
+            self.trajectories = agents.iter().map(|a| a.committed.remainder(self.t0_s, self.until_s)).collect();
+        }
+    }
+}
+
+/// A round's proposals: what the network and the optimizer start from.
+#[derive(Debug)]
+struct Proposals {
+    /// Per agent, on one grid of `segments + 1` waypoints from 0 to the horizon (s): a
+    /// replanned agent's path, a fixed agent's truth sampled.
+    fleet: Fleet,
+    /// Per agent: replanned with an A* proposal (it failed before), which the network's
+    /// output does not replace and which calls for the fallback steps.
+    escalated: Vec<bool>,
+}
+
+/// What a replanned agent is told, and flies, when the gate refuses its candidate.
+#[derive(Debug)]
+struct Fallback {
+    /// Keep-last for our plan it flies, else a hold where it is at `t0`.
+    decision: Decision,
+    /// The motion that decision commits it to (times relative to `t0`).
+    motion: Trajectory,
+}
+
+/// Step 2: who is replanned. Agents that fly one of our plans toward their goal without
+/// any conflict keep it and are constraints, and so are agents whose latest plan is not
+/// answered yet; every other agent is replanned.
+fn who_is_replanned(agents: &[RoundAgent], truths: &[Trajectory], before: &FleetCheck) -> Vec<bool> {
+    let at_goal = |a: &RoundAgent, t: &Trajectory| (t.last().position - a.goal).norm() <= AT_GOAL_NU;
+    (0..agents.len())
+        .map(|i| {
+            !agents[i].unconfirmed
+                && (agents[i].following.is_none() || !before.valid(i) || !at_goal(&agents[i], &truths[i]))
+        })
+        .collect()
+}
+
+/// What `agent` flies if its candidate fails (its truth `truth` from `t0` on): its truth,
+/// when that can be kept (our plan: keep_last; standing still: a hold is the same motion).
+/// Every other committed motion was gated against it, so keeping it changes nothing for
+/// them, even when a re-check of its remainder now flags it. Only an agent flying a path
+/// of its own hovers where it is at t0 instead (for `span_s`), and the candidates are
+/// checked against that hover.
+fn fallback(agent: &RoundAgent, truth: &Trajectory, span_s: f32) -> Fallback {
+    let here = truth.first().position;
+    match agent.following {
+        Some(seq) => Fallback { decision: Decision::KeepLast(seq), motion: truth.clone() },
+        None if is_stationary(truth) => Fallback { decision: Decision::Hold(here), motion: truth.clone() },
+        None => {
+            Fallback { decision: Decision::Hold(here), motion: TimedTrajectory::hover(here, 0.0, span_s).trajectory }
+        }
+    }
+}
+
+/// The gate's refusals, for debugging a fleet that does not move.
+fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], verdicts: &[GateVerdict]) {
+    for (i, verdict) in verdicts.iter().enumerate() {
+        match verdict {
+            GateVerdict::Unsafe => {
+                let speed = max_speed_nu_per_s(&candidates[i]);
+                tracing::debug!(agent = %agents[i].id, speed, "fails the environment or speed check");
+            }
+            GateVerdict::Conflicts => tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion"),
+            GateVerdict::Fixed | GateVerdict::Passed => {}
+        }
+    }
+}
+
+/// Step 6: per replanned agent (those with a fallback), in order: follow its candidate
+/// where it passed the gate, else its fallback.
+fn decisions(
+    candidates: Vec<Trajectory>,
+    fallbacks: Vec<Option<Fallback>>,
+    verdicts: &[GateVerdict],
+    t0_s: f64,
+) -> Vec<AgentDecision> {
+    candidates
+        .into_iter()
+        .zip(fallbacks)
+        .enumerate()
+        .filter_map(|(index, (trajectory, fallback))| {
+            let fallback = fallback?;
+            let candidate = TimedTrajectory { time_base_s: t0_s, trajectory };
+            let decision = match verdicts[index] {
+                GateVerdict::Passed => Decision::Follow(candidate.clone()),
+                GateVerdict::Fixed | GateVerdict::Unsafe | GateVerdict::Conflicts => fallback.decision,
+            };
+            Some(AgentDecision { index, decision, candidate })
+        })
+        .collect()
 }
 
 /// Whether `t` stays at one point (a hover, or waiting on a pad).

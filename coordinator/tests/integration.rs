@@ -1,31 +1,43 @@
-//! The coordinator's planning rounds and fleet state, without the network: known answers
-//! on Building Forest, above the roofs (z = 0.9 nu) where only the agents can be in the way.
+//! The coordinator's planning rounds, its safety gate and its fleet state, without the
+//! network: known answers on Building Forest, above the roofs (z = 0.9 nu) where only the
+//! agents can be in the way. At the end, the coordinator run on an in-process Zenoh
+//! fabric: what its plan service counts.
 
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
 use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
-use ntm_common::{Point, TimedTrajectory};
+use ntm_common::{Point, TimedTrajectory, Trajectory};
 use ntm_coordinator::fleet::FleetState;
-use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
+use ntm_coordinator::planner::{AgentDecision, Decision, GateAgent, GateVerdict, Planner, PlannerSettings, RoundAgent};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
-use ntm_wire::{self as wire, AgentIntent, FleetKeys, Id, Limits, RejectReason, WIRE_VERSION};
+use ntm_net::{self as net, ZenohArgs};
+use ntm_wire::{self as wire, AgentIntent, FleetKeys, Id, Limits, RejectReason, Rejection, WIRE_VERSION};
+use tokio_util::sync::CancellationToken;
+use zenoh::sample::SampleKind;
+
+/// The tests' configuration on fleet `fleet`: the bundled model, a 150 ms round budget.
+fn config(fleet: &str) -> CoordinatorConfig {
+    CoordinatorConfig {
+        env: "building_forest".into(),
+        fleet: Id::try_from(fleet).expect("id"),
+        id: Id::try_from("c").expect("id"),
+        model: ModelChoice::Bundled,
+        settings: PlannerSettings::default(),
+        lead_s: 0.2,
+        round_budget: Duration::from_millis(150),
+        period: Duration::from_millis(500),
+    }
+}
+
+/// The planner, loaded once per test binary (seconds); shared, for a running coordinator.
+fn shared_planner() -> &'static Arc<Planner> {
+    static P: OnceLock<Arc<Planner>> = OnceLock::new();
+    P.get_or_init(|| Arc::new(ntm_coordinator::load_planner(&config("t")).expect("planner")))
+}
 
 fn planner() -> &'static Planner {
-    static P: OnceLock<Planner> = OnceLock::new();
-    P.get_or_init(|| {
-        let config = CoordinatorConfig {
-            env: "building_forest".into(),
-            fleet: Id::try_from("t").expect("id"),
-            id: Id::try_from("c").expect("id"),
-            model: ModelChoice::Bundled,
-            settings: PlannerSettings::default(),
-            lead_s: 0.2,
-            round_budget: Duration::from_millis(150),
-            period: Duration::from_millis(500),
-        };
-        ntm_coordinator::load_planner(&config).expect("planner")
-    })
+    shared_planner()
 }
 
 fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
@@ -43,16 +55,11 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
 
 /// Every `follow` decision passes the continuous checks against every other agent's
 /// committed motion, recomputed here.
-fn assert_follows_are_safe(
-    p: &Planner,
-    agents: &[RoundAgent],
-    t0: f64,
-    decisions: &[(usize, Decision, TimedTrajectory)],
-) {
+fn assert_follows_are_safe(p: &Planner, agents: &[RoundAgent], t0: f64, decisions: &[AgentDecision]) {
     let th = p.settings().thresholds;
     let plans: Vec<(usize, &TimedTrajectory)> = decisions
         .iter()
-        .filter_map(|(i, d, _)| if let Decision::Follow(t) = d { Some((*i, t)) } else { None })
+        .filter_map(|d| if let Decision::Follow(t) = &d.decision { Some((d.index, t)) } else { None })
         .collect();
     for (i, plan) in &plans {
         assert!(!env_collides(
@@ -85,12 +92,12 @@ fn head_on_agents_are_separated() {
     let agents = vec![agent("a", a, b, true), agent("b", b, a, true)];
     let out = p.round(&agents, 1.0, None).expect("round");
     assert_eq!(out.decisions.len(), 2);
-    assert!(out.decisions.iter().all(|(_, d, _)| matches!(d, Decision::Follow(_))), "{:?}", out.decisions);
+    assert!(out.decisions.iter().all(|d| matches!(d.decision, Decision::Follow(_))), "{:?}", out.decisions);
     assert_eq!(out.conflicts_after, 0);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
     // The straight lines would have met in the middle: the plans do not.
-    for (i, d, _) in &out.decisions {
-        let Decision::Follow(t) = d else { unreachable!() };
+    for AgentDecision { index: i, decision, .. } in &out.decisions {
+        let Decision::Follow(t) = decision else { unreachable!() };
         assert_eq!(t.time_base_s, 1.0);
         assert!((t.trajectory.first().position - agents[*i].committed.trajectory.first().position).norm() < 1e-6);
         assert!((t.trajectory.last().position - agents[*i].goal).norm() < 1e-6);
@@ -106,7 +113,7 @@ fn an_airborne_agent_on_the_goal_makes_the_other_hold() {
     let mover = agent("mover", Point::new(-0.5, -0.5, 0.9), goal, true);
     let agents = vec![sitter, mover];
     let out = p.round(&agents, 1.0, None).expect("round");
-    let mover_decision = out.decisions.iter().find(|(i, _, _)| *i == 1).map(|(_, d, _)| d.clone());
+    let mover_decision = out.decisions.iter().find(|d| d.index == 1).map(|d| d.decision.clone());
     assert!(matches!(mover_decision, Some(Decision::Hold(_))), "{:?}", out.decisions);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
@@ -120,18 +127,18 @@ fn agents_flying_safe_plans_are_kept_and_a_quiet_fleet_is_a_noop() {
     ];
     let out = p.round(&agents, 1.0, None).expect("round");
     let mut flying = agents.clone();
-    for (seq, (i, d, _)) in out.decisions.iter().enumerate() {
-        let Decision::Follow(t) = d else { panic!("{d:?}") };
-        flying[*i].committed = t.clone();
-        flying[*i].following = Some(seq as u64 + 1);
-        flying[*i].grounded = false;
+    for (seq, d) in out.decisions.iter().enumerate() {
+        let Decision::Follow(t) = &d.decision else { panic!("{d:?}") };
+        flying[d.index].committed = t.clone();
+        flying[d.index].following = Some(seq as u64 + 1);
+        flying[d.index].grounded = false;
     }
     let again = p.round(&flying, 2.0, None).expect("round");
     assert!(again.is_noop(), "{:?}", again.decisions);
     // A newcomer is planned around them; they are not replanned.
     flying.push(agent("c", Point::new(0.0, -0.8, 0.9), Point::new(0.0, 0.8, 0.9), true));
     let join = p.round(&flying, 3.0, None).expect("round");
-    assert_eq!(join.decisions.iter().map(|(i, _, _)| *i).collect::<Vec<_>>(), vec![2]);
+    assert_eq!(join.decisions.iter().map(|d| d.index).collect::<Vec<_>>(), vec![2]);
     assert_follows_are_safe(p, &flying, 3.0, &join.decisions);
 }
 
@@ -196,12 +203,16 @@ fn an_unanswered_plan_keeps_the_prior_motion_committed() {
     let mover = agent("mover", Point::new(-0.5, -0.5, 0.9), goal, true);
     let agents = vec![sitter.clone(), mover.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
-    assert_eq!(out.decisions.iter().map(|(i, _, _)| *i).collect::<Vec<_>>(), vec![1], "{:?}", out.decisions);
-    assert!(matches!(out.decisions[0].1, Decision::Hold(_)), "{:?}", out.decisions);
+    assert_eq!(out.decisions.iter().map(|d| d.index).collect::<Vec<_>>(), vec![1], "{:?}", out.decisions);
+    assert!(matches!(out.decisions[0].decision, Decision::Hold(_)), "{:?}", out.decisions);
     // Answered (no prior), the same goal is free.
     let answered = RoundAgent { unconfirmed: false, prior: None, ..sitter };
     let out = p.round(&[answered, mover], 1.0, None).expect("round");
-    assert!(matches!(out.decisions.last(), Some((1, Decision::Follow(_), _))), "{:?}", out.decisions);
+    assert!(
+        matches!(out.decisions.last(), Some(AgentDecision { index: 1, decision: Decision::Follow(_), .. })),
+        "{:?}",
+        out.decisions
+    );
 }
 
 /// An intent of agent `a` flying `motion`, naming the plans it has seen.
@@ -238,7 +249,11 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
         fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
         let agents = fleet.round_agents();
         let outcome = ntm_coordinator::planner::RoundOutcome {
-            decisions: vec![(0, Decision::Follow(plan.clone()), plan.clone())],
+            decisions: vec![AgentDecision {
+                index: 0,
+                decision: Decision::Follow(plan.clone()),
+                candidate: plan.clone(),
+            }],
             ..round_outcome(2.0)
         };
         let plans = fleet.apply(1, &agents, &outcome);
@@ -277,7 +292,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let agents = fleet.round_agents();
     let outcome = ntm_coordinator::planner::RoundOutcome {
         t0_s: 4.0,
-        decisions: vec![(0, Decision::Follow(second.clone()), second)],
+        decisions: vec![AgentDecision { index: 0, decision: Decision::Follow(second.clone()), candidate: second }],
         ..round_outcome(4.0)
     };
     assert_eq!(fleet.apply(2, &agents, &outcome).len(), 1);
@@ -311,8 +326,133 @@ fn an_agent_on_its_pad_gives_way_to_an_airborne_agent_hovering_next_to_it() {
     let waiting = agent("waiting", pad, Point::new(0.5, -0.5, 0.9), true);
     let agents = vec![hovering, waiting];
     let out = p.round(&agents, 1.0, None).expect("round");
-    let decision = |k: usize| out.decisions.iter().find(|(i, _, _)| *i == k).map(|(_, d, _)| d.clone());
+    let decision = |k: usize| out.decisions.iter().find(|d| d.index == k).map(|d| d.decision.clone());
     assert!(matches!(decision(0), Some(Decision::Follow(_))), "the airborne one moves on: {:?}", out.decisions);
     assert!(matches!(decision(1), Some(Decision::Hold(_))), "the grounded one waits: {:?}", out.decisions);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+}
+
+// The safety gate alone.
+
+/// A trajectory at the roofs' height from `a` to `b` (x, y in nu) over 10 s.
+fn line(a: [f32; 2], b: [f32; 2]) -> Trajectory {
+    Trajectory::line(Point::new(a[0], a[1], 0.9), Point::new(b[0], b[1], 0.9), 16, 10.0).expect("line")
+}
+
+/// Hovering at `a` (x, y in nu) at the roofs' height for 10 s.
+fn hover(a: [f32; 2]) -> Trajectory {
+    TimedTrajectory::hover(Point::new(a[0], a[1], 0.9), 0.0, 10.0).trajectory
+}
+
+fn gate_agent<'a>(candidate: Option<&'a Trajectory>, fallback: &'a Trajectory, grounded: bool) -> GateAgent<'a> {
+    GateAgent { candidate, fallback, grounded, prior: None }
+}
+
+#[test]
+fn the_gate_refuses_a_candidate_through_a_fixed_agent_and_accepts_one_that_keeps_clear() {
+    let p = planner();
+    // The fixed agent flies along y = 0 and is at the origin at t = 5 s, when the crossing
+    // candidate is there too; the other candidate keeps 0.6 nu away from both.
+    let fixed = line([-0.6, 0.0], [0.6, 0.0]);
+    let (crossing, crossing_stays) = (line([0.0, -0.6], [0.0, 0.6]), hover([0.0, -0.6]));
+    let (clear, clear_stays) = (line([-0.6, 0.6], [0.6, 0.6]), hover([-0.6, 0.6]));
+    let gated = p.safety_gate(&[
+        gate_agent(None, &fixed, false),
+        gate_agent(Some(&crossing), &crossing_stays, false),
+        gate_agent(Some(&clear), &clear_stays, false),
+    ]);
+    assert_eq!(gated.verdicts, [GateVerdict::Fixed, GateVerdict::Conflicts, GateVerdict::Passed]);
+    assert_eq!(gated.committed, [fixed.clone(), crossing_stays.clone(), clear.clone()], "the refused one stays");
+    assert_eq!(gated.stays_down, [false; 3]);
+
+    // A fixed agent on its pad in the clear candidate's way is no obstacle; hovering there,
+    // it is; an agent whose prior motion (an unanswered plan's) is there is one too.
+    let on_path = hover([0.0, 0.6]);
+    let pad = p.safety_gate(&[gate_agent(None, &on_path, true), gate_agent(Some(&clear), &clear_stays, false)]);
+    assert_eq!(pad.verdicts, [GateVerdict::Fixed, GateVerdict::Passed]);
+    assert_eq!(pad.stays_down, [true, false]);
+    let air = p.safety_gate(&[gate_agent(None, &on_path, false), gate_agent(Some(&clear), &clear_stays, false)]);
+    assert_eq!(air.verdicts, [GateVerdict::Fixed, GateVerdict::Conflicts]);
+    let elsewhere = hover([0.6, -0.6]);
+    let with_prior = GateAgent { prior: Some(&on_path), ..gate_agent(None, &elsewhere, false) };
+    let prior = p.safety_gate(&[with_prior, gate_agent(Some(&clear), &clear_stays, false)]);
+    assert_eq!(prior.verdicts, [GateVerdict::Fixed, GateVerdict::Conflicts]);
+    let without = p.safety_gate(&[gate_agent(None, &elsewhere, false), gate_agent(Some(&clear), &clear_stays, false)]);
+    assert_eq!(without.verdicts, [GateVerdict::Fixed, GateVerdict::Passed]);
+
+    // Alone, too fast (1.2 nu in 1 s, the limit is 0.25 nu/s): unsafe whoever is around.
+    let fast = Trajectory::line(Point::new(-0.6, 0.6, 0.9), Point::new(0.6, 0.6, 0.9), 16, 1.0).expect("line");
+    assert_eq!(p.safety_gate(&[gate_agent(Some(&fast), &clear_stays, false)]).verdicts, [GateVerdict::Unsafe]);
+
+    // Two candidates that meet: the one taking off from its pad gives way, and then stays
+    // down, out of the other's way.
+    let take_off = p.safety_gate(&[
+        gate_agent(Some(&fixed), &hover([-0.6, 0.0]), true),
+        gate_agent(Some(&crossing), &crossing_stays, false),
+    ]);
+    assert_eq!(take_off.verdicts, [GateVerdict::Conflicts, GateVerdict::Passed]);
+    assert_eq!(take_off.stays_down, [true, false]);
+}
+
+// The coordinator on an in-process fabric: a Zenoh router on loopback.
+
+/// Awaits `fut` for at most 30 s.
+async fn within<T>(what: &str, fut: impl std::future::IntoFuture<Output = T>) -> T {
+    tokio::time::timeout(Duration::from_secs(30), fut).await.unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bad_plan_request_is_rejected_published_and_counted() {
+    let router = within("the router", net::open(&ZenohArgs::loopback("router", None, Some("tcp/127.0.0.1:0"))))
+        .await
+        .expect("router");
+    let endpoint = within("the router's locators", router.info().locators())
+        .await
+        .iter()
+        .map(ToString::to_string)
+        .find(|l| l.starts_with("tcp/127.0.0.1:"))
+        .expect("a loopback locator");
+    let joined = ZenohArgs::loopback("client", Some(&endpoint), None);
+    let open = || net::open(&joined);
+    let client = within("a client session", open()).await.expect("client");
+    let config = config("svc");
+    let keys = FleetKeys::new(&config.fleet);
+    let limits = Limits { bounds: planner().scene().bounds };
+    let alive = within("a subscriber", client.liveliness().declare_subscriber(keys.coordinator_alive()).history(true))
+        .await
+        .expect("subscriber");
+    let rejections = within("a subscriber", client.declare_subscriber(keys.rejections()).with(net::queue()))
+        .await
+        .expect("subscriber");
+
+    let planner =
+        within("the planner", tokio::task::spawn_blocking(|| Arc::clone(shared_planner()))).await.expect("planner");
+    let session = within("the coordinator's session", open()).await.expect("session");
+    let shutdown = CancellationToken::new();
+    let running = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
+    within("the coordinator's token", async {
+        while let Ok(s) = alive.recv_async().await {
+            if s.kind() == SampleKind::Put {
+                return;
+            }
+        }
+        panic!("the liveliness subscriber closed");
+    })
+    .await;
+
+    let query = client.get(keys.plan_service()).payload(b"\x00garbage".to_vec()).timeout(Duration::from_secs(30));
+    let replies = within("the query", query).await.expect("query");
+    let reply = within("the error reply", replies.recv_async()).await.expect("a reply");
+    let err = reply.result().err().map(|e| e.payload().to_bytes().into_owned()).expect("an error reply");
+    let rejection: Rejection = wire::decode(&err, &limits).expect("a rejection");
+    assert_eq!(rejection.reason, RejectReason::Malformed);
+    let published = within("the published rejection", rejections.recv_async()).await.expect("a sample");
+    assert_eq!(wire::decode::<Rejection>(&published.payload().to_bytes(), &limits), Ok(rejection));
+
+    shutdown.cancel();
+    let summary = within("the coordinator to stop", running).await.expect("joined").expect("a clean stop");
+    assert_eq!(summary.rejected_total, 1, "{summary:?}");
+    for s in [session, client, router] {
+        within("closing a session", s.close()).await.expect("closed");
+    }
 }

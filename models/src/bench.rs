@@ -1,15 +1,27 @@
-//! `ntm bench`: the paper's experiments regenerated on this machine. This first part
-//! holds Table 4 (eight agents in each scene: NTM against the search baselines and the
-//! ground truth) and Table 5 (computation time against the number of agents).
+//! `ntm bench`: the paper's experiments regenerated on this machine, Tables 3 to 7:
+//! - Table 3: single agents in Stonehenge — A*, "NeRF-Nav-like" (A* then the optimizer),
+//!   NTM raw and refined.
+//! - Table 4: eight agents in each scene — NTM against prioritized A*, ECBS, "EDG-like"
+//!   and the ground truth.
+//! - Table 5: computation time against the number of agents (Building Forest) — NTM's
+//!   forward pass, NTM with refinement and the gate, ECBS up to 64 agents.
+//! - Table 6: coordination (Building Forest) — NTM given each agent's own A* path, for
+//!   fleets where those paths conflict.
+//! - Table 7: the refinement ablation (Building Forest) — 0, 5 and 10 optimizer steps after
+//!   NTM, and the paper-faithful full-attention network when one is bundled.
+//!
+//! [`run`] measures them all, [`markdown`] writes the report beside the paper's numbers,
+//! [`plots`] its pictures.
 //!
 //! # Method
 //! - Queries: fresh ground-truth fleets from the dataset generator (Alg. 3) with the
-//!   bench's seed, so that every method answers the same start/goal sets and the ground
-//!   truth is at hand. They are not the bundled models' training data (another seed).
+//!   bench's seed (Table 6 a seed derived from it), so that every method answers the same
+//!   start/goal sets and the ground truth is at hand. They are not the bundled models'
+//!   training data (another seed). Table 5 draws bare start/goal sets per agent count.
 //! - Methods: prioritized space-time A*, ECBS (w = 1.5), "EDG-like" = ECBS then the
-//!   optimizer, NTM raw (Alg. 1 on line proposals), NTM + 10 refinement steps. A search
-//!   that fails or exhausts its budget counts as a collision for every agent of the fleet,
-//!   as in the paper.
+//!   optimizer, NTM raw (Alg. 1 on line proposals; in Table 6 on the given paths), NTM +
+//!   10 refinement steps and the gate. A search that fails or exhausts its budget counts
+//!   as a collision for every agent of the fleet, as in the paper.
 //! - Metrics: ECR, ICR (per trajectory), TD (mean length) in the paper's waypoint mode and
 //!   continuously; CT = median wall time per fleet (one warm-up first, all methods on the
 //!   same thread count).
@@ -21,7 +33,9 @@ use ntm_common::stats::Spread;
 use ntm_common::{Fleet, Point, Scene};
 use serde::Serialize;
 
-use crate::dataset::{GenerationConfig, GenerationWorld, Outcome, SplitCounts, attempt, spacetime_to_fleet};
+use crate::dataset::{
+    DatasetError, GenerationConfig, GenerationWorld, Outcome, SplitCounts, attempt, spacetime_to_fleet,
+};
 use ntm_network::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
 use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 use ntm_planning::search::astar::{PathQuery, plan_path, to_trajectory};
@@ -31,9 +45,32 @@ use ntm_planning::search::prioritized::prioritized;
 /// Why the bench could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
-    /// A scene or its maps could not be built.
-    #[error("{0}")]
-    Scene(String),
+    /// A scene could not be loaded.
+    #[error("cannot load scene '{env}'")]
+    Scene {
+        /// The scene asked for.
+        env: String,
+        /// Why it could not be loaded.
+        #[source]
+        source: ntm_common::scene::SceneError,
+    },
+    /// A scene's maps could not be built.
+    #[error("cannot build the maps of scene '{env}'")]
+    Maps {
+        /// The scene.
+        env: String,
+        /// Why they could not be built.
+        #[source]
+        source: Box<DatasetError>,
+    },
+    /// No bundled model serves the scene with that many agents.
+    #[error("no bundled model for {env} with {agents} agents")]
+    NoBundledModel {
+        /// The scene.
+        env: String,
+        /// The agents per query.
+        agents: usize,
+    },
     /// A model is missing or failed.
     #[error("model")]
     Model(#[from] NtmError),
@@ -151,7 +188,8 @@ const FULL_ATTENTION: &str = "full_attention";
 
 /// The bundled model of `env` for `agents` agents, loaded for `world`'s scene.
 fn bundled_model(env: &str, agents: usize, world: &GenerationWorld) -> Result<Ntm, BenchError> {
-    let path = bundled_weights(env, agents).ok_or_else(|| BenchError::Scene(format!("no bundled model for {env}")))?;
+    let path =
+        bundled_weights(env, agents).ok_or_else(|| BenchError::NoBundledModel { env: env.to_owned(), agents })?;
     Ok(Ntm::load(&path, &world.scene)?)
 }
 
@@ -161,9 +199,10 @@ fn world_for(
     fleets: usize,
     seed: u64,
 ) -> Result<(GenerationWorld, GenerationConfig), BenchError> {
-    let scene = Scene::load(env).map_err(|e| BenchError::Scene(e.to_string()))?;
+    let scene = Scene::load(env).map_err(|source| BenchError::Scene { env: env.to_owned(), source })?;
     let cfg = GenerationConfig::new(env, &scene, agents, SplitCounts { train: 0, val: 0, test: fleets }, seed);
-    let world = GenerationWorld::new(scene, &cfg).map_err(|e| BenchError::Scene(e.to_string()))?;
+    let world =
+        GenerationWorld::new(scene, &cfg).map_err(|e| BenchError::Maps { env: env.to_owned(), source: Box::new(e) })?;
     Ok((world, cfg))
 }
 

@@ -48,7 +48,7 @@ pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -62,12 +62,13 @@ pub enum DatasetError {
         path: PathBuf,
     },
     /// A file is not what this generator writes.
-    #[error("{path}: corrupt or foreign file: {detail}")]
+    #[error("{path}: corrupt or foreign file")]
     Corrupt {
         /// The file.
         path: PathBuf,
         /// What is wrong.
-        detail: String,
+        #[source]
+        source: Corruption,
     },
     /// The scene's maps could not be built.
     #[error("cannot prepare the scene")]
@@ -81,6 +82,18 @@ pub enum DatasetError {
         #[source]
         source: serde_json::Error,
     },
+    /// A chunk of outcomes could not be encoded.
+    #[error("cannot encode the chunk {path}")]
+    EncodeChunk {
+        /// The chunk's file.
+        path: PathBuf,
+        /// ciborium's words.
+        #[source]
+        source: ciborium::ser::Error<std::io::Error>,
+    },
+    /// Fleets could not be laid out as safetensors (they differ in agent or waypoint count).
+    #[error("cannot lay the fleets out as safetensors")]
+    Layout(#[source] safetensors::SafeTensorError),
     /// Too many attempts were rejected.
     #[error(
         "gave up after {attempts} attempts with {accepted} of {wanted} fleets accepted (rejections: {rejections:?})"
@@ -94,6 +107,51 @@ pub enum DatasetError {
         wanted: usize,
         /// Rejections by reason.
         rejections: BTreeMap<String, usize>,
+    },
+}
+
+/// What is wrong with a corrupt or foreign file ([`DatasetError::Corrupt`]).
+#[derive(Debug, thiserror::Error)]
+pub enum Corruption {
+    /// `meta.json` is not a dataset's meta record.
+    #[error("not a dataset meta record")]
+    Meta(#[source] serde_json::Error),
+    /// A chunk is not a list of attempt outcomes.
+    #[error("not a chunk of attempt outcomes")]
+    Chunk(#[source] ciborium::de::Error<std::io::Error>),
+    /// A split is not safetensors.
+    #[error("not safetensors")]
+    Safetensors(#[source] safetensors::SafeTensorError),
+    /// A split has no `ntm` metadata entry.
+    #[error("no ntm metadata")]
+    NoInfo,
+    /// A split's `ntm` metadata entry is not JSON.
+    #[error("the ntm metadata is not JSON")]
+    Info(#[source] serde_json::Error),
+    /// A split's tensor is missing or unreadable.
+    #[error("tensor {name}")]
+    Tensor {
+        /// The tensor.
+        name: &'static str,
+        /// safetensors' words.
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
+    /// A split's tensor is not float32.
+    #[error("{name} is not float32")]
+    NotF32 {
+        /// The tensor.
+        name: &'static str,
+    },
+    /// A split's tensors do not have the shapes `[M, N, 3]`, `[M, N, 3]`, `[M, N, W, 4]`.
+    #[error("inconsistent shapes: starts {starts:?}, goals {goals:?}, trajectories {trajectories:?}")]
+    Shapes {
+        /// The shape of `starts`.
+        starts: Vec<usize>,
+        /// The shape of `goals`.
+        goals: Vec<usize>,
+        /// The shape of `trajectories`.
+        trajectories: Vec<usize>,
     },
 }
 
@@ -408,22 +466,45 @@ pub fn generate(
     progress: &dyn Fn(usize),
 ) -> Result<DatasetMeta, DatasetError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
+    if let Some(meta) = finished_run(cfg, out)? {
+        progress(meta.counts.total());
+        return Ok(meta);
+    }
+    let partial = open_partial(cfg, out)?;
+    let tally = run_attempts(world, cfg, &partial, progress)?;
+    let meta =
+        DatasetMeta { config: cfg.clone(), attempts: tally.attempts, rejections: tally.rejections, counts: cfg.counts };
+    write_splits(&tally.accepted, cfg, out)?;
+    let meta_json =
+        serde_json::to_vec_pretty(&meta).map_err(|source| DatasetError::Serialize { what: "meta record", source })?;
+    let meta_path = out.join("meta.json");
+    write_atomic(&meta_path, &meta_json).map_err(io(&meta_path))?;
+    std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
+    Ok(meta)
+}
+
+/// The finished dataset of `cfg` in `out`, if there is one (a `meta.json`, every split and
+/// no `.partial/`); a `meta.json` of other arguments is refused.
+fn finished_run(cfg: &GenerationConfig, out: &Path) -> Result<Option<DatasetMeta>, DatasetError> {
+    let meta_path = out.join("meta.json");
+    if !meta_path.exists() {
+        return Ok(None);
+    }
+    let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
+    let meta: DatasetMeta = serde_json::from_slice(&bytes)
+        .map_err(|e| DatasetError::Corrupt { path: meta_path.clone(), source: Corruption::Meta(e) })?;
+    if &meta.config != cfg {
+        return Err(DatasetError::ConfigMismatch { path: out.to_owned() });
+    }
+    let complete = SPLITS.iter().all(|s| out.join(format!("{s}.safetensors")).exists());
+    Ok((complete && !out.join(".partial").exists()).then_some(meta))
+}
+
+/// `out/.partial/`, created if need be, with `config.json` written on first use and
+/// compared on every later one (a restart with other arguments is refused).
+fn open_partial(cfg: &GenerationConfig, out: &Path) -> Result<PathBuf, DatasetError> {
     let config_json =
         serde_json::to_vec_pretty(cfg).map_err(|source| DatasetError::Serialize { what: "configuration", source })?;
-    let meta_path = out.join("meta.json");
-    if meta_path.exists() {
-        let bytes = std::fs::read(&meta_path).map_err(io(&meta_path))?;
-        let meta: DatasetMeta = serde_json::from_slice(&bytes)
-            .map_err(|e| DatasetError::Corrupt { path: meta_path.clone(), detail: e.to_string() })?;
-        if &meta.config != cfg {
-            return Err(DatasetError::ConfigMismatch { path: out.to_owned() });
-        }
-        let complete = SPLITS.iter().all(|s| out.join(format!("{s}.safetensors")).exists());
-        if complete && !out.join(".partial").exists() {
-            progress(meta.counts.total());
-            return Ok(meta);
-        }
-    }
     let partial = out.join(".partial");
     std::fs::create_dir_all(&partial).map_err(io(&partial))?;
     let config_path = partial.join("config.json");
@@ -434,50 +515,90 @@ pub fn generate(
     } else {
         write_atomic(&config_path, &config_json).map_err(io(&config_path))?;
     }
-    let wanted = cfg.counts.total();
-    let max_attempts = 50 * wanted + 10 * CHUNK_ATTEMPTS;
-    let mut accepted: Vec<Instance> = Vec::with_capacity(wanted);
-    let mut rejections: BTreeMap<String, usize> = BTreeMap::new();
-    let mut attempts = 0usize;
-    let mut chunk = 0usize;
-    while accepted.len() < wanted {
-        if attempts >= max_attempts {
-            return Err(DatasetError::TooManyRejections { attempts, accepted: accepted.len(), wanted, rejections });
-        }
-        let path = chunk_path(&partial, chunk);
-        let outcomes: Vec<Outcome> = if path.exists() {
-            let bytes = std::fs::read(&path).map_err(io(&path))?;
-            ciborium::de::from_reader(bytes.as_slice())
-                .map_err(|e| DatasetError::Corrupt { path: path.clone(), detail: e.to_string() })?
-        } else {
-            let first = (chunk * CHUNK_ATTEMPTS) as u64;
-            let outcomes: Vec<Outcome> =
-                (first..first + CHUNK_ATTEMPTS as u64).into_par_iter().map(|k| attempt(world, cfg, k)).collect();
-            let mut bytes = Vec::new();
-            ciborium::ser::into_writer(&outcomes, &mut bytes)
-                .map_err(|e| DatasetError::Corrupt { path: path.clone(), detail: e.to_string() })?;
-            write_atomic(&path, &bytes).map_err(io(&path))?;
-            outcomes
-        };
+    Ok(partial)
+}
+
+/// The attempts of a run, in attempt order, up to the one that completed the dataset.
+struct Tally {
+    /// The accepted fleets: train, then val, then test.
+    accepted: Vec<Instance>,
+    /// Attempts counted (accepted or rejected).
+    attempts: usize,
+    /// Rejections by reason (the reason's serialized name).
+    rejections: BTreeMap<String, usize>,
+}
+
+impl Tally {
+    /// Counts `outcomes` in order until `wanted` fleets are accepted.
+    fn count(&mut self, outcomes: Vec<Outcome>, wanted: usize) {
         for o in outcomes {
-            if accepted.len() == wanted {
+            if self.accepted.len() == wanted {
                 break;
             }
-            attempts += 1;
+            self.attempts += 1;
             match o {
-                Outcome::Accepted(i) => accepted.push(i),
+                Outcome::Accepted(i) => self.accepted.push(i),
                 Outcome::Rejected(r) => {
                     let name =
                         serde_json::to_value(r).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
-                    *rejections.entry(name).or_default() += 1;
+                    *self.rejections.entry(name).or_default() += 1;
                 }
             }
         }
-        progress(accepted.len());
+    }
+}
+
+/// Chunk after chunk until `cfg.counts` fleets are accepted (or too many attempts were
+/// rejected); `progress` hears the accepted count after each chunk.
+fn run_attempts(
+    world: &GenerationWorld,
+    cfg: &GenerationConfig,
+    partial: &Path,
+    progress: &dyn Fn(usize),
+) -> Result<Tally, DatasetError> {
+    let wanted = cfg.counts.total();
+    let max_attempts = 50 * wanted + 10 * CHUNK_ATTEMPTS;
+    let mut tally = Tally { accepted: Vec::with_capacity(wanted), attempts: 0, rejections: BTreeMap::new() };
+    let mut chunk = 0usize;
+    while tally.accepted.len() < wanted {
+        if tally.attempts >= max_attempts {
+            let Tally { accepted, attempts, rejections } = tally;
+            return Err(DatasetError::TooManyRejections { attempts, accepted: accepted.len(), wanted, rejections });
+        }
+        tally.count(chunk_outcomes(world, cfg, partial, chunk)?, wanted);
+        progress(tally.accepted.len());
         chunk += 1;
     }
-    let meta = DatasetMeta { config: cfg.clone(), attempts, rejections, counts: cfg.counts };
-    let mut rest = accepted.as_slice();
+    Ok(tally)
+}
+
+/// The outcomes of chunk `chunk`: read back if an earlier run finished it, else run in
+/// parallel and written to `partial` atomically.
+fn chunk_outcomes(
+    world: &GenerationWorld,
+    cfg: &GenerationConfig,
+    partial: &Path,
+    chunk: usize,
+) -> Result<Vec<Outcome>, DatasetError> {
+    let path = chunk_path(partial, chunk);
+    if path.exists() {
+        let bytes = std::fs::read(&path).map_err(io(&path))?;
+        return ciborium::de::from_reader(bytes.as_slice())
+            .map_err(|e| DatasetError::Corrupt { path: path.clone(), source: Corruption::Chunk(e) });
+    }
+    let first = (chunk * CHUNK_ATTEMPTS) as u64;
+    let outcomes: Vec<Outcome> =
+        (first..first + CHUNK_ATTEMPTS as u64).into_par_iter().map(|k| attempt(world, cfg, k)).collect();
+    let mut bytes = Vec::new();
+    ciborium::ser::into_writer(&outcomes, &mut bytes)
+        .map_err(|source| DatasetError::EncodeChunk { path: path.clone(), source })?;
+    write_atomic(&path, &bytes).map_err(io(&path))?;
+    Ok(outcomes)
+}
+
+/// Writes `accepted` (in order) as `out/{train,val,test}.safetensors` of `cfg.counts` fleets.
+fn write_splits(accepted: &[Instance], cfg: &GenerationConfig, out: &Path) -> Result<(), DatasetError> {
+    let mut rest = accepted;
     for (split, n) in SPLITS.iter().zip(cfg.counts.as_array()) {
         let (mine, tail) = rest.split_at(n);
         rest = tail;
@@ -485,11 +606,7 @@ pub fn generate(
         let split_path = out.join(format!("{split}.safetensors"));
         write_atomic(&split_path, &bytes).map_err(io(&split_path))?;
     }
-    let meta_json =
-        serde_json::to_vec_pretty(&meta).map_err(|source| DatasetError::Serialize { what: "meta record", source })?;
-    write_atomic(&meta_path, &meta_json).map_err(io(&meta_path))?;
-    std::fs::remove_dir_all(&partial).map_err(io(&partial))?;
-    Ok(meta)
+    Ok(())
 }
 
 fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
@@ -519,10 +636,7 @@ pub fn fleets_to_safetensors(
     let goals = f32_bytes(instances.iter().flat_map(|i| i.goals.iter().flatten().copied()));
     let trajectories = f32_bytes(instances.iter().flat_map(|i| i.trajectories.iter().flatten().flatten().copied()));
     let extra_bytes: Vec<Vec<u8>> = extra.iter().map(|(_, _, v)| f32_bytes(v.iter().copied())).collect();
-    let err = |e: safetensors::SafeTensorError| DatasetError::Corrupt {
-        path: PathBuf::from("<in memory>"),
-        detail: e.to_string(),
-    };
+    let err = DatasetError::Layout;
     let mut tensors = vec![
         ("starts", TensorView::new(Dtype::F32, vec![m, n, 3], &starts).map_err(err)?),
         ("goals", TensorView::new(Dtype::F32, vec![m, n, 3], &goals).map_err(err)?),
@@ -548,19 +662,16 @@ pub struct Split {
 pub fn read_split(dir: &Path, split: &str) -> Result<Split, DatasetError> {
     let path = dir.join(format!("{split}.safetensors"));
     let bytes = std::fs::read(&path).map_err(io(&path))?;
-    let corrupt = |detail: String| DatasetError::Corrupt { path: path.clone(), detail };
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
-    let info: serde_json::Value = header
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("ntm"))
-        .and_then(|s| serde_json::from_str(s).ok())
-        .ok_or_else(|| corrupt("no ntm metadata".into()))?;
-    let tensor = |name: &str| -> Result<(Vec<usize>, Vec<f32>), DatasetError> {
-        let t = st.tensor(name).map_err(|e| corrupt(format!("{name}: {e}")))?;
+    let corrupt = |source: Corruption| DatasetError::Corrupt { path: path.clone(), source };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
+    let info_json = header.metadata().as_ref().and_then(|m| m.get("ntm")).ok_or_else(|| corrupt(Corruption::NoInfo))?;
+    let info: serde_json::Value = serde_json::from_str(info_json).map_err(|e| corrupt(Corruption::Info(e)))?;
+    let tensor = |name: &'static str| -> Result<(Vec<usize>, Vec<f32>), DatasetError> {
+        let t = st.tensor(name).map_err(|source| corrupt(Corruption::Tensor { name, source }))?;
         if t.dtype() != safetensors::Dtype::F32 {
-            return Err(corrupt(format!("{name} is not float32")));
+            return Err(corrupt(Corruption::NotF32 { name }));
         }
         let values = t.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         Ok((t.shape().to_vec(), values))
@@ -568,9 +679,10 @@ pub fn read_split(dir: &Path, split: &str) -> Result<Split, DatasetError> {
     let (ss, starts) = tensor("starts")?;
     let (gs, goals) = tensor("goals")?;
     let (ts, trajectories) = tensor("trajectories")?;
-    let [m, n, 3] = ss[..] else { return Err(corrupt(format!("starts has shape {ss:?}"))) };
+    let shapes = || corrupt(Corruption::Shapes { starts: ss.clone(), goals: gs.clone(), trajectories: ts.clone() });
+    let [m, n, 3] = ss[..] else { return Err(shapes()) };
     if gs != ss || ts.len() != 4 || ts[0] != m || ts[1] != n || ts[3] != 4 {
-        return Err(corrupt(format!("inconsistent shapes {ss:?} {gs:?} {ts:?}")));
+        return Err(shapes());
     }
     let w = ts[2];
     let instances = (0..m)

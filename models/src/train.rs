@@ -247,9 +247,9 @@ pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Devi
                             [inst.trajectories[a][j][0], flat[o], flat[o + 1], flat[o + 2]]
                         })
                         .collect();
-                    Trajectory::from_arrays(&rows).map_err(|e| candle_core::Error::Msg(e.to_string()))
+                    Trajectory::from_arrays(&rows).map_err(NtmError::InvalidOutput)
                 })
-                .collect::<candle_core::Result<Vec<_>>>()?;
+                .collect::<Result<Vec<_>, _>>()?;
             out.push(Fleet { trajectories });
         }
     }
@@ -277,107 +277,173 @@ pub fn checkpoint_paths(out: &Path) -> (PathBuf, PathBuf, PathBuf) {
 pub fn train(
     model_cfg: &ModelConfig,
     cfg: &TrainConfig,
-    mut meta: CheckpointMeta,
+    meta: CheckpointMeta,
     world: &TrainWorld,
     train_split: &Split,
     val_split: &Split,
     out: &Path,
     log: &mut dyn FnMut(&EpochLog) -> bool,
 ) -> Result<CheckpointMeta, NtmError> {
-    let dev = Device::Cpu;
     std::fs::create_dir_all(out).map_err(|e| NtmError::Io(out.to_owned(), e))?;
-    let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-    let net = Network::new(model_cfg, vb)?;
-    seeded_init(&varmap, cfg.seed, &dev)?;
-    let mut opt = AdamW::new(&varmap, cfg.weight_decay)?;
-    let (weights_path, meta_path, state_path) = checkpoint_paths(out);
-    let mut start_epoch = 0;
-    if meta_path.exists() && state_path.exists() {
-        let previous = read_meta(&meta_path)?;
-        if previous.model != meta.model
-            || previous.train != meta.train
-            || previous.dataset_sha256 != meta.dataset_sha256
-        {
-            return Err(NtmError::Checkpoint(format!(
-                "{} holds a run with another configuration or dataset",
-                out.display()
-            )));
-        }
-        let state = candle_core::safetensors::load(&state_path, &dev)?;
-        for (name, var) in varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?.iter() {
-            let t = state.get(name).ok_or_else(|| NtmError::Checkpoint(format!("state lacks {name}")))?;
-            var.set(t)?;
-        }
-        opt.load_state(&state, previous.steps)?;
-        start_epoch = previous.epochs_done;
-        meta.log = previous.log;
-    }
+    let mut trainer = Trainer::new(model_cfg, cfg, meta, world, out)?;
+    let start_epoch = trainer.resume_if_present()?;
     let started = Instant::now();
     let instances: Vec<&Instance> = train_split.instances.iter().collect();
-    let steps_per_epoch = instances.len().div_ceil(cfg.batch_size);
-    let total_steps = (steps_per_epoch * cfg.epochs).max(1);
+    let total_steps = (instances.len().div_ceil(cfg.batch_size) * cfg.epochs).max(1);
     for epoch in start_epoch..cfg.epochs {
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        rng.set_stream(1 + epoch as u64);
-        let mut order = instances.clone();
-        order.shuffle(&mut rng);
-        let mut sum = 0.0;
-        for chunk in order.chunks(cfg.batch_size) {
-            let perturbed = rng.gen_bool(cfg.perturbed_share);
-            let batch = make_batch(chunk, model_cfg, world.grid, perturbed, cfg.agent_dropout, &mut rng, &dev)?;
-            let l = loss(&net, &batch, world, cfg)?;
-            sum += f64::from(l.to_scalar::<f32>()?);
-            let step = opt.step + 1;
-            let lr = if step <= cfg.warmup_steps {
-                cfg.learning_rate * step as f64 / cfg.warmup_steps.max(1) as f64
-            } else {
-                let f = (step - cfg.warmup_steps) as f64 / (total_steps.saturating_sub(cfg.warmup_steps)).max(1) as f64;
-                cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * f.min(1.0)).cos()))
-            };
-            opt.step(&l.backward()?, lr)?;
-        }
+        let loss = trainer.run_epoch(epoch, &instances, total_steps)?;
         let done = epoch + 1;
-        let mut validate = done % cfg.val_every.max(1) == 0 || done == cfg.epochs;
-        let val = if validate {
-            Some(quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world)?)
-        } else {
-            None
-        };
-        let entry = EpochLog {
-            epoch: done,
-            loss: sum / steps_per_epoch as f64,
-            val: val.clone(),
-            elapsed_s: started.elapsed().as_secs_f64(),
-        };
+        let due = done % cfg.val_every.max(1) == 0 || done == cfg.epochs;
+        let val = if due { Some(trainer.validate(val_split)?) } else { None };
+        let mut entry = EpochLog { epoch: done, loss, val, elapsed_s: started.elapsed().as_secs_f64() };
         let go_on = log(&entry);
-        meta.log.push(entry);
-        if !go_on && !validate {
+        if !go_on && !due {
             // Stopping: validate and checkpoint this epoch even though it is not due.
-            validate = true;
-            let q = quality(&predict(&net, world.grid, &val_split.instances, &dev)?, &val_split.instances, world)?;
-            if let Some(last) = meta.log.last_mut() {
-                last.val = Some(q);
-            }
+            entry.val = Some(trainer.validate(val_split)?);
         }
-        if validate {
-            meta.epochs_done = done;
-            meta.steps = opt.step;
-            meta.val = meta.log.last().and_then(|e| e.val.clone());
-            let data = varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?;
-            let weights: BTreeMap<String, Tensor> =
-                data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
-            drop(data);
-            write_checkpoint(&weights_path, &meta_path, &weights, &meta)?;
-            let mut state: BTreeMap<String, Tensor> = weights;
-            state.extend(opt.state());
-            write_tensors(&state_path, &state)?;
+        trainer.meta.log.push(entry);
+        if due || !go_on {
+            trainer.checkpoint(done)?;
         }
         if !go_on {
             break;
         }
     }
-    Ok(meta)
+    Ok(trainer.meta)
+}
+
+/// The learning rate of optimizer step `step` (counted from 1) of `total_steps`: linear
+/// warm-up to `cfg.learning_rate` over `cfg.warmup_steps`, then cosine decay to 5 % of it.
+fn learning_rate(cfg: &TrainConfig, step: usize, total_steps: usize) -> f64 {
+    if step <= cfg.warmup_steps {
+        cfg.learning_rate * step as f64 / cfg.warmup_steps.max(1) as f64
+    } else {
+        let f = (step - cfg.warmup_steps) as f64 / (total_steps.saturating_sub(cfg.warmup_steps)).max(1) as f64;
+        cfg.learning_rate * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * f.min(1.0)).cos()))
+    }
+}
+
+/// One training run's state; [`train`] is the sequence of its steps.
+struct Trainer<'a> {
+    /// The architecture, for the inputs' context.
+    model_cfg: &'a ModelConfig,
+    /// The settings: batches, schedule, losses, seed.
+    cfg: &'a TrainConfig,
+    /// The scene: context grid, loss SDF, validation metrics.
+    world: &'a TrainWorld<'a>,
+    /// Where every tensor lives.
+    dev: Device,
+    /// The network's variables by checkpoint key: what is saved and restored.
+    varmap: VarMap,
+    /// The network, reading `varmap`.
+    net: Network,
+    /// The optimizer, whose moments are saved for resumption.
+    opt: AdamW,
+    /// The record written as `model.json`: configuration, progress, log.
+    meta: CheckpointMeta,
+    /// The output folder, named in errors.
+    out: &'a Path,
+    /// `model.safetensors`: the weights.
+    weights_path: PathBuf,
+    /// `model.json`: the record.
+    meta_path: PathBuf,
+    /// `train_state.safetensors`: weights and optimizer moments, for resumption.
+    state_path: PathBuf,
+}
+
+impl<'a> Trainer<'a> {
+    /// A freshly initialized network (from `cfg.seed`) and optimizer writing into `out`.
+    fn new(
+        model_cfg: &'a ModelConfig,
+        cfg: &'a TrainConfig,
+        meta: CheckpointMeta,
+        world: &'a TrainWorld<'a>,
+        out: &'a Path,
+    ) -> Result<Self, NtmError> {
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let net = Network::new(model_cfg, VarBuilder::from_varmap(&varmap, DType::F32, &dev))?;
+        seeded_init(&varmap, cfg.seed, &dev)?;
+        let opt = AdamW::new(&varmap, cfg.weight_decay)?;
+        let (weights_path, meta_path, state_path) = checkpoint_paths(out);
+        Ok(Self { model_cfg, cfg, world, dev, varmap, net, opt, meta, out, weights_path, meta_path, state_path })
+    }
+
+    /// Continues from the checkpoint in `out` if there is one (weights, optimizer moments,
+    /// log) and returns the first epoch still to run, 0 without one. A checkpoint of
+    /// another configuration or dataset is an error, never overwritten.
+    fn resume_if_present(&mut self) -> Result<usize, NtmError> {
+        if !(self.meta_path.exists() && self.state_path.exists()) {
+            return Ok(0);
+        }
+        let previous = read_meta(&self.meta_path)?;
+        if previous.model != self.meta.model
+            || previous.train != self.meta.train
+            || previous.dataset_sha256 != self.meta.dataset_sha256
+        {
+            return Err(NtmError::Checkpoint(format!(
+                "{} holds a run with another configuration or dataset",
+                self.out.display()
+            )));
+        }
+        let state = candle_core::safetensors::load(&self.state_path, &self.dev)?;
+        for (name, var) in self.varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?.iter() {
+            let t = state.get(name).ok_or_else(|| NtmError::Checkpoint(format!("state lacks {name}")))?;
+            var.set(t)?;
+        }
+        self.opt.load_state(&state, previous.steps)?;
+        self.meta.log = previous.log;
+        Ok(previous.epochs_done)
+    }
+
+    /// One pass over `instances`, one optimizer step per batch; returns the mean batch loss.
+    fn run_epoch(&mut self, epoch: usize, instances: &[&Instance], total_steps: usize) -> Result<f64, NtmError> {
+        // One stream per epoch, drawn in a fixed order (shuffle, then per batch the input
+        // kind and the batch's own draws): a resumed run draws what an uninterrupted one did.
+        let mut rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
+        rng.set_stream(1 + epoch as u64);
+        let mut order = instances.to_vec();
+        order.shuffle(&mut rng);
+        let mut sum = 0.0;
+        for chunk in order.chunks(self.cfg.batch_size) {
+            let perturbed = rng.gen_bool(self.cfg.perturbed_share);
+            let batch = make_batch(
+                chunk,
+                self.model_cfg,
+                self.world.grid,
+                perturbed,
+                self.cfg.agent_dropout,
+                &mut rng,
+                &self.dev,
+            )?;
+            let l = loss(&self.net, &batch, self.world, self.cfg)?;
+            sum += f64::from(l.to_scalar::<f32>()?);
+            let lr = learning_rate(self.cfg, self.opt.step + 1, total_steps);
+            self.opt.step(&l.backward()?, lr)?;
+        }
+        Ok(sum / instances.len().div_ceil(self.cfg.batch_size) as f64)
+    }
+
+    /// The network's raw outputs on `val`, measured against its ground truth.
+    fn validate(&self, val: &Split) -> Result<Quality, NtmError> {
+        quality(&predict(&self.net, self.world.grid, &val.instances, &self.dev)?, &val.instances, self.world)
+    }
+
+    /// Records `done` epochs (and the last log entry's validation) and writes the weights,
+    /// `model.json`, then the resumable state.
+    fn checkpoint(&mut self, done: usize) -> Result<(), NtmError> {
+        self.meta.epochs_done = done;
+        self.meta.steps = self.opt.step;
+        self.meta.val = self.meta.log.last().and_then(|e| e.val.clone());
+        let weights: BTreeMap<String, Tensor> = {
+            let data = self.varmap.data().lock().map_err(|_| NtmError::Checkpoint("poisoned".into()))?;
+            data.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect()
+        };
+        write_checkpoint(&self.weights_path, &self.meta_path, &weights, &self.meta)?;
+        let mut state = weights;
+        state.extend(self.opt.state());
+        write_tensors(&self.state_path, &state)
+    }
 }
 
 /// Overwrites every variable of `varmap` from a ChaCha8 stream seeded by `seed`, in name
@@ -407,4 +473,23 @@ pub fn seeded_init(varmap: &VarMap, seed: u64, device: &Device) -> candle_core::
         var.set(&Tensor::from_vec(values, shape, device)?)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Known answers of the schedule: half the peak mid warm-up, the peak at its end, half
+    /// way down the cosine at the middle of the decay, 5 % of the peak at the end and after.
+    #[test]
+    fn the_learning_rate_warms_up_linearly_then_decays_to_a_twentieth() {
+        let cfg = TrainConfig { learning_rate: 2e-3, warmup_steps: 200, ..TrainConfig::default() };
+        let lr = |step| learning_rate(&cfg, step, 1_200);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(lr(100), 1e-3), "{}", lr(100));
+        assert!(close(lr(200), 2e-3), "{}", lr(200));
+        assert!(close(lr(700), 2e-3 * (0.05 + 0.95 * 0.5)), "{}", lr(700));
+        assert!(close(lr(1_200), 1e-4) && close(lr(5_000), 1e-4), "{} {}", lr(1_200), lr(5_000));
+        assert!(lr(201) < lr(200) && lr(1_199) > lr(1_200));
+    }
 }

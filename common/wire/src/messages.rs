@@ -356,6 +356,9 @@ pub enum RejectReason {
     InsideObstacle,
     /// Another live agent already uses this id.
     DuplicateAgent,
+    /// The coordinator failed (its planner, or the task that ran it), not the payload: the
+    /// same request may succeed when sent again.
+    Internal,
 }
 
 /// A rejected payload, so that its sender learns why.

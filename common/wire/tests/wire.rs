@@ -208,6 +208,49 @@ fn plans_must_be_consistent() {
     );
 }
 
+/// Every reason goes out as its code in WIRE.md's table: a change here is a wire change.
+#[test]
+fn every_reject_reason_is_sent_as_its_code() {
+    // Exhaustive: a new reason does not compile until it has its code here.
+    let code = |r: RejectReason| match r {
+        RejectReason::Malformed => "malformed",
+        RejectReason::UnsupportedVersion => "unsupported_version",
+        RejectReason::TooLarge => "too_large",
+        RejectReason::NonFinite => "non_finite",
+        RejectReason::OutOfBounds => "out_of_bounds",
+        RejectReason::WrongLength => "wrong_length",
+        RejectReason::NonIncreasingTime => "non_increasing_time",
+        RejectReason::Inconsistent => "inconsistent",
+        RejectReason::InsideObstacle => "inside_obstacle",
+        RejectReason::DuplicateAgent => "duplicate_agent",
+        RejectReason::Internal => "internal",
+    };
+    let all = [
+        RejectReason::Malformed,
+        RejectReason::UnsupportedVersion,
+        RejectReason::TooLarge,
+        RejectReason::NonFinite,
+        RejectReason::OutOfBounds,
+        RejectReason::WrongLength,
+        RejectReason::NonIncreasingTime,
+        RejectReason::Inconsistent,
+        RejectReason::InsideObstacle,
+        RejectReason::DuplicateAgent,
+        RejectReason::Internal,
+    ];
+    for reason in all {
+        let rejection = Rejection { v: WIRE_VERSION, agent: None, key: "k".into(), reason, detail: String::new() };
+        let bytes = encode(&rejection).expect("encode");
+        let value: ciborium::Value = ciborium::from_reader(bytes.as_slice()).expect("cbor");
+        let sent = value
+            .as_map()
+            .and_then(|m| m.iter().find(|(k, _)| k.as_text() == Some("reason")))
+            .and_then(|(_, v)| v.as_text());
+        assert_eq!(sent, Some(code(reason)), "{reason:?}");
+        assert_eq!(decode::<Rejection>(&bytes, &limits()).map(|r| r.reason), Ok(reason));
+    }
+}
+
 #[test]
 fn every_message_round_trips() {
     fn round<M: WireMessage + PartialEq + std::fmt::Debug>(m: M) {

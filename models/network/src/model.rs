@@ -4,14 +4,17 @@
 //! trajectories for coordination) of `W = T + 1` waypoints to `N` trajectories with the
 //! same endpoints and times: the network predicts displacements of the interior waypoints.
 //!
-//! - [`Variant::AgentToken`] (ours, designed for cost): one token per agent — the
-//!   sinusoidal embedding of its whole input trajectory (waypoint order is the positional
-//!   code) and of its per-waypoint context (see [`context`]) projected to `d` — so
-//!   attention across agents costs `N²` not `(N·W)²`; the head decodes each waypoint's
-//!   displacement from its agent's token and the waypoint's own features and context.
+//! - [`Variant::AgentToken`] (ours, designed for cost): one token per agent — for each
+//!   waypoint the sinusoidal embedding of its position followed by its context values (see
+//!   [`context`]), concatenated over the whole input trajectory (waypoint order is the
+//!   positional code) and projected to `d` — so attention across agents costs `N²` not
+//!   `(N·W)²`; the head decodes each waypoint's displacement from its agent's token, the
+//!   waypoint's own features and context, and the sinusoidal code of its index.
 //! - [`Variant::FullAttention`] (paper-faithful): one token per waypoint — the sinusoidal
-//!   embedding of its 4D coordinate plus a learned positional embedding of its index —
-//!   with full attention over all `N · W` tokens and a per-token head.
+//!   embedding of its 4D coordinate (followed by its context values if the configuration
+//!   asks for any; the paper-faithful default asks for none) plus a learned positional
+//!   embedding of its index — with full attention over all `N · W` tokens and a per-token
+//!   head.
 //!
 //! Padded agents are masked out of attention (keys) and ignored by the caller.
 
@@ -59,7 +62,8 @@ pub struct ModelConfig {
     pub context_steps_nu: Vec<f32>,
     /// Whether the context also carries the SDF at the midpoint of each waypoint's
     /// segment to the next (what a segment crossing a thin obstacle meets between
-    /// waypoints). (Absent in older files: no.)
+    /// waypoints; the last waypoint, which has no next, gets its own SDF). (Absent in
+    /// older files: no.)
     #[serde(default)]
     pub midpoint_context: bool,
     /// Whether each waypoint's context also describes the other agents' inputs at the same
@@ -80,7 +84,8 @@ fn default_context_steps() -> Vec<f32> {
     vec![0.04]
 }
 
-/// Context values are `sdf / CONTEXT_SCALE_NU`, clamped to ±1.
+/// The SDF values of the context (stencil and midpoints) are `sdf / CONTEXT_SCALE_NU`,
+/// clamped to ±1; [`neighbor_context`] has its own scales.
 const CONTEXT_SCALE_NU: f32 = 0.1;
 
 /// The length scales of [`neighbor_context`] (nu): near (about the inter-agent safety
@@ -95,7 +100,9 @@ const NEIGHBOR_WIDTH: usize = 4 * NEIGHBOR_SCALES_NU.len() + 4;
 /// same index (the same time on a shared time grid), with `r = p_kj - p_ij`:
 /// for each scale `σ` of [`NEIGHBOR_SCALES_NU`], with `g_k = exp(-|r|² / 2σ²)`,
 /// `tanh(Σ g_k)` and `tanh(Σ g_k r / σ)` (how crowded, and where the crowd is); then the
-/// nearest one's `r / 0.2` clamped to ±1 and `min(|r| / 0.2, 1)` (1 and zeros when alone).
+/// nearest one's `r / 0.2` clamped to ±1 and `min(|r| / 0.2, 1)` (1 and zeros when alone),
+/// 0.2 nu being the far scale. Agents farther than three far scales (0.6 nu) are left out
+/// of the sums (every `g_k` there is below 0.012) but not of the nearest.
 ///
 /// `positions`: `[B, N, W, 3]` flat (nu); `valid`: `[B, N]` flat, 1 for real agents.
 /// Returns `[B, N, W, NEIGHBOR_WIDTH]` flat; padded agents get the values of a lone one.
@@ -165,6 +172,15 @@ pub fn neighbor_context(positions: &[f32], agents: usize, waypoints: usize, vali
 /// The whole per-waypoint context a network of `cfg` reads (`[B, N, W, C]` flat, `C =`
 /// [`ModelConfig::context_width`]), or `None` for a network without context: the one
 /// place training, inference and the benchmarks build it.
+///
+/// Per waypoint, in this order and each only if `cfg` asks for it: the SDF stencil of
+/// [`sdf_context`] at the waypoint (`1 + 6 · context_steps_nu.len()` values), the SDF at
+/// the midpoint of its segment to the next waypoint (1 value; the last waypoint's own),
+/// and the other agents around it from [`neighbor_context`] (4 values per scale of
+/// [`NEIGHBOR_SCALES_NU`] and 4 for the nearest).
+///
+/// `positions`: `[B, N, W, 3]` flat (nu); `valid`: `[B, N]` flat, 1 for real agents;
+/// `agents` is `N`.
 pub fn context(
     cfg: &ModelConfig,
     grid: &ntm_common::grid_sdf::GridSdf,
@@ -405,7 +421,7 @@ impl Network {
     }
 
     /// `x`: `[B, N, W, 3]` input positions (nu); `context`: `[B, N, W, C]` from
-    /// [`sdf_context`] when the configuration asks for it; `valid`: `[B, N]` 1 for real
+    /// [`context`] when the configuration asks for one; `valid`: `[B, N]` 1 for real
     /// agents, 0 for padding. Returns `[B, N, W, 3]`: the same endpoints, displaced interior
     /// waypoints.
     pub fn forward(&self, x: &Tensor, context: Option<&Tensor>, valid: &Tensor) -> Result<Tensor> {

@@ -4,6 +4,8 @@
 mod cli;
 /// Dataset generation: determinism, validity, resumption.
 mod dataset;
+/// Errors: they name what failed and keep their causes (the chain `{:#}` prints).
+mod errors;
 /// The evaluation's independent recount of the gate.
 mod eval;
 

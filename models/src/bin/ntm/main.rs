@@ -11,9 +11,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-/// The offline tools of ntm: scenes and ground-truth datasets; training and evaluation to come.
+/// The offline tools of ntm: scenes, ground-truth datasets, training, planning, evaluation
+/// and the paper's benchmark tables.
 #[derive(Debug, Parser)]
-#[command(name = "ntm", version, about, long_about = None)]
+#[command(name = "ntm", version, long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -24,15 +25,18 @@ enum Command {
     /// Scenes: list the built-ins, describe, export, query the signed distance, render.
     #[command(subcommand)]
     Scene(scene::SceneCommand),
-    /// Ground-truth datasets (Alg. 3): search proposals refined by the optimizer.
+    /// Generate a ground-truth dataset (Alg. 3): search proposals refined by the optimizer;
+    /// resumable, the same seed gives the same bytes.
     Generate(generate::GenerateArgs),
-    /// Train a Neural Trajectory Model on a dataset.
+    /// Train a Neural Trajectory Model on a dataset; resumable from its checkpoints.
     Train(model::TrainArgs),
-    /// Plan random queries with a model (Alg. 1), optionally refined; dataset format out.
+    /// Plan one random start/goal query with a model (Alg. 1), optionally refined, through
+    /// the safety gate; dataset format out.
     Plan(model::PlanArgs),
-    /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined.
+    /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined, the
+    /// gate recounted by sampling.
     Eval(model::EvalArgs),
-    /// The paper's experiment tables (3 to 7) with plots, regenerated on this machine.
+    /// Regenerate the paper's experiment tables (3 to 7) and their plots on this machine.
     Bench(bench::BenchArgs),
 }
 

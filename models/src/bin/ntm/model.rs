@@ -77,7 +77,8 @@ pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
     let sdf = SdfTensor::new(&grid, &candle_core::Device::Cpu)?;
     let train_split = read_split(&args.data, "train")?;
     let val_split = read_split(&args.data, "val")?;
-    let train_bytes = std::fs::read(args.data.join("train.safetensors"))?;
+    let train_path = args.data.join("train.safetensors");
+    let train_bytes = std::fs::read(&train_path).with_context(|| format!("cannot read {}", train_path.display()))?;
     let w = dm.config.segments + 1;
     let model = match args.variant.as_str() {
         "full_attention" => ModelConfig::full_attention(w, dm.config.duration_s),
@@ -205,7 +206,7 @@ pub fn plan_cmd(args: PlanArgs) -> anyhow::Result<()> {
         &[("valid", vec![1, args.agents], valid)],
         &info,
     )?;
-    write_atomic(&args.out, &bytes)?;
+    write_atomic(&args.out, &bytes).with_context(|| format!("cannot write {}", args.out.display()))?;
     let ok = (0..args.agents).filter(|&i| planned.check.valid(i)).count();
     println!(
         "{} agents: network {:.2} ms, refinement {:.2} ms ({} steps); {ok}/{} passed the safety gate -> {}",
