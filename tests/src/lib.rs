@@ -7,6 +7,8 @@
 //! - `tests/integration/`: one test binary, one module per area (`workspace`: the crate
 //!   graph; `fabric`: coordinator and swarms end to end; `wire`: bad input on the wire).
 
+pub mod proxy;
+
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;

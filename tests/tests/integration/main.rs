@@ -12,5 +12,8 @@ mod delivery;
 /// Bad input on the wire: rejected with reasons; the coordinator stays up.
 mod wire;
 
+/// The fault-injecting proxy: delays, jitter and cuts as scripted.
+mod proxy;
+
 /// Shared by the fabric and wire tests.
 mod support;

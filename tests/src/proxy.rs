@@ -1,0 +1,254 @@
+//! A fault-injecting TCP proxy for loopback tests: it stands between Zenoh clients and the
+//! router and makes each link slow, jittery, stalled or cut, per direction, on a seeded
+//! schedule. The kernel here has no `netem`, so the faults are made in user space.
+//!
+//! # Behaviour
+//! - Every accepted connection is one *link*, numbered in accept order, with a
+//!   connection of its own to the upstream address.
+//! - Each direction delays every chunk it reads by `delay + U(-jitter, +jitter)`, drawn
+//!   from a ChaCha8 stream seeded by `(seed, link, direction)`. TCP keeps bytes in order,
+//!   so a chunk never overtakes the one before it: its release time is at least the
+//!   previous chunk's.
+//! - [`LinkFaults::cuts`] closes both sides of a link at the given offsets from its accept
+//!   and refuses its reconnection (closing new connections at once) for the cut's
+//!   duration: to the client and to the router it is a broken link, which Zenoh must
+//!   notice and repair by itself.
+//! - [`ProxyHandle::cut_all_for`] cuts every live link now and refuses new ones for a while
+//!   (a partition), for scripted scenarios.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::time::Duration;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{Mutex, mpsc, watch};
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// One direction's delay.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Delay {
+    /// Added to every chunk.
+    pub one_way: Duration,
+    /// Half-width of the uniform jitter added on top (never below zero in total).
+    pub jitter: Duration,
+}
+
+/// A cut: the link is broken at `at` (from its accept) and refused for `for_`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Cut {
+    /// When, from the moment the link was accepted.
+    pub at: Duration,
+    /// How long reconnections are refused afterwards.
+    pub for_: Duration,
+}
+
+/// The faults of one link.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LinkFaults {
+    /// Client → upstream.
+    pub up: Delay,
+    /// Upstream → client.
+    pub down: Delay,
+    /// Cuts, in any order.
+    pub cuts: Vec<Cut>,
+}
+
+/// What the proxy does to every link: `faults(link)` is asked once per accepted link
+/// (its reconnections are new links).
+pub type FaultPlan = Arc<dyn Fn(usize) -> LinkFaults + Send + Sync>;
+
+/// Counters of what the proxy did, for the test's report.
+#[derive(Debug, Default)]
+pub struct ProxyStats {
+    /// Links accepted and connected upstream.
+    pub links: AtomicUsize,
+    /// Links closed by a cut (scheduled or scripted).
+    pub cuts: AtomicUsize,
+    /// Connections refused while their link was cut.
+    pub refused: AtomicUsize,
+    /// Bytes relayed, both directions.
+    pub bytes: AtomicU64,
+}
+
+/// A running proxy; dropping it does not stop it, [`ProxyHandle::stop`] does.
+#[derive(Clone)]
+pub struct ProxyHandle {
+    /// `tcp/127.0.0.1:<port>`: the endpoint clients connect to instead of the router.
+    pub endpoint: String,
+    /// What it did so far.
+    pub stats: Arc<ProxyStats>,
+    /// Until when new connections are refused (scripted partitions).
+    refuse_until: Arc<Mutex<Option<Instant>>>,
+    /// Bumped by a scripted cut: every live link closes on a change.
+    cut_epoch: watch::Sender<u64>,
+    /// Stops the listener and every link.
+    stop: CancellationToken,
+    /// The listener's and the links' tasks.
+    tasks: TaskTracker,
+}
+
+impl std::fmt::Debug for ProxyHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ProxyHandle").field("endpoint", &self.endpoint).field("stats", &self.stats).finish()
+    }
+}
+
+/// Relay buffer per read (bytes).
+const CHUNK: usize = 16 * 1024;
+
+impl ProxyHandle {
+    /// Starts a proxy on `127.0.0.1:0` in front of `upstream` (`host:port`), with `seed`
+    /// for the jitter draws and `plan` for each link's faults.
+    pub async fn start(upstream: &str, seed: u64, plan: FaultPlan) -> std::io::Result<Self> {
+        let listener = TcpListener::bind("127.0.0.1:0").await?;
+        let endpoint = format!("tcp/{}", listener.local_addr()?);
+        let (cut_epoch, _) = watch::channel(0u64);
+        let handle = Self {
+            endpoint,
+            stats: Arc::new(ProxyStats::default()),
+            refuse_until: Arc::new(Mutex::new(None)),
+            cut_epoch,
+            stop: CancellationToken::new(),
+            tasks: TaskTracker::new(),
+        };
+        let h = handle.clone();
+        let upstream = upstream.to_owned();
+        handle.tasks.spawn(async move { h.accept_loop(listener, upstream, seed, plan).await });
+        Ok(handle)
+    }
+
+    /// Cuts every live link now and refuses new connections for `duration`.
+    pub async fn cut_all_for(&self, duration: Duration) {
+        *self.refuse_until.lock().await = Some(Instant::now() + duration);
+        self.cut_epoch.send_modify(|e| *e += 1);
+    }
+
+    /// Stops accepting, closes every link and waits for their tasks.
+    pub async fn stop(&self) {
+        self.stop.cancel();
+        self.tasks.close();
+        self.tasks.wait().await;
+    }
+
+    async fn accept_loop(self, listener: TcpListener, upstream: String, seed: u64, plan: FaultPlan) {
+        let mut next_link = 0usize;
+        loop {
+            let accepted = tokio::select! {
+                _ = self.stop.cancelled() => return,
+                a = listener.accept() => a,
+            };
+            let Ok((client, _)) = accepted else { continue };
+            let refused = self.refuse_until.lock().await.is_some_and(|t| Instant::now() < t);
+            if refused {
+                self.stats.refused.fetch_add(1, Ordering::Relaxed);
+                drop(client);
+                continue;
+            }
+            let link = next_link;
+            next_link += 1;
+            let faults = plan(link);
+            let me = self.clone();
+            let upstream = upstream.clone();
+            self.tasks.spawn(async move {
+                if let Ok(server) = TcpStream::connect(&upstream).await {
+                    me.stats.links.fetch_add(1, Ordering::Relaxed);
+                    me.relay(link, client, server, faults, seed).await;
+                }
+            });
+        }
+    }
+
+    /// Relays one link until either side closes, a cut falls due, or the proxy stops.
+    async fn relay(&self, link: usize, client: TcpStream, server: TcpStream, faults: LinkFaults, seed: u64) {
+        let _ = (client.set_nodelay(true), server.set_nodelay(true));
+        let accepted = Instant::now();
+        let (client_rx, client_tx) = client.into_split();
+        let (server_rx, server_tx) = server.into_split();
+        let link_done = CancellationToken::new();
+        let stream = |direction: u64| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(2 * link as u64 + direction);
+            rng
+        };
+        let up = pump(client_rx, server_tx, faults.up, stream(0), link_done.clone(), self.stats.clone());
+        let down = pump(server_rx, client_tx, faults.down, stream(1), link_done.clone(), self.stats.clone());
+        let mut cuts = faults.cuts.clone();
+        cuts.sort_by_key(|c| c.at);
+        let next_cut = cuts.first().copied();
+        let mut epoch = self.cut_epoch.subscribe();
+        let scheduled_cut = async {
+            match next_cut {
+                Some(c) => {
+                    tokio::time::sleep_until(accepted + c.at).await;
+                    Some(c)
+                }
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = self.stop.cancelled() => {}
+            _ = up => {}
+            _ = down => {}
+            _ = epoch.changed() => { self.stats.cuts.fetch_add(1, Ordering::Relaxed); }
+            cut = scheduled_cut => {
+                if let Some(c) = cut {
+                    self.stats.cuts.fetch_add(1, Ordering::Relaxed);
+                    let mut until = self.refuse_until.lock().await;
+                    let end = Instant::now() + c.for_;
+                    *until = Some(until.map_or(end, |t| t.max(end)));
+                }
+            }
+        }
+        // Dropping the halves closes both sockets: both ends see a broken link.
+        link_done.cancel();
+    }
+}
+
+/// Copies `rx` to `tx`, each chunk released `delay ± jitter` after it was read and never
+/// before the previous one; ends when either side closes or `done` is cancelled.
+async fn pump(
+    mut rx: tokio::net::tcp::OwnedReadHalf,
+    mut tx: tokio::net::tcp::OwnedWriteHalf,
+    delay: Delay,
+    mut rng: ChaCha8Rng,
+    done: CancellationToken,
+    stats: Arc<ProxyStats>,
+) {
+    let (queue_tx, mut queue_rx) = mpsc::unbounded_channel::<(Instant, Vec<u8>)>();
+    let reader = async {
+        let mut buf = vec![0u8; CHUNK];
+        let mut last_release = Instant::now();
+        loop {
+            let n = match rx.read(&mut buf).await {
+                Ok(0) | Err(_) => return,
+                Ok(n) => n,
+            };
+            let jitter_s = delay.jitter.as_secs_f64();
+            let offset_s = if jitter_s > 0.0 { rng.gen_range(-jitter_s..=jitter_s) } else { 0.0 };
+            let total = Duration::from_secs_f64((delay.one_way.as_secs_f64() + offset_s).max(0.0));
+            last_release = last_release.max(Instant::now() + total);
+            if queue_tx.send((last_release, buf[..n].to_vec())).is_err() {
+                return;
+            }
+        }
+    };
+    let writer = async {
+        while let Some((at, bytes)) = queue_rx.recv().await {
+            tokio::time::sleep_until(at).await;
+            if tx.write_all(&bytes).await.is_err() {
+                return;
+            }
+            stats.bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+        }
+    };
+    tokio::select! {
+        _ = done.cancelled() => {}
+        _ = reader => {}
+        _ = writer => {}
+    }
+}

@@ -1,0 +1,98 @@
+//! The fault proxy itself, against a TCP echo server: known delays and known cuts.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle};
+use ntm_tests::within;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+
+const LIMIT: Duration = Duration::from_secs(10);
+
+/// An echo server on loopback; returns `host:port`.
+async fn echo_server() -> anyhow::Result<String> {
+    let listener = TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?.to_string();
+    tokio::spawn(async move {
+        while let Ok((mut s, _)) = listener.accept().await {
+            tokio::spawn(async move {
+                let mut buf = [0u8; 1024];
+                while let Ok(n) = s.read(&mut buf).await {
+                    if n == 0 || s.write_all(&buf[..n]).await.is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+    });
+    Ok(addr)
+}
+
+fn addr_of(endpoint: &str) -> &str {
+    endpoint.trim_start_matches("tcp/")
+}
+
+async fn round_trip(s: &mut TcpStream) -> anyhow::Result<Duration> {
+    let t = Instant::now();
+    s.write_all(b"ping").await?;
+    let mut buf = [0u8; 4];
+    s.read_exact(&mut buf).await?;
+    anyhow::ensure!(&buf == b"ping", "echoed {buf:?}");
+    Ok(t.elapsed())
+}
+
+#[tokio::test]
+async fn delays_add_up_per_direction_and_jitter_stays_in_its_band() -> anyhow::Result<()> {
+    let upstream = echo_server().await?;
+    let faults = LinkFaults {
+        up: Delay { one_way: Duration::from_millis(60), jitter: Duration::from_millis(20) },
+        down: Delay { one_way: Duration::from_millis(40), jitter: Duration::ZERO },
+        cuts: Vec::new(),
+    };
+    let proxy = ProxyHandle::start(&upstream, 7, Arc::new(move |_| faults.clone())).await?;
+    let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
+    for _ in 0..5 {
+        let rtt = within(LIMIT, "echo", round_trip(&mut s)).await??;
+        // 60 ± 20 up plus 40 down, and some scheduling slack above.
+        assert!(rtt >= Duration::from_millis(80), "{rtt:?}");
+        assert!(rtt < Duration::from_millis(250), "{rtt:?}");
+    }
+    proxy.stop().await;
+    Ok(())
+}
+
+#[tokio::test]
+async fn a_cut_breaks_the_link_and_refuses_reconnection_for_its_duration() -> anyhow::Result<()> {
+    let upstream = echo_server().await?;
+    let cut = Cut { at: Duration::from_millis(200), for_: Duration::from_millis(600) };
+    let plan = Arc::new(move |link: usize| LinkFaults {
+        cuts: if link == 0 { vec![cut] } else { Vec::new() },
+        ..Default::default()
+    });
+    let proxy = ProxyHandle::start(&upstream, 1, plan).await?;
+    let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
+    within(LIMIT, "echo before the cut", round_trip(&mut s)).await??;
+    // The cut closes the link: the read sees the end of the stream (or an error).
+    let mut buf = [0u8; 1];
+    let n = within(LIMIT, "the cut", s.read(&mut buf)).await?.unwrap_or(0);
+    assert_eq!(n, 0, "the link is closed by the cut");
+    let cut_seen = Instant::now();
+    // Reconnections are closed at once while the cut lasts...
+    let mut refused = 0;
+    let reconnected = loop {
+        let mut s = within(LIMIT, "reconnect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
+        match within(LIMIT, "echo after reconnecting", round_trip(&mut s)).await? {
+            Ok(_) => break cut_seen.elapsed(),
+            Err(_) => refused += 1,
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(refused > 0, "reconnections during the cut were refused");
+    assert!(reconnected >= Duration::from_millis(500), "the link came back after {reconnected:?}");
+    assert_eq!(proxy.stats.cuts.load(Ordering::Relaxed), 1);
+    assert!(proxy.stats.refused.load(Ordering::Relaxed) >= refused);
+    proxy.stop().await;
+    Ok(())
+}
