@@ -15,7 +15,9 @@ SPEEDUP=${SPEEDUP:-10}
 SEED=${SEED:-1}
 ENV=${ENV_NAME:-building_forest}
 
-cargo build --release --locked -p ntm-coordinator -p ntm-agent-sim
+# Every target of the workspace, so that the README's test command (release profile, the
+# same features) finds everything built and compiles nothing more.
+cargo build --release --locked --workspace --all-targets
 BIN=${CARGO_TARGET_DIR:-target}/release
 mkdir -p "$OUT"
 

@@ -17,8 +17,12 @@
 //! - A `follow` whose first row is not where the drone's own motion puts it at the plan's
 //!   `time_base_s` was made from a fleet state that is no longer true (for instance a
 //!   plan of a coordinator that died after the drone stopped): it is refused the same way.
-//! - When the coordinator's liveliness token vanishes it holds where it is, at once,
-//!   and forgets the plan sequence (a new coordinator counts from 1).
+//! - When the coordinator's liveliness token vanishes (the coordinator died, or this
+//!   drone's link broke) it keeps flying what it flies — the plan the coordinator gated
+//!   against every other committed motion, and which the coordinator keeps committed for
+//!   a drone it lost — and forgets the plan sequence (a new coordinator counts from 1).
+//!   Hovering instead would leave that motion: the others, still flying plans gated
+//!   against it, could meet the drone where it stopped.
 //! - Kinematics: each step it moves toward where its trajectory says it should be, at
 //!   most `max_speed · dt` (a first-order kinematic model with a speed limit).
 //! - It *arrives* when its plan is over and it is at its goal; then it lands and leaves
@@ -170,18 +174,12 @@ impl Drone {
         Reaction::IntentChanged
     }
 
-    /// The coordinator vanished at `now_s`: hover where it is, forget the plan count.
+    /// The coordinator vanished (or this drone's link to it broke): keep flying what it
+    /// flies, a plan taken in and not yet in effect included (the coordinator committed
+    /// both), and forget the plan count.
     pub fn on_coordinator_lost(&mut self) -> Reaction {
         self.last_plan_seq = 0;
-        self.pending = None;
-        if !self.on_mission() {
-            return Reaction::None;
-        }
-        self.motion = Motion::Hover(self.position);
-        if self.mode == AgentMode::Flying {
-            self.mode = AgentMode::Holding;
-        }
-        Reaction::IntentChanged
+        Reaction::None
     }
 
     /// A (new) coordinator appeared: plans count from 1 again.

@@ -27,6 +27,13 @@ const SAME_END_NU: f32 = 1e-3;
 const SAME_ROW_NU: f32 = 1e-5;
 /// Time under which an intent's time base or row time repeats our plan's (s).
 const SAME_TIME_S: f64 = 1e-6;
+/// Mission time a lost agent's motion stays committed after it ends at its goal (s): it
+/// lands there, then leaves the airspace.
+pub const LOST_GRACE_S: f64 = 2.0;
+/// Wall time a lost agent stays committed at most: one whose motion does not end at its
+/// goal (it hovers where it stopped) is dropped then, so that no sender's state lives
+/// forever; its token coming back restores it.
+pub const LOST_MAX: Duration = Duration::from_secs(60);
 
 /// One agent of the fleet.
 #[derive(Clone, Debug, Default)]
@@ -45,6 +52,25 @@ struct Member {
     failures: u32,
     /// Our latest `follow` or `hold`, until the agent's intent answers it.
     awaiting: Option<Awaiting>,
+    /// When its token vanished while it was airborne (wall): its link broke or it died,
+    /// and it keeps flying what it was committed to, so that motion stays committed (see
+    /// [`FleetState::on_liveliness`]).
+    lost_at: Option<Instant>,
+    /// Its token came back after it was lost: its next intent says what it flies,
+    /// whatever plan `seq` it names (it counts plans from 0 again after a loss).
+    rejoined: bool,
+}
+
+impl Member {
+    /// It is in the airspace (committed to a motion, and not waiting on its pad).
+    fn airborne(&self) -> bool {
+        self.committed.is_some() && !(self.intent.as_ref().is_some_and(|i| i.grounded) && self.following.is_none())
+    }
+
+    /// It was lost and is kept committed: an obstacle, never replanned.
+    fn lost(&self) -> bool {
+        !self.alive && self.lost_at.is_some()
+    }
 }
 
 /// A plan sent and not yet answered: the agent may have taken it in time, or late (and
@@ -150,17 +176,58 @@ impl FleetState {
         self.members.iter().filter(|(_, m)| m.alive).map(|(id, _)| id.clone()).collect()
     }
 
-    /// A liveliness token appeared (`put`) or vanished on `key`; returns the agent.
-    pub fn on_liveliness(&mut self, key: &str, put: bool) -> Option<Id> {
+    /// A liveliness token appeared (`put`) or vanished on `key` at `wall`; returns the
+    /// agent.
+    ///
+    /// An airborne agent whose token vanishes is *lost*, not gone: its link may have
+    /// broken while it flies on (drones keep flying their plan when they lose the
+    /// coordinator), so what it was committed to — its plan, and the motion before an
+    /// unanswered plan — stays committed and every other plan is gated against it, until
+    /// that motion has ended at its goal ([`LOST_GRACE_S`] later) or [`LOST_MAX`] has
+    /// passed ([`FleetState::expire_lost`]). An agent on its pad is forgotten at once.
+    pub fn on_liveliness(&mut self, key: &str, put: bool, wall: Instant) -> Option<Id> {
         let id = self.keys.agent_of(key)?;
         if put {
-            self.members.entry(id.clone()).or_default().alive = true;
+            let member = self.members.entry(id.clone()).or_default();
+            member.rejoined = member.lost();
+            member.alive = true;
+            member.lost_at = None;
         } else {
-            // Gone: forget it, so that the id may come back as a new drone.
-            self.members.remove(&id);
+            match self.members.get_mut(&id) {
+                Some(member) if member.airborne() => {
+                    member.alive = false;
+                    member.lost_at = Some(wall);
+                }
+                // Gone from its pad (or never planned): forget it, so that the id may
+                // come back as a new drone.
+                _ => {
+                    self.members.remove(&id);
+                }
+            }
         }
         self.dirty = true;
         Some(id)
+    }
+
+    /// Drops the lost agents whose committed motion ended at their goal more than
+    /// [`LOST_GRACE_S`] before `now_s` (mission), or that were lost [`LOST_MAX`] before
+    /// `wall`; returns how many.
+    pub fn expire_lost(&mut self, now_s: f64, wall: Instant) -> usize {
+        let before = self.members.len();
+        self.members.retain(|id, m| {
+            let Some(lost_at) = m.lost_at.filter(|_| !m.alive) else { return true };
+            let landed = m.committed.as_ref().zip(m.intent.as_ref()).is_some_and(|(c, i)| {
+                let ends_s =
+                    m.awaiting.as_ref().and_then(|a| a.prior.as_ref()).map_or(c.end_s(), |p| p.end_s().max(c.end_s()));
+                (c.trajectory.last().position - i.goal).norm() <= SAME_END_NU && now_s > ends_s + LOST_GRACE_S
+            });
+            let expired = landed || wall.saturating_duration_since(lost_at) >= LOST_MAX;
+            if expired {
+                tracing::info!(agent = %id, landed, "a lost agent is no longer committed");
+            }
+            !expired
+        });
+        before - self.members.len()
     }
 
     /// A state sample: feeds the mission clock (states are checked, not otherwise used).
@@ -211,6 +278,11 @@ impl FleetState {
             }
         }
         let member = self.members.entry(msg.agent.clone()).or_default();
+        if member.lost() {
+            // Its token is not (yet) back: its intent cannot be answered, and its committed
+            // motion stays what it was told.
+            return Ok(());
+        }
         if let Some(known) = member.intent.as_ref().filter(|_| member.alive) {
             if (known.start - start).norm() > SAME_START_NU {
                 let detail = format!(
@@ -229,7 +301,8 @@ impl FleetState {
         let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
         self.clock.observe(wall, timed.start_s());
         member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
-        if member.awaiting.as_ref().is_some_and(|a| msg.plan_seq.is_some_and(|seen| seen < a.seq)) {
+        let rejoined = std::mem::take(&mut member.rejoined);
+        if !rejoined && member.awaiting.as_ref().is_some_and(|a| msg.plan_seq.is_some_and(|seen| seen < a.seq)) {
             // Sent before our latest plan reached the agent: it says nothing of that plan.
             return Ok(());
         }
@@ -248,11 +321,12 @@ impl FleetState {
         Ok(())
     }
 
-    /// The agents a round plans: alive, with an intent; in id order.
+    /// The agents a round looks at: alive or lost (a lost one as unconfirmed: fixed, its
+    /// prior motion committed too), with an intent; in id order.
     pub fn round_agents(&self) -> Vec<RoundAgent> {
         self.members
             .iter()
-            .filter(|(_, m)| m.alive)
+            .filter(|(_, m)| m.alive || m.lost())
             .filter_map(|(id, m)| {
                 let intent = m.intent.as_ref()?;
                 Some(RoundAgent {
@@ -263,7 +337,7 @@ impl FleetState {
                     // An agent we sent up is airborne whatever its last intent said.
                     grounded: intent.grounded && m.following.is_none(),
                     failures: m.failures,
-                    unconfirmed: m.awaiting.is_some(),
+                    unconfirmed: m.awaiting.is_some() || m.lost(),
                     prior: m.awaiting.as_ref().and_then(|a| a.prior.clone()),
                 })
             })

@@ -282,7 +282,7 @@ impl Coordinator {
     /// or leaves the fleet.
     async fn on_liveliness(&mut self, sample: &Sample) -> Result<(), CoordinatorError> {
         let put = sample.kind() == SampleKind::Put;
-        let Some(id) = self.fleet.on_liveliness(sample.key_expr().as_str(), put) else { return Ok(()) };
+        let Some(id) = self.fleet.on_liveliness(sample.key_expr().as_str(), put, Instant::now()) else { return Ok(()) };
         if !put {
             self.plan_pubs.remove(&id);
         } else if let btree_map::Entry::Vacant(slot) = self.plan_pubs.entry(id) {
@@ -411,6 +411,7 @@ impl Coordinator {
             return;
         };
         self.fleet.dirty = false;
+        self.fleet.expire_lost(now_s, wall);
         let agents = self.fleet.round_agents();
         if agents.is_empty() {
             return;

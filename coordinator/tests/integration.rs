@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
 use ntm_common::{Point, TimedTrajectory, Trajectory};
-use ntm_coordinator::fleet::FleetState;
+use ntm_coordinator::fleet::{FleetState, LOST_GRACE_S, LOST_MAX};
 use ntm_coordinator::planner::{AgentDecision, Decision, GateAgent, GateVerdict, Planner, PlannerSettings, RoundAgent};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
 use ntm_net::{self as net, ZenohArgs};
@@ -166,7 +166,7 @@ fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
     let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let now = Instant::now();
-    fleet.on_liveliness(&keys.agent_alive(&a), true);
+    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
     fleet.on_intent(&keys.intent(&a), &intent("a", 2, s, g), p, now).expect("accepted");
     assert_eq!(fleet.round_agents().len(), 1);
     // An older intent changes nothing; another drone with the id is refused.
@@ -180,10 +180,10 @@ fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
     let other = fleet.on_intent(&keys.intent(&Id::try_from("b").expect("id")), &intent("a", 4, s, g), p, now);
     assert_eq!(other.expect_err("mismatch").reason, RejectReason::Inconsistent);
     assert_eq!(fleet.rejected_total, 2);
-    // Gone, the id is free again: a new drone may use it from elsewhere.
-    fleet.on_liveliness(&keys.agent_alive(&a), false);
+    // Gone from its pad, the id is free again: a new drone may use it from elsewhere.
+    fleet.on_liveliness(&keys.agent_alive(&a), false, Instant::now());
     assert!(fleet.round_agents().is_empty());
-    fleet.on_liveliness(&keys.agent_alive(&a), true);
+    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
     fleet.on_intent(&keys.intent(&a), &intent("a", 1, Point::new(0.0, -0.5, 0.9), g), p, now).expect("a new drone");
 }
 
@@ -245,7 +245,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     // Sends the plan to an airborne agent; returns the fleet and the round's view of it.
     let sent = || {
         let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
-        fleet.on_liveliness(&keys.agent_alive(&a), true);
+        fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
         fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
         let agents = fleet.round_agents();
         let outcome = ntm_coordinator::planner::RoundOutcome {
@@ -455,4 +455,55 @@ async fn a_bad_plan_request_is_rejected_published_and_counted() {
     for s in [session, client, router] {
         within("closing a session", s.close()).await.expect("closed");
     }
+}
+
+#[test]
+fn a_lost_airborne_agent_stays_committed_until_its_motion_has_ended() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let flying = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 8, 10.0).expect("line") };
+    let now = Instant::now();
+    fleet.on_liveliness(&keys.agent_alive(&a), true, now);
+    fleet.on_intent(&keys.intent(&a), &intent_flying(1, &flying, g, Some(0)), p, now).expect("accepted");
+    // Its token vanishes mid-flight: its link broke, or it died; either way it may fly on.
+    fleet.on_liveliness(&keys.agent_alive(&a), false, now);
+    let lost = fleet.round_agents();
+    assert_eq!(lost.len(), 1, "still an obstacle");
+    assert!(lost[0].unconfirmed, "and never replanned");
+    assert_eq!(lost[0].committed, flying);
+    // Nothing expires while its motion goes on.
+    assert_eq!(fleet.expire_lost(5.0, now), 0);
+    // Back: its next intent is what it flies, whatever plan count it names.
+    fleet.on_liveliness(&keys.agent_alive(&a), true, now);
+    let on = flying.remainder(4.0, 11.0);
+    let on = TimedTrajectory { time_base_s: 4.0, trajectory: on };
+    let rejoin = AgentIntent {
+        v: WIRE_VERSION,
+        agent: a.clone(),
+        seq: 2,
+        time_base_s: on.time_base_s,
+        start: wire::from_point(&s),
+        goal: wire::from_point(&g),
+        trajectory: wire::to_rows(&on.trajectory),
+        grounded: false,
+        plan_seq: Some(0),
+    };
+    fleet.on_intent(&keys.intent(&a), &wire::encode(&rejoin).expect("encode"), p, now).expect("accepted");
+    let back = fleet.round_agents();
+    assert!(!back[0].unconfirmed, "planned again");
+    assert!((back[0].committed.start_s() - 4.0).abs() < 1e-9);
+    // Lost again: dropped once its motion has ended at its goal and it has landed...
+    fleet.on_liveliness(&keys.agent_alive(&a), false, now);
+    assert_eq!(fleet.expire_lost(11.0 + LOST_GRACE_S - 0.5, now), 0);
+    assert_eq!(fleet.expire_lost(11.0 + LOST_GRACE_S + 0.5, now), 1);
+    assert!(fleet.round_agents().is_empty());
+    // ...or after LOST_MAX of wall time, wherever it was.
+    fleet.on_liveliness(&keys.agent_alive(&a), true, now);
+    fleet.on_intent(&keys.intent(&a), &intent_flying(3, &flying, g, Some(0)), p, now).expect("accepted");
+    fleet.on_liveliness(&keys.agent_alive(&a), false, now);
+    assert_eq!(fleet.expire_lost(2.0, now + LOST_MAX - Duration::from_secs(1)), 0);
+    assert_eq!(fleet.expire_lost(2.0, now + LOST_MAX), 1);
 }

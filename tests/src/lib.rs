@@ -64,6 +64,16 @@ impl Fabric {
         Ok(net::open(&ZenohArgs::loopback("client", Some(&self.endpoint), None)).await?)
     }
 
+    /// A client session that reaches the router through `endpoint` (a [`proxy`]).
+    pub async fn session_via(&self, endpoint: &str) -> anyhow::Result<zenoh::Session> {
+        Ok(net::open(&ZenohArgs::loopback("client", Some(endpoint), None)).await?)
+    }
+
+    /// The router's `host:port`, for a [`proxy`] in front of it.
+    pub fn address(&self) -> &str {
+        self.endpoint.trim_start_matches("tcp/")
+    }
+
     /// `n` client sessions.
     pub async fn sessions(&self, n: usize) -> anyhow::Result<Vec<zenoh::Session>> {
         let mut v = Vec::with_capacity(n);

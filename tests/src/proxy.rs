@@ -1,20 +1,20 @@
-//! A fault-injecting TCP proxy for loopback tests: it stands between Zenoh clients and the
-//! router and makes each link slow, jittery, stalled or cut, per direction, on a seeded
-//! schedule. The kernel here has no `netem`, so the faults are made in user space.
+//! A fault-injecting TCP proxy for loopback tests: it stands between one Zenoh client
+//! and the router (one proxy per client, so that a client's reconnections meet the same
+//! faults) and makes the link slow, jittery or cut, per direction, on a seeded schedule.
+//! The kernel here has no `netem`, so the faults are made in user space.
 //!
 //! # Behaviour
-//! - Every accepted connection is one *link*, numbered in accept order, with a
-//!   connection of its own to the upstream address.
+//! - Every accepted connection gets a connection of its own to the upstream address;
+//!   connections are numbered in accept order (a reconnection is the next number).
 //! - Each direction delays every chunk it reads by `delay + U(-jitter, +jitter)`, drawn
-//!   from a ChaCha8 stream seeded by `(seed, link, direction)`. TCP keeps bytes in order,
-//!   so a chunk never overtakes the one before it: its release time is at least the
-//!   previous chunk's.
-//! - [`LinkFaults::cuts`] closes both sides of a link at the given offsets from its accept
-//!   and refuses its reconnection (closing new connections at once) for the cut's
-//!   duration: to the client and to the router it is a broken link, which Zenoh must
-//!   notice and repair by itself.
-//! - [`ProxyHandle::cut_all_for`] cuts every live link now and refuses new ones for a while
-//!   (a partition), for scripted scenarios.
+//!   from a ChaCha8 stream seeded by `(seed, connection, direction)`. TCP keeps bytes in
+//!   order, so a chunk never overtakes the one before it: its release time is at least
+//!   the previous chunk's.
+//! - Each of [`LinkFaults::cuts`] closes every live connection at its offset from the
+//!   proxy's start and refuses new ones (closing them at once) for its duration: to the
+//!   client and to the router it is a broken link, which Zenoh must notice and repair by
+//!   itself.
+//! - [`ProxyHandle::cut_all_for`] does the same now, for scripted scenarios.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -38,16 +38,16 @@ pub struct Delay {
     pub jitter: Duration,
 }
 
-/// A cut: the link is broken at `at` (from its accept) and refused for `for_`.
+/// A cut: the link is broken at `at` (from the proxy's start) and refused for `for_`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Cut {
-    /// When, from the moment the link was accepted.
+    /// When, from the proxy's start.
     pub at: Duration,
     /// How long reconnections are refused afterwards.
     pub for_: Duration,
 }
 
-/// The faults of one link.
+/// The faults of the link.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LinkFaults {
     /// Client → upstream.
@@ -58,16 +58,12 @@ pub struct LinkFaults {
     pub cuts: Vec<Cut>,
 }
 
-/// What the proxy does to every link: `faults(link)` is asked once per accepted link
-/// (its reconnections are new links).
-pub type FaultPlan = Arc<dyn Fn(usize) -> LinkFaults + Send + Sync>;
-
 /// Counters of what the proxy did, for the test's report.
 #[derive(Debug, Default)]
 pub struct ProxyStats {
-    /// Links accepted and connected upstream.
+    /// Connections accepted and connected upstream (reconnections included).
     pub links: AtomicUsize,
-    /// Links closed by a cut (scheduled or scripted).
+    /// Cuts made (scheduled or scripted).
     pub cuts: AtomicUsize,
     /// Connections refused while their link was cut.
     pub refused: AtomicUsize,
@@ -103,8 +99,8 @@ const CHUNK: usize = 16 * 1024;
 
 impl ProxyHandle {
     /// Starts a proxy on `127.0.0.1:0` in front of `upstream` (`host:port`), with `seed`
-    /// for the jitter draws and `plan` for each link's faults.
-    pub async fn start(upstream: &str, seed: u64, plan: FaultPlan) -> std::io::Result<Self> {
+    /// for the jitter draws and `faults` for its link.
+    pub async fn start(upstream: &str, seed: u64, faults: LinkFaults) -> std::io::Result<Self> {
         let listener = TcpListener::bind("127.0.0.1:0").await?;
         let endpoint = format!("tcp/{}", listener.local_addr()?);
         let (cut_epoch, _) = watch::channel(0u64);
@@ -116,15 +112,30 @@ impl ProxyHandle {
             stop: CancellationToken::new(),
             tasks: TaskTracker::new(),
         };
+        for cut in faults.cuts.clone() {
+            let h = handle.clone();
+            let at = Instant::now() + cut.at;
+            handle.tasks.spawn(async move {
+                tokio::select! {
+                    _ = h.stop.cancelled() => {}
+                    _ = tokio::time::sleep_until(at) => h.cut_all_for(cut.for_).await,
+                }
+            });
+        }
         let h = handle.clone();
         let upstream = upstream.to_owned();
-        handle.tasks.spawn(async move { h.accept_loop(listener, upstream, seed, plan).await });
+        handle.tasks.spawn(async move { h.accept_loop(listener, upstream, seed, faults).await });
         Ok(handle)
     }
 
-    /// Cuts every live link now and refuses new connections for `duration`.
+    /// Cuts every live connection now and refuses new ones for `duration` (or longer, if
+    /// a cut already refuses them longer).
     pub async fn cut_all_for(&self, duration: Duration) {
-        *self.refuse_until.lock().await = Some(Instant::now() + duration);
+        self.stats.cuts.fetch_add(1, Ordering::Relaxed);
+        let mut until = self.refuse_until.lock().await;
+        let end = Instant::now() + duration;
+        *until = Some(until.map_or(end, |t| t.max(end)));
+        drop(until);
         self.cut_epoch.send_modify(|e| *e += 1);
     }
 
@@ -135,7 +146,7 @@ impl ProxyHandle {
         self.tasks.wait().await;
     }
 
-    async fn accept_loop(self, listener: TcpListener, upstream: String, seed: u64, plan: FaultPlan) {
+    async fn accept_loop(self, listener: TcpListener, upstream: String, seed: u64, faults: LinkFaults) {
         let mut next_link = 0usize;
         loop {
             let accepted = tokio::select! {
@@ -151,7 +162,7 @@ impl ProxyHandle {
             }
             let link = next_link;
             next_link += 1;
-            let faults = plan(link);
+            let faults = faults.clone();
             let me = self.clone();
             let upstream = upstream.clone();
             self.tasks.spawn(async move {
@@ -163,10 +174,9 @@ impl ProxyHandle {
         }
     }
 
-    /// Relays one link until either side closes, a cut falls due, or the proxy stops.
+    /// Relays connection `link` until either side closes, a cut comes, or the proxy stops.
     async fn relay(&self, link: usize, client: TcpStream, server: TcpStream, faults: LinkFaults, seed: u64) {
         let _ = (client.set_nodelay(true), server.set_nodelay(true));
-        let accepted = Instant::now();
         let (client_rx, client_tx) = client.into_split();
         let (server_rx, server_tx) = server.into_split();
         let link_done = CancellationToken::new();
@@ -177,32 +187,12 @@ impl ProxyHandle {
         };
         let up = pump(client_rx, server_tx, faults.up, stream(0), link_done.clone(), self.stats.clone());
         let down = pump(server_rx, client_tx, faults.down, stream(1), link_done.clone(), self.stats.clone());
-        let mut cuts = faults.cuts.clone();
-        cuts.sort_by_key(|c| c.at);
-        let next_cut = cuts.first().copied();
         let mut epoch = self.cut_epoch.subscribe();
-        let scheduled_cut = async {
-            match next_cut {
-                Some(c) => {
-                    tokio::time::sleep_until(accepted + c.at).await;
-                    Some(c)
-                }
-                None => std::future::pending().await,
-            }
-        };
         tokio::select! {
             _ = self.stop.cancelled() => {}
             _ = up => {}
             _ = down => {}
-            _ = epoch.changed() => { self.stats.cuts.fetch_add(1, Ordering::Relaxed); }
-            cut = scheduled_cut => {
-                if let Some(c) = cut {
-                    self.stats.cuts.fetch_add(1, Ordering::Relaxed);
-                    let mut until = self.refuse_until.lock().await;
-                    let end = Instant::now() + c.for_;
-                    *until = Some(until.map_or(end, |t| t.max(end)));
-                }
-            }
+            _ = epoch.changed() => {}
         }
         // Dropping the halves closes both sockets: both ends see a broken link.
         link_done.cancel();

@@ -123,17 +123,48 @@ fn a_plan_that_does_not_start_where_the_drone_will_be_is_refused() {
     let first = follow(1, 1.0, d.start);
     d.on_plan(&first, 0.5);
     fly(&mut d, 0.5, 3.0);
-    // The coordinator dies; the drone stops where it is. A plan the dead coordinator made
-    // from the drone's old motion still arrives, in time, but starts further along.
-    d.on_coordinator_lost();
-    let stopped = d.position;
+    // A hold arrives in time: the drone will hover where its plan puts it at 3.5.
     let flown = from_rows(&first.trajectory).expect("rows");
-    let stale = follow(2, 4.0, flown.position_at(3.0));
-    assert_eq!(d.on_plan(&stale, 3.1), Reaction::IntentChanged);
+    let hold = Plan { action: PlanAction::Hold, valid: false, trajectory: Vec::new(), ..follow(2, 3.5, d.start) };
+    assert_eq!(d.on_plan(&hold, 3.1), Reaction::IntentChanged);
+    fly(&mut d, 3.1, 4.0);
+    let stopped = d.position;
+    // A plan made from the old motion (as if the hold had never been sent) starts
+    // further along that motion, not where the drone is: stale, refused.
+    let stale = follow(3, 5.0, flown.position_at(5.0));
+    assert_eq!(d.on_plan(&stale, 4.1), Reaction::IntentChanged);
     assert_eq!((d.stale_refused, d.late_refused), (1, 0));
-    fly(&mut d, 3.1, 6.0);
+    fly(&mut d, 4.1, 7.0);
     assert!((d.position - stopped).norm() < 1e-6, "it never chases the stale plan: {:?}", d.position);
     // A plan from where it hovers is taken.
-    assert_eq!(d.on_plan(&follow(3, 6.5, stopped), 6.1), Reaction::IntentChanged);
+    assert_eq!(d.on_plan(&follow(4, 7.5, stopped), 7.1), Reaction::IntentChanged);
     assert_eq!(d.stale_refused, 1);
+}
+
+fn first_position(plan: &Plan) -> Point {
+    from_rows(&plan.trajectory).expect("rows").first().position
+}
+
+#[test]
+fn a_drone_that_loses_its_coordinator_keeps_flying_its_plan() {
+    let (mut d, mut twin) = (drone(), drone());
+    let first = follow(1, 1.0, d.start);
+    for x in [&mut d, &mut twin] {
+        x.on_plan(&first, 0.5);
+        fly(x, 0.5, 3.0);
+    }
+    // The coordinator's token vanishes (it died, or this drone's link broke): the plan
+    // everyone else was gated against goes on; only the plan count starts over.
+    assert_eq!(d.on_coordinator_lost(), Reaction::None);
+    assert_eq!(d.plan_seq(), Some(1), "still its plan");
+    fly(&mut d, 3.0, 6.0);
+    fly(&mut twin, 3.0, 6.0);
+    assert!(d.position != first_position(&first), "it moved on");
+    assert!(
+        (d.position - twin.position).norm() < 1e-6,
+        "at {:?}, as if nothing happened: {:?}",
+        d.position,
+        twin.position
+    );
+    assert_eq!(d.mode, AgentMode::Flying);
 }

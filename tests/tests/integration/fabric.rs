@@ -119,7 +119,8 @@ async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
     let watcher = fabric.session().await?;
     wait_for_mode(&watcher, "frs", AgentMode::Flying).await?;
     first.stop().await?;
-    wait_for_mode(&watcher, "frs", AgentMode::Holding).await?;
+    // Without a coordinator the drones in the air fly on along their gated plans.
+    wait_for_mode(&watcher, "frs", AgentMode::Flying).await?;
     let second = RunningCoordinator::start(&fabric, coordinator_config("frs"), planner()).await?;
     let (report, sessions) = within(Duration::from_secs(300), "the swarm", swarm).await??;
     let report = report?;

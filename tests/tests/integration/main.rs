@@ -15,5 +15,8 @@ mod wire;
 /// The fault-injecting proxy: delays, jitter and cuts as scripted.
 mod proxy;
 
+/// Slow, jittery and cut links between the drones and the router.
+mod faults;
+
 /// Shared by the fabric and wire tests.
 mod support;

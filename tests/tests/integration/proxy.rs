@@ -1,6 +1,5 @@
 //! The fault proxy itself, against a TCP echo server: known delays and known cuts.
 
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
@@ -51,7 +50,7 @@ async fn delays_add_up_per_direction_and_jitter_stays_in_its_band() -> anyhow::R
         down: Delay { one_way: Duration::from_millis(40), jitter: Duration::ZERO },
         cuts: Vec::new(),
     };
-    let proxy = ProxyHandle::start(&upstream, 7, Arc::new(move |_| faults.clone())).await?;
+    let proxy = ProxyHandle::start(&upstream, 7, faults).await?;
     let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
     for _ in 0..5 {
         let rtt = within(LIMIT, "echo", round_trip(&mut s)).await??;
@@ -67,11 +66,7 @@ async fn delays_add_up_per_direction_and_jitter_stays_in_its_band() -> anyhow::R
 async fn a_cut_breaks_the_link_and_refuses_reconnection_for_its_duration() -> anyhow::Result<()> {
     let upstream = echo_server().await?;
     let cut = Cut { at: Duration::from_millis(200), for_: Duration::from_millis(600) };
-    let plan = Arc::new(move |link: usize| LinkFaults {
-        cuts: if link == 0 { vec![cut] } else { Vec::new() },
-        ..Default::default()
-    });
-    let proxy = ProxyHandle::start(&upstream, 1, plan).await?;
+    let proxy = ProxyHandle::start(&upstream, 1, LinkFaults { cuts: vec![cut], ..Default::default() }).await?;
     let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
     within(LIMIT, "echo before the cut", round_trip(&mut s)).await??;
     // The cut closes the link: the read sees the end of the stream (or an error).

@@ -1,0 +1,132 @@
+//! The system on a bad network: every drone reaches the router through the fault proxy
+//! (the coordinator keeps a clean link). Sized for CI (fewer drones, a faster clock than
+//! the README's 64-drone figures); the same scenarios at full size are `#[ignore]`d and
+//! run by hand (`cargo test --release -p ntm-tests -- --ignored faults`).
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use ntm_agent_sim::swarm::{self, SwarmReport};
+use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle, ProxyStats};
+use ntm_tests::{Fabric, RunningCoordinator, close_all, within};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tokio_util::sync::CancellationToken;
+
+use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
+
+/// The faults of drone `i`'s link.
+type FaultPlan = Box<dyn Fn(usize) -> LinkFaults>;
+
+/// What a run through the proxies did.
+struct Run {
+    /// The swarm's report.
+    report: SwarmReport,
+    /// Connections the proxies accepted, reconnections included.
+    connections: usize,
+    /// Cuts they made.
+    cuts: usize,
+}
+
+/// Flies `n` drones, each through a proxy of its own with `plan(i)`, and returns the
+/// report (asserting only that the run ended).
+async fn fly_through(fleet: &str, n: usize, seed: u64, speedup: f64, plan: FaultPlan) -> anyhow::Result<Run> {
+    let _serial = SERIAL.lock().await;
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config(fleet), planner()).await?;
+    let (mut proxies, mut sessions) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for i in 0..n {
+        let proxy = ProxyHandle::start(fabric.address(), seed + i as u64, plan(i)).await?;
+        let session = fabric.session_via(&proxy.endpoint);
+        sessions.push(within(Duration::from_secs(30), "a session through the proxy", session).await??);
+        proxies.push(proxy);
+    }
+    let mut config = swarm_config(fleet, missions(n, seed, "d"));
+    config.speedup = speedup;
+    let (scene, sdf) = scene();
+    let report = within(
+        Duration::from_secs(400),
+        "the swarm",
+        swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()),
+    )
+    .await??;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    let count = |f: fn(&ProxyStats) -> usize| proxies.iter().map(|p| f(&p.stats)).sum::<usize>();
+    let (connections, cuts) = (count(|s| s.links.load(Ordering::Relaxed)), count(|s| s.cuts.load(Ordering::Relaxed)));
+    eprintln!(
+        "proxies: {connections} connections, {cuts} cuts, {} refused",
+        count(|s| s.refused.load(Ordering::Relaxed))
+    );
+    let summary = coordinator.stop().await?;
+    eprintln!("coordinator: rounds {} plans {} late rounds {}", summary.rounds, summary.plans, summary.late_rounds);
+    for p in &proxies {
+        p.stop().await;
+    }
+    close_all(sessions).await?;
+    fabric.close().await?;
+    Ok(Run { report, connections, cuts })
+}
+
+fn assert_safe_arrivals(r: &SwarmReport) {
+    assert!(!r.timed_out, "the swarm timed out");
+    assert_eq!(r.arrived, r.agents, "every drone arrives");
+    assert_eq!(r.env_collisions, 0, "environment collisions: {:?}", r.collisions);
+    assert_eq!(r.inter_collisions, 0, "inter-agent collisions: {:?}", r.collisions);
+}
+
+/// Every link `one_way` ± `jitter` in both directions.
+fn slow(one_way: Duration, jitter: Duration) -> FaultPlan {
+    let d = Delay { one_way, jitter };
+    Box::new(move |_| LinkFaults { up: d, down: d, cuts: Vec::new() })
+}
+
+/// Every drone's link cut once for `for_`, at a seeded time in `[from, to)` after it
+/// connected.
+fn cut_once(seed: u64, from: Duration, to: Duration, for_: Duration) -> FaultPlan {
+    Box::new(move |drone| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(drone as u64);
+        let at = Duration::from_secs_f64(rng.gen_range(from.as_secs_f64()..to.as_secs_f64()));
+        LinkFaults { cuts: vec![Cut { at, for_ }], ..Default::default() }
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_links_sixteen_drones() -> anyhow::Result<()> {
+    let run = fly_through("fslow", 16, 3, 2.0, slow(Duration::from_millis(300), Duration::from_millis(100))).await?;
+    assert_safe_arrivals(&run.report);
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cut_links_sixteen_drones() -> anyhow::Result<()> {
+    // Cuts fall while the drones fly (they take off within about a second; the mission
+    // takes about ten at this clock).
+    let plan = cut_once(5, Duration::from_secs(2), Duration::from_secs(6), Duration::from_secs(2));
+    let run = fly_through("fcut", 16, 4, 2.0, plan).await?;
+    assert_safe_arrivals(&run.report);
+    assert_eq!(run.cuts, 16, "every link was cut once");
+    assert!(run.connections > 16, "sessions reconnected by themselves: {} connections", run.connections);
+    Ok(())
+}
+
+/// Scenario 1 at full size: 64 drones, 300 ms ± 100 ms one way on every link, real time.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "full size (minutes); its figures are in the README"]
+async fn slow_links_sixty_four_drones() -> anyhow::Result<()> {
+    let run = fly_through("fslow64", 64, 1, 1.0, slow(Duration::from_millis(300), Duration::from_millis(100))).await?;
+    assert_safe_arrivals(&run.report);
+    Ok(())
+}
+
+/// Scenario 2 at full size: 64 drones, every link cut once for 2 s while they fly, real time.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "full size (minutes); its figures are in the README"]
+async fn cut_links_sixty_four_drones() -> anyhow::Result<()> {
+    let plan = cut_once(7, Duration::from_secs(3), Duration::from_secs(15), Duration::from_secs(2));
+    let run = fly_through("fcut64", 64, 1, 1.0, plan).await?;
+    assert_safe_arrivals(&run.report);
+    assert_eq!(run.cuts, 64, "every link was cut once");
+    assert!(run.connections > 64, "sessions reconnected by themselves: {} connections", run.connections);
+    Ok(())
+}
