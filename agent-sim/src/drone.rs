@@ -98,6 +98,10 @@ pub struct Drone {
     pub late_refused: u64,
     /// Plans refused because they did not start where the drone will be.
     pub stale_refused: u64,
+    /// By how much the latest plan refused as late missed its time base (mission s): told
+    /// in every intent until a plan is taken in time, so that the coordinator starts its
+    /// plans further ahead.
+    late_by_s: Option<f64>,
     intent_seq: u64,
     state_seq: u64,
 }
@@ -121,6 +125,7 @@ impl Drone {
             holds: 0,
             late_refused: 0,
             stale_refused: 0,
+            late_by_s: None,
             intent_seq: 0,
             state_seq: 0,
         }
@@ -150,7 +155,12 @@ impl Drone {
         self.plans_received += 1;
         if plan.action != PlanAction::KeepLast && now_s > plan.time_base_s {
             self.late_refused += 1;
+            self.late_by_s = Some((now_s - plan.time_base_s).min(ntm_wire::MAX_LATE_BY_S));
             return Reaction::IntentChanged;
+        }
+        if plan.action != PlanAction::KeepLast {
+            // In time: the coordinator's lead suffices now.
+            self.late_by_s = None;
         }
         let from_s = plan.time_base_s;
         match plan.action {
@@ -265,6 +275,7 @@ impl Drone {
             trajectory,
             grounded: self.mode == AgentMode::Waiting && self.pending.is_none(),
             plan_seq: Some(self.last_plan_seq),
+            late_by_s: self.late_by_s,
         }
     }
 

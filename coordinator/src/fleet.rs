@@ -147,6 +147,36 @@ impl MissionClock {
     }
 }
 
+/// Wall time over which a reported lateness halves (see [`DeliveryLag`]).
+pub const LAG_HALF_LIFE: Duration = Duration::from_secs(10);
+
+/// How late plans reach their agents beyond the lead they were given, from the agents'
+/// own reports (`late_by_s` of the intents that refuse a late plan): the largest recent
+/// report, halving every [`LAG_HALF_LIFE`] of wall time, so that a slow link widens the
+/// lead at once and a link that recovers gives it back within tens of seconds.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DeliveryLag {
+    /// The current estimate (mission s) and when it was set.
+    latest: Option<(Instant, f64)>,
+}
+
+impl DeliveryLag {
+    /// An agent reported a plan `late_by_s` late at `wall`.
+    pub fn observe(&mut self, wall: Instant, late_by_s: f64) {
+        if late_by_s.is_finite() && late_by_s > self.at(wall) {
+            self.latest = Some((wall, late_by_s));
+        }
+    }
+
+    /// The estimate at `wall` (mission s; 0 without reports).
+    pub fn at(&self, wall: Instant) -> f64 {
+        self.latest.map_or(0.0, |(w, lag_s)| {
+            let halvings = wall.saturating_duration_since(w).as_secs_f64() / LAG_HALF_LIFE.as_secs_f64();
+            lag_s * 0.5f64.powf(halvings)
+        })
+    }
+}
+
 /// The fleet as the coordinator sees it.
 #[derive(Debug)]
 pub struct FleetState {
@@ -161,6 +191,8 @@ pub struct FleetState {
     pub dirty: bool,
     /// The mission clock.
     pub clock: MissionClock,
+    /// How late plans arrive beyond their lead, by the agents' reports.
+    pub lag: DeliveryLag,
     /// Intents and states rejected since start (the plan service counts its own).
     pub rejected_total: u64,
 }
@@ -168,7 +200,15 @@ pub struct FleetState {
 impl FleetState {
     /// An empty fleet with `keys`, checking payloads against `limits`.
     pub fn new(keys: FleetKeys, limits: Limits) -> Self {
-        Self { keys, limits, members: BTreeMap::new(), dirty: false, clock: MissionClock::default(), rejected_total: 0 }
+        Self {
+            keys,
+            limits,
+            members: BTreeMap::new(),
+            dirty: false,
+            clock: MissionClock::default(),
+            lag: DeliveryLag::default(),
+            rejected_total: 0,
+        }
     }
 
     /// Agents whose liveliness token is up, sorted.
@@ -300,6 +340,9 @@ impl FleetState {
         }
         let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
         self.clock.observe(wall, timed.start_s());
+        if let Some(late_by_s) = msg.late_by_s {
+            self.lag.observe(wall, late_by_s);
+        }
         member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
         let rejoined = std::mem::take(&mut member.rejoined);
         if !rejoined && member.awaiting.as_ref().is_some_and(|a| msg.plan_seq.is_some_and(|seen| seen < a.seq)) {

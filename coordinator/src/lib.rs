@@ -141,6 +141,9 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
 /// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
+/// The lead grows by this multiple of the reported delivery lag ([`fleet::DeliveryLag`]).
+const LAG_MARGIN_FACTOR: f64 = 1.5;
+
 /// Rounds whose wall time the plans' lead is sized for (the slowest of them).
 const LEAD_WINDOW: usize = 16;
 
@@ -419,7 +422,10 @@ impl Coordinator {
         // The round finishes within its budget; its plans take effect after that
         // and their delivery, on the mission clock.
         let slowest = self.recent_rounds.iter().copied().fold(self.config.round_budget, Duration::max);
-        let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64());
+        // Agents that refused plans as late said by how much: start that much further ahead
+        // (with half again as margin) until the reports fade.
+        let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
+            + LAG_MARGIN_FACTOR * self.fleet.lag.at(wall);
         let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
         let t0_s = latest + lead_s;
         let deadline = wall + self.config.round_budget;

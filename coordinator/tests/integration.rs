@@ -154,6 +154,7 @@ fn intent(agent: &str, seq: u64, start: Point, goal: Point) -> Vec<u8> {
         trajectory: vec![[0.0, p(start)[0], p(start)[1], p(start)[2]], [1.0, p(start)[0], p(start)[1], p(start)[2]]],
         grounded: true,
         plan_seq: None,
+        late_by_s: None,
     };
     wire::encode(&msg).expect("encode")
 }
@@ -228,6 +229,7 @@ fn intent_flying(seq: u64, motion: &TimedTrajectory, goal: Point, plan_seq: Opti
         trajectory: wire::to_rows(&motion.trajectory),
         grounded: false,
         plan_seq,
+        late_by_s: None,
     };
     wire::encode(&msg).expect("encode")
 }
@@ -490,6 +492,7 @@ fn a_lost_airborne_agent_stays_committed_until_its_motion_has_ended() {
         trajectory: wire::to_rows(&on.trajectory),
         grounded: false,
         plan_seq: Some(0),
+        late_by_s: None,
     };
     fleet.on_intent(&keys.intent(&a), &wire::encode(&rejoin).expect("encode"), p, now).expect("accepted");
     let back = fleet.round_agents();
@@ -506,4 +509,21 @@ fn a_lost_airborne_agent_stays_committed_until_its_motion_has_ended() {
     fleet.on_liveliness(&keys.agent_alive(&a), false, now);
     assert_eq!(fleet.expire_lost(2.0, now + LOST_MAX - Duration::from_secs(1)), 0);
     assert_eq!(fleet.expire_lost(2.0, now + LOST_MAX), 1);
+}
+
+#[test]
+fn reported_lateness_widens_the_lead_at_once_and_fades_by_half_lives() {
+    use ntm_coordinator::fleet::{DeliveryLag, LAG_HALF_LIFE};
+    let now = Instant::now();
+    let mut lag = DeliveryLag::default();
+    assert_eq!(lag.at(now), 0.0);
+    lag.observe(now, 2.0);
+    assert!((lag.at(now) - 2.0).abs() < 1e-12);
+    assert!((lag.at(now + LAG_HALF_LIFE) - 1.0).abs() < 1e-9);
+    // A smaller report does not lower it; a larger one takes over at once.
+    lag.observe(now + LAG_HALF_LIFE, 0.5);
+    assert!((lag.at(now + LAG_HALF_LIFE) - 1.0).abs() < 1e-9);
+    lag.observe(now + LAG_HALF_LIFE, 3.0);
+    assert!((lag.at(now + LAG_HALF_LIFE) - 3.0).abs() < 1e-12);
+    assert!(lag.at(now + 10 * LAG_HALF_LIFE) < 0.01);
 }

@@ -148,12 +148,29 @@ pub struct AgentIntent {
     /// a client that does not track it: its intents are taken as answers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plan_seq: Option<u64>,
+    /// By how much (mission s, > 0) the plan `plan_seq` came too late, when the agent
+    /// refused it as late (see *Late plans* in WIRE.md): the coordinator starts its plans
+    /// that much further ahead. Absent otherwise. At most [`MAX_LATE_BY_S`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub late_by_s: Option<f64>,
 }
+
+/// The largest `late_by_s` an intent may report (mission s).
+pub const MAX_LATE_BY_S: f64 = 600.0;
 
 impl WireMessage for AgentIntent {
     const KIND: &'static str = "agent intent";
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_finite("time_base_s", &[self.time_base_s])?;
+        if let Some(late) = self.late_by_s {
+            check_finite("late_by_s", &[late])?;
+            if !(late > 0.0 && late <= MAX_LATE_BY_S) {
+                return Err(WireError::OutOfBounds {
+                    field: "late_by_s".into(),
+                    detail: format!("{late} is not in (0, {MAX_LATE_BY_S}] s"),
+                });
+            }
+        }
         check_point("start", &self.start, &limits.bounds)?;
         check_point("goal", &self.goal, &limits.bounds)?;
         check_rows("trajectory", &self.trajectory, 2, &limits.bounds)

@@ -28,6 +28,7 @@ fn intent() -> AgentIntent {
         trajectory: vec![[0.0, -0.5, 0.25, 0.5], [2.0, 0.75, -0.5, 0.25]],
         grounded: false,
         plan_seq: None,
+        late_by_s: None,
     }
 }
 
@@ -134,6 +135,11 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
     assert_eq!(reason(with(&|m| m.trajectory = vec![[0.0, 0.0, 0.0, 0.5]; 2000])), RejectReason::WrongLength);
     assert_eq!(reason(with(&|m| m.trajectory[1][0] = 0.0)), RejectReason::NonIncreasingTime);
     assert_eq!(reason(with(&|m| m.v = 2)), RejectReason::UnsupportedVersion);
+    assert_eq!(reason(with(&|m| m.late_by_s = Some(f64::NAN))), RejectReason::NonFinite);
+    assert_eq!(reason(with(&|m| m.late_by_s = Some(0.0))), RejectReason::OutOfBounds);
+    assert_eq!(reason(with(&|m| m.late_by_s = Some(-1.0))), RejectReason::OutOfBounds);
+    assert_eq!(reason(with(&|m| m.late_by_s = Some(1e6))), RejectReason::OutOfBounds);
+    assert!(with(&|m| m.late_by_s = Some(0.25)).is_ok_and(|m| m.late_by_s == Some(0.25)));
 
     let raw = |bytes: Vec<u8>| decode::<AgentIntent>(&bytes, &limits()).expect_err("rejected");
     assert_eq!(

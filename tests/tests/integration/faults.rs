@@ -130,3 +130,21 @@ async fn cut_links_sixty_four_drones() -> anyhow::Result<()> {
     assert!(run.connections > 64, "sessions reconnected by themselves: {} connections", run.connections);
     Ok(())
 }
+
+/// One drone's plans reach it 1.5 s (wall) after they are sent, far past the lead the
+/// coordinator gives them: it refuses them as late (never flies them), says by how much,
+/// and the coordinator's next plans start far enough ahead.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drone_whose_plans_come_late_refuses_them_until_one_comes_in_time() -> anyhow::Result<()> {
+    let late = Delay { one_way: Duration::from_millis(1500), jitter: Duration::ZERO };
+    let plan: FaultPlan =
+        Box::new(
+            move |drone| {
+                if drone == 0 { LinkFaults { down: late, ..Default::default() } } else { LinkFaults::default() }
+            },
+        );
+    let run = fly_through("flate", 8, 6, 2.0, plan).await?;
+    assert_safe_arrivals(&run.report);
+    assert!(run.report.late_refused >= 1, "the slow drone refused late plans: {}", run.report.late_refused);
+    Ok(())
+}

@@ -27,6 +27,7 @@ fn intent(agent: &str, start: Point, goal: Point) -> AgentIntent {
         trajectory: vec![[0.0, p(start)[0], p(start)[1], p(start)[2]], [1.0, p(start)[0], p(start)[1], p(start)[2]]],
         grounded: true,
         plan_seq: None,
+        late_by_s: None,
     }
 }
 
