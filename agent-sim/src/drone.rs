@@ -23,6 +23,8 @@
 //!   a drone it lost — and forgets the plan sequence (a new coordinator counts from 1).
 //!   Hovering instead would leave that motion: the others, still flying plans gated
 //!   against it, could meet the drone where it stopped.
+//! - It follows only the highest coordinator term it has seen in a plan: a plan of a
+//!   lower term (a coordinator another one replaced) is ignored.
 //! - Kinematics: each step it moves toward where its trajectory says it should be, at
 //!   most `max_speed · dt` (a first-order kinematic model with a speed limit).
 //! - It *arrives* when its plan is over and it is at its goal; then it lands and leaves
@@ -102,6 +104,11 @@ pub struct Drone {
     /// in every intent until a plan is taken in time, so that the coordinator starts its
     /// plans further ahead.
     late_by_s: Option<f64>,
+    /// The highest coordinator term seen in a plan: plans of a lower term come from a
+    /// coordinator that another has replaced, and are ignored.
+    term: u64,
+    /// Plans ignored because their term was below [`Drone::term`].
+    pub old_term_ignored: u64,
     intent_seq: u64,
     state_seq: u64,
 }
@@ -126,6 +133,8 @@ impl Drone {
             late_refused: 0,
             stale_refused: 0,
             late_by_s: None,
+            term: 0,
+            old_term_ignored: 0,
             intent_seq: 0,
             state_seq: 0,
         }
@@ -147,10 +156,25 @@ impl Drone {
     /// Takes in a plan addressed to it (already decoded and validated) at mission time
     /// `now_s`; refuses it if it is late (see the module doc).
     pub fn on_plan(&mut self, plan: &Plan, now_s: f64) -> Reaction {
+        let term = plan.term.unwrap_or(0);
+        if term < self.term {
+            // From a coordinator another one has replaced (it may not know yet).
+            self.old_term_ignored += 1;
+            return Reaction::None;
+        }
+        if term > self.term {
+            // A coordinator that took over: it numbers plans on from what it heard, but
+            // only its own count matters from now on.
+            self.term = term;
+            self.last_plan_seq = 0;
+        }
         if !self.on_mission() || plan.seq <= self.last_plan_seq {
             return Reaction::None;
         }
-        self.plan_gaps += plan.seq - self.last_plan_seq - 1;
+        if self.last_plan_seq > 0 {
+            // (The first plan after a reset starts a new count: nothing was lost before it.)
+            self.plan_gaps += plan.seq - self.last_plan_seq - 1;
+        }
         self.last_plan_seq = plan.seq;
         self.plans_received += 1;
         if plan.action != PlanAction::KeepLast && now_s > plan.time_base_s {

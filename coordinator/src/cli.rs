@@ -27,9 +27,14 @@ pub struct Args {
     /// The fleet id (the `<fleet>` chunk of every key).
     #[arg(long, default_value = DEFAULT_FLEET)]
     pub fleet: String,
-    /// This coordinator's id, in its status messages.
+    /// This coordinator's id, in its status messages and plans; unique among the fleet's
+    /// coordinators.
     #[arg(long, default_value = "coordinator")]
     pub id: String,
+    /// Its rank among the fleet's coordinators: the live one with the lowest (rank, id) is
+    /// active, the others stand by and take over when it goes (WIRE.md, *Failover*).
+    #[arg(long, default_value_t = 0)]
+    pub rank: u32,
     /// Optimizer steps after the network (default 10 with a model, 200 without).
     #[arg(long)]
     pub refine_steps: Option<usize>,
@@ -111,6 +116,7 @@ impl TryFrom<&Args> for CoordinatorConfig {
             lead_s: a.lead_s,
             round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),
             period: Duration::from_millis(a.period_ms),
+            rank: a.rank,
         })
     }
 }

@@ -56,15 +56,42 @@ struct Member {
     /// and it keeps flying what it was committed to, so that motion stays committed (see
     /// [`FleetState::on_liveliness`]).
     lost_at: Option<Instant>,
-    /// Its token came back after it was lost: its next intent says what it flies,
-    /// whatever plan `seq` it names (it counts plans from 0 again after a loss).
+    /// Its token came back after it was lost, or this coordinator took over from another:
+    /// its next intent says what it flies, whatever plan `seq` it names (it counts plans
+    /// from 0 again after either).
     rejoined: bool,
 }
 
 impl Member {
+    /// Records that plan `seq` told it `decision` from `t0_s` on: until its intent answers,
+    /// both the new motion and the one before (if airborne) are committed.
+    fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision, t0_s: f64) {
+        if !matches!(decision, Decision::KeepLast(_)) {
+            // Not replanned while unanswered, so this is the motion it flies now.
+            let prior = self.committed.clone().filter(|_| !grounded);
+            self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
+        }
+        match decision {
+            Decision::Follow(plan) => {
+                self.following = Some((seq, plan.clone()));
+                self.committed = Some(plan.clone());
+            }
+            Decision::Hold(p) => {
+                self.following = None;
+                self.committed = Some(TimedTrajectory::hover(*p, t0_s, 1.0));
+            }
+            Decision::KeepLast(_) => {}
+        }
+    }
+
+    /// It is waiting on its pad: no obstacle until a plan takes it up.
+    fn grounded(&self) -> bool {
+        self.intent.as_ref().is_some_and(|i| i.grounded) && self.following.is_none()
+    }
+
     /// It is in the airspace (committed to a motion, and not waiting on its pad).
     fn airborne(&self) -> bool {
-        self.committed.is_some() && !(self.intent.as_ref().is_some_and(|i| i.grounded) && self.following.is_none())
+        self.committed.is_some() && !self.grounded()
     }
 
     /// It was lost and is kept committed: an obstacle, never replanned.
@@ -229,7 +256,7 @@ impl FleetState {
         let id = self.keys.agent_of(key)?;
         if put {
             let member = self.members.entry(id.clone()).or_default();
-            member.rejoined = member.lost();
+            member.rejoined |= member.lost();
             member.alive = true;
             member.lost_at = None;
         } else {
@@ -378,13 +405,50 @@ impl FleetState {
                     committed: m.committed.clone()?,
                     following: m.following.as_ref().map(|(seq, _)| *seq),
                     // An agent we sent up is airborne whatever its last intent said.
-                    grounded: intent.grounded && m.following.is_none(),
+                    grounded: m.grounded(),
                     failures: m.failures,
                     unconfirmed: m.awaiting.is_some() || m.lost(),
                     prior: m.awaiting.as_ref().and_then(|a| a.prior.clone()),
                 })
             })
             .collect()
+    }
+
+    /// A plan another coordinator of the fleet published (this one stands by): recorded as
+    /// if this one had sent it, so that on taking over it treats it as a commitment.
+    /// Plans for unknown agents, and plans not newer than the last recorded, change nothing.
+    pub fn on_heard_plan(&mut self, plan: &Plan) {
+        let Some(member) = self.members.get_mut(&plan.agent) else { return };
+        if plan.seq <= member.plan_seq || member.committed.is_none() {
+            return;
+        }
+        let decision = match plan.action {
+            PlanAction::Follow => match wire::from_rows(&plan.trajectory) {
+                Ok(trajectory) => Decision::Follow(TimedTrajectory { time_base_s: plan.time_base_s, trajectory }),
+                Err(_) => return,
+            },
+            PlanAction::Hold => {
+                let at = member.committed.as_ref().map(|c| c.position_at(plan.time_base_s));
+                let Some(at) = at else { return };
+                Decision::Hold(at)
+            }
+            PlanAction::KeepLast => Decision::KeepLast(plan.keep_seq.unwrap_or_default()),
+        };
+        member.plan_seq = plan.seq;
+        let grounded = member.grounded();
+        member.commit(plan.seq, grounded, &decision, plan.time_base_s);
+        member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
+    }
+
+    /// This coordinator takes over from another: every agent's next intent says what it
+    /// flies, whatever plan `seq` it names (agents count plans from 0 again when the
+    /// active coordinator's token changes); until then what the other coordinator's plans
+    /// committed them to stays committed.
+    pub fn on_takeover(&mut self) {
+        for member in self.members.values_mut() {
+            member.rejoined = true;
+        }
+        self.dirty = true;
     }
 
     /// Records a round's decisions and returns the plans to publish, in agent order.
@@ -402,22 +466,10 @@ impl FleetState {
                 continue;
             }
             member.plan_seq += 1;
-            if !matches!(decision, Decision::KeepLast(_)) {
-                // Not replanned while unanswered, so this is the motion it flies now.
-                let prior = member.committed.clone().filter(|_| !agent.grounded);
-                member.awaiting = Some(Awaiting { seq: member.plan_seq, prior, followed: member.following.clone() });
-            }
+            member.commit(member.plan_seq, agent.grounded, decision, outcome.t0_s);
             let (action, keep_seq, trajectory) = match decision {
-                Decision::Follow(plan) => {
-                    member.following = Some((member.plan_seq, plan.clone()));
-                    member.committed = Some(plan.clone());
-                    (PlanAction::Follow, None, wire::to_rows(&plan.trajectory))
-                }
-                Decision::Hold(p) => {
-                    member.following = None;
-                    member.committed = Some(TimedTrajectory::hover(*p, outcome.t0_s, 1.0));
-                    (PlanAction::Hold, None, Vec::new())
-                }
+                Decision::Follow(plan) => (PlanAction::Follow, None, wire::to_rows(&plan.trajectory)),
+                Decision::Hold(_) => (PlanAction::Hold, None, Vec::new()),
                 Decision::KeepLast(seq) => (PlanAction::KeepLast, Some(*seq), Vec::new()),
             };
             plans.push(Plan {
@@ -431,6 +483,8 @@ impl FleetState {
                 keep_seq,
                 time_base_s: outcome.t0_s,
                 trajectory,
+                term: None,
+                coordinator: None,
             });
         }
         plans

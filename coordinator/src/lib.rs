@@ -20,7 +20,7 @@ pub mod cli;
 pub mod fleet;
 pub mod planner;
 
-use std::collections::{BTreeMap, VecDeque, btree_map};
+use std::collections::{BTreeMap, BTreeSet, VecDeque, btree_map};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -38,6 +38,7 @@ use tokio::sync::Semaphore;
 use tokio::task::{JoinError, JoinHandle};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
+use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
@@ -104,6 +105,9 @@ pub struct CoordinatorConfig {
     pub round_budget: Duration,
     /// Period of the rounds that look at the fleet without being triggered (wall).
     pub period: Duration,
+    /// Its place in the election among the fleet's coordinators: the live one with the
+    /// lowest `(rank, id)` is active, the others stand by (WIRE.md, *Failover*).
+    pub rank: u32,
 }
 
 /// What the coordinator did, returned when it shuts down.
@@ -179,11 +183,23 @@ pub async fn run(
     let intent_sub = session.declare_subscriber(keys.intents()).with(net::queue()).await?;
     let state_sub = session.declare_subscriber(keys.states()).with(net::queue()).await?;
     let queryable = session.declare_queryable(keys.plan_service()).with(net::queue()).await?;
+    // Another coordinator's plans and statuses: a standby mirrors the plans as commitments,
+    // and every coordinator learns the highest term in use.
+    let plans_sub = session.declare_subscriber(keys.plans()).with(net::queue()).await?;
+    let status_sub = session.declare_subscriber(keys.status()).with(net::queue()).await?;
+    let candidates_sub =
+        session.liveliness().declare_subscriber(keys.candidates()).history(true).with(net::queue()).await?;
     let mut tick = tokio::time::interval(config.period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let me = (config.rank, config.id.clone());
+    let candidate = session.liveliness().declare_token(keys.candidate(me.0, &me.1)).await?;
     let mut coordinator = Coordinator::new(session.clone(), keys.clone(), config, planner).await?;
-    let token = session.liveliness().declare_token(keys.coordinator_alive()).await?;
     coordinator.announce();
+    // The candidates already up, before the first election: a standby that started last
+    // must not take over for the moment its history takes to arrive.
+    coordinator.election.live = live_candidates(&session, &keys).await;
+    coordinator.election.live.insert(me);
+    coordinator.elect().await;
     loop {
         let handled = tokio::select! {
             _ = shutdown.cancelled() => break,
@@ -191,6 +207,9 @@ pub async fn run(
             s = intent_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_intent(&s).await; Ok(()) }
             s = state_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_state(&s).await; Ok(()) }
             q = queryable.recv_async() => { let Ok(q) = q else { break }; coordinator.on_query(q); Ok(()) }
+            s = candidates_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_candidate(&s).await; Ok(()) }
+            s = plans_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_heard_plan(&s).await; Ok(()) }
+            s = status_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_heard_status(&s).await; Ok(()) }
             _ = tick.tick() => { coordinator.on_tick(); Ok(()) }
             done = coordinator.round_finished() => coordinator.on_round_finished(done).await,
         };
@@ -200,8 +219,36 @@ pub async fn run(
         coordinator.start_round_if_due();
     }
     let summary = coordinator.shutdown().await;
-    drop(token);
+    drop(candidate);
     Ok(summary)
+}
+
+/// The `(rank, id)` of the candidate tokens up now (a liveliness query, at most 1 s).
+async fn live_candidates(session: &zenoh::Session, keys: &FleetKeys) -> BTreeSet<(u32, Id)> {
+    let mut live = BTreeSet::new();
+    let Ok(replies) = session.liveliness().get(keys.candidates()).timeout(CANDIDATES_TIMEOUT).await else {
+        return live;
+    };
+    while let Ok(reply) = replies.recv_async().await {
+        if let Some(c) = reply.result().ok().and_then(|s| keys.candidate_of(s.key_expr().as_str())) {
+            live.insert(c);
+        }
+    }
+    live
+}
+
+/// How long the first election waits for the candidates already up.
+const CANDIDATES_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Who is active among the fleet's coordinators, as this one sees it.
+#[derive(Debug, Default)]
+struct Election {
+    /// The live candidates' `(rank, id)`, this one's included: the lowest is active.
+    live: BTreeSet<(u32, Id)>,
+    /// The highest term seen in another coordinator's plans or statuses.
+    max_term_seen: u64,
+    /// While active: its term and the coordinator token agents follow.
+    active: Option<(u64, LivelinessToken)>,
 }
 
 /// The network loop's state: what [`run`] keeps between events, one method per event.
@@ -237,6 +284,8 @@ struct Coordinator {
     tasks: TaskTracker,
     /// What the plan service's tasks share with the loop.
     service: Arc<PlanService>,
+    /// Whether this coordinator is the active one, and its term.
+    election: Election,
 }
 
 impl Coordinator {
@@ -272,6 +321,7 @@ impl Coordinator {
             recent_rounds: VecDeque::new(),
             tasks: TaskTracker::new(),
             service,
+            election: Election::default(),
         })
     }
 
@@ -323,11 +373,105 @@ impl Coordinator {
 
     /// A plan-service query: answered by a task of its own, beside the loop.
     fn on_query(&self, query: Query) {
+        if self.election.active.is_none() {
+            // Standing by: the active coordinator answers.
+            return;
+        }
         let service = Arc::clone(&self.service);
         self.tasks.spawn(async move {
             let Ok(_slot) = service.slots.acquire().await else { return };
             serve_query(query, &service).await
         });
+    }
+
+    /// A coordinator's candidate token appeared or vanished: elect again.
+    async fn on_candidate(&mut self, sample: &Sample) {
+        let Some(candidate) = self.keys.candidate_of(sample.key_expr().as_str()) else { return };
+        if sample.kind() == SampleKind::Put {
+            self.election.live.insert(candidate);
+        } else if candidate != self.me() {
+            self.election.live.remove(&candidate);
+        }
+        self.elect().await;
+    }
+
+    /// This coordinator's `(rank, id)`.
+    fn me(&self) -> (u32, Id) {
+        (self.config.rank, self.config.id.clone())
+    }
+
+    /// Becomes active when this is the lowest live candidate, stands by when it is not.
+    async fn elect(&mut self) {
+        let lowest = self.election.live.first().cloned();
+        let mine = lowest.as_ref() == Some(&self.me());
+        match (&self.election.active, mine) {
+            (None, true) => self.take_over().await,
+            (Some(_), false) => self.stand_by("a coordinator of lower rank is up"),
+            _ => {}
+        }
+    }
+
+    /// Becomes active with a term above every term seen: declares the coordinator token
+    /// (agents re-announce their intents) and plans from the commitments it mirrored.
+    async fn take_over(&mut self) {
+        let unix_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
+        let term = (self.election.max_term_seen + 1).max(unix_ms);
+        match self.session.liveliness().declare_token(self.keys.coordinator_alive()).await {
+            Ok(token) => {
+                self.election.active = Some((term, token));
+                self.fleet.on_takeover();
+                tracing::info!(term, rank = self.config.rank, "active");
+            }
+            Err(e) => tracing::warn!("cannot declare the coordinator token; standing by: {e}"),
+        }
+    }
+
+    /// Stops being active: its token goes, its running round is dropped.
+    fn stand_by(&mut self, why: &str) {
+        if self.election.active.take().is_some() {
+            if let Some(r) = self.running.take() {
+                r.abort();
+            }
+            tracing::info!(rank = self.config.rank, "standing by: {why}");
+        }
+    }
+
+    /// This coordinator's term while active.
+    fn term(&self) -> Option<u64> {
+        self.election.active.as_ref().map(|(term, _)| *term)
+    }
+
+    /// A term heard from another coordinator: a higher one than this one's means that one
+    /// took over (this one was cut off, or started late): stand by.
+    fn on_term(&mut self, term: u64) {
+        self.election.max_term_seen = self.election.max_term_seen.max(term);
+        if self.term().is_some_and(|mine| term > mine) {
+            self.stand_by("another coordinator holds a higher term");
+        }
+    }
+
+    /// A plan published on the fleet: another coordinator's is mirrored while standing by.
+    async fn on_heard_plan(&mut self, sample: &Sample) {
+        let Ok(plan) = wire::decode::<wire::Plan>(&sample.payload().to_bytes(), &self.service.limits) else { return };
+        if plan.coordinator.as_ref() == Some(&self.config.id) {
+            return;
+        }
+        self.on_term(plan.term.unwrap_or(0));
+        if self.election.active.is_none() {
+            self.fleet.on_heard_plan(&plan);
+        }
+    }
+
+    /// A status published on the fleet: another coordinator's term.
+    async fn on_heard_status(&mut self, sample: &Sample) {
+        let Ok(status) = wire::decode::<CoordinatorStatus>(&sample.payload().to_bytes(), &self.service.limits) else {
+            return;
+        };
+        if status.coordinator != self.config.id {
+            self.on_term(status.term.unwrap_or(0));
+        }
     }
 
     /// The period passed: the next round looks at the fleet even if nothing changed.
@@ -348,6 +492,10 @@ impl Coordinator {
     async fn on_round_finished(&mut self, done: Result<RoundResult, JoinError>) -> Result<(), CoordinatorError> {
         self.running = None;
         let round = done??;
+        if self.election.active.is_none() {
+            // It stood by while the round ran: another coordinator plans now.
+            return Ok(());
+        }
         let took = round.started.elapsed();
         if self.recent_rounds.len() == LEAD_WINDOW {
             self.recent_rounds.pop_front();
@@ -377,7 +525,11 @@ impl Coordinator {
     /// Records a round's decisions in the fleet and publishes its plans and its status.
     async fn publish(&mut self, round: &FinishedRound) {
         self.round_id += 1;
-        let plans = self.fleet.apply(self.round_id, &round.agents, &round.outcome);
+        let mut plans = self.fleet.apply(self.round_id, &round.agents, &round.outcome);
+        for plan in &mut plans {
+            plan.term = self.term();
+            plan.coordinator = Some(self.config.id.clone());
+        }
         for plan in &plans {
             if let Some(p) = self.plan_pubs.get(&plan.agent) {
                 net::put(p, plan).await;
@@ -394,6 +546,7 @@ impl Coordinator {
             latency_ms,
             rejected_total,
         );
+        let status = CoordinatorStatus { term: self.term(), ..status };
         net::put(&self.status_pub, &status).await;
         self.summary.rounds += 1;
         if !plans.is_empty() {
@@ -413,6 +566,9 @@ impl Coordinator {
         else {
             return;
         };
+        if self.election.active.is_none() {
+            return;
+        }
         self.fleet.dirty = false;
         self.fleet.expire_lost(now_s, wall);
         let agents = self.fleet.round_agents();
@@ -498,6 +654,7 @@ fn status_of(
         icr_after: outcome.icr_after,
         held: ids(|d| matches!(d, Decision::Hold(_))),
         kept_last: ids(|d| matches!(d, Decision::KeepLast(_))),
+        term: None,
         rejected_total,
     }
 }

@@ -27,6 +27,7 @@ fn config(fleet: &str) -> CoordinatorConfig {
         lead_s: 0.2,
         round_budget: Duration::from_millis(150),
         period: Duration::from_millis(500),
+        rank: 0,
     }
 }
 

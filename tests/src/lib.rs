@@ -131,6 +131,40 @@ impl RunningCoordinator {
         Ok(Self { shutdown, handle, session })
     }
 
+    /// Starts a coordinator that may stand by (another of lower rank is active) and returns
+    /// once its candidate token is visible on the fabric.
+    pub async fn start_standby(
+        fabric: &Fabric,
+        config: CoordinatorConfig,
+        planner: Arc<Planner>,
+    ) -> anyhow::Result<Self> {
+        let keys = FleetKeys::new(&config.fleet);
+        let probe = fabric.session().await?;
+        let mine = keys.candidate(config.rank, &config.id);
+        let alive = probe.liveliness().declare_subscriber(&mine).history(true).await.map_err(|e| anyhow!("{e}"))?;
+        let session = fabric.session().await?;
+        let shutdown = CancellationToken::new();
+        let handle = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
+        within(Duration::from_secs(30), "the coordinator's candidate token", async {
+            while let Ok(s) = alive.recv_async().await {
+                if s.kind() == SampleKind::Put {
+                    return;
+                }
+            }
+        })
+        .await?;
+        probe.close().await.map_err(|e| anyhow!("{e}"))?;
+        Ok(Self { shutdown, handle, session })
+    }
+
+    /// Kills it as a crash would: its task is dropped mid-whatever and its session closed
+    /// under it, so that the router drops its tokens (nothing is shut down in order).
+    pub async fn kill(self) -> anyhow::Result<()> {
+        self.handle.abort();
+        let _ = self.handle.await;
+        self.session.close().await.map_err(|e| anyhow!("{e}"))
+    }
+
     /// Stops it (its token vanishes) and returns what it did.
     pub async fn stop(self) -> anyhow::Result<RunSummary> {
         self.shutdown.cancel();

@@ -25,6 +25,8 @@ fn follow(seq: u64, time_base_s: f64, from: Point) -> Plan {
         keep_seq: None,
         time_base_s,
         trajectory: to_rows(&line),
+        term: None,
+        coordinator: None,
     }
 }
 

@@ -9,7 +9,8 @@
 //! | `ntm/v1/<fleet>/coordinator/rejection` | [`crate::Rejection`] | coordinator |
 //! | `ntm/v1/<fleet>/coordinator/plan_service` | query: [`crate::PlanRequest`] → [`crate::PlanReply`] | coordinator (queryable) |
 //! | `ntm/v1/<fleet>/alive/agent/<agent>` | liveliness token | agent |
-//! | `ntm/v1/<fleet>/alive/coordinator` | liveliness token | coordinator |
+//! | `ntm/v1/<fleet>/alive/coordinator` | liveliness token | the active coordinator |
+//! | `ntm/v1/<fleet>/alive/candidate/<rank>/<id>` | liveliness token | every coordinator (`rank` zero-padded to 10 digits) |
 
 use crate::Id;
 
@@ -78,6 +79,24 @@ impl FleetKeys {
     /// `ntm/v1/<fleet>/alive/coordinator`
     pub fn coordinator_alive(&self) -> String {
         format!("{}/alive/coordinator", self.root)
+    }
+    /// `ntm/v1/<fleet>/alive/candidate/<rank>/<id>`, the rank zero-padded to ten digits so
+    /// that the keys sort by rank.
+    pub fn candidate(&self, rank: u32, id: &Id) -> String {
+        format!("{}/alive/candidate/{rank:010}/{id}", self.root)
+    }
+    /// Every coordinator's candidate token: `ntm/v1/<fleet>/alive/candidate/*/*`
+    pub fn candidates(&self) -> String {
+        format!("{}/alive/candidate/*/*", self.root)
+    }
+    /// The `(rank, id)` a candidate key of this fleet names, if it is one.
+    pub fn candidate_of(&self, key: &str) -> Option<(u32, Id)> {
+        let rest = key.strip_prefix(&self.root)?.strip_prefix("/alive/candidate/")?;
+        let (rank, id) = rest.split_once('/')?;
+        if rank.len() != 10 || !rank.bytes().all(|b| b.is_ascii_digit()) {
+            return None;
+        }
+        Some((rank.parse().ok()?, Id::try_from(id).ok()?))
     }
     /// Everything of this fleet, for monitors: `ntm/v1/<fleet>/**`
     pub fn everything(&self) -> String {

@@ -217,6 +217,14 @@ pub struct Plan {
     /// For `follow`: `[t_s, x, y, z]` rows; empty for `hold` and `keep_last`.
     #[serde(deserialize_with = "lenient::rows")]
     pub trajectory: Vec<[f64; 4]>,
+    /// The coordinator's term: it increases with every takeover (WIRE.md, *Failover*).
+    /// An agent follows only the highest term it has seen. Absent: 0 (a coordinator
+    /// without standbys).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub term: Option<u64>,
+    /// The coordinator that sent it. Absent for a coordinator without standbys.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coordinator: Option<Id>,
 }
 
 impl WireMessage for Plan {
@@ -333,6 +341,9 @@ pub struct CoordinatorStatus {
     pub kept_last: Vec<Id>,
     /// Payloads rejected since the coordinator started.
     pub rejected_total: u64,
+    /// The coordinator's term (see [`Plan::term`]); absent: 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub term: Option<u64>,
 }
 
 impl WireMessage for CoordinatorStatus {

@@ -44,6 +44,8 @@ fn plan() -> Plan {
         keep_seq: None,
         time_base_s: 12.5,
         trajectory: vec![[0.0, -0.5, 0.25, 0.5], [1.0, 0.0, 0.0, 0.5], [2.0, 0.75, -0.5, 0.25]],
+        term: None,
+        coordinator: None,
     }
 }
 
@@ -290,6 +292,7 @@ fn every_message_round_trips() {
         held: vec![id("a3")],
         kept_last: vec![],
         rejected_total: 2,
+        term: Some(1_700_000_000_123),
     });
     round(Rejection {
         v: 1,

@@ -4,11 +4,13 @@
 //! run by hand (`cargo test --release -p ntm-tests -- --ignored faults`).
 
 use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle, ProxyStats};
 use ntm_tests::{Fabric, RunningCoordinator, close_all, within};
+use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, Id, Limits};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio_util::sync::CancellationToken;
@@ -147,4 +149,103 @@ async fn a_drone_whose_plans_come_late_refuses_them_until_one_comes_in_time() ->
     assert_safe_arrivals(&run.report);
     assert!(run.report.late_refused >= 1, "the slow drone refused late plans: {}", run.report.late_refused);
     Ok(())
+}
+
+/// A plan heard on the fleet: when, from which coordinator, of which term.
+#[derive(Clone, Debug)]
+struct Heard {
+    at: std::time::Instant,
+    coordinator: Option<ntm_wire::Id>,
+    term: u64,
+}
+
+/// Records every plan of `fleet` published on the fabric, until the session closes.
+async fn listen_to_plans(session: &zenoh::Session, fleet: &str) -> anyhow::Result<Arc<Mutex<Vec<Heard>>>> {
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let heard = Arc::new(Mutex::new(Vec::new()));
+    let sub = session.declare_subscriber(keys.plans()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let limits = Limits { bounds: scene().0.bounds };
+    let log = Arc::clone(&heard);
+    tokio::spawn(async move {
+        while let Ok(s) = sub.recv_async().await {
+            if let Ok(p) = wire::decode::<wire::Plan>(&s.payload().to_bytes(), &limits) {
+                let h = Heard { at: std::time::Instant::now(), coordinator: p.coordinator, term: p.term.unwrap_or(0) };
+                log.lock().expect("log").push(h);
+            }
+        }
+    });
+    Ok(heard)
+}
+
+/// Waits until some drone of `fleet` reports `mode`.
+async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let limits = Limits { bounds: scene().0.bounds };
+    let states = session.declare_subscriber(keys.states()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
+        while let Ok(s) = states.recv_async().await {
+            if wire::decode::<AgentState>(&s.payload().to_bytes(), &limits).is_ok_and(|st| st.mode == mode) {
+                return;
+            }
+        }
+    })
+    .await
+}
+
+fn coordinator(fleet: &str, rank: u32) -> ntm_coordinator::CoordinatorConfig {
+    ntm_coordinator::CoordinatorConfig {
+        id: Id::try_from(format!("c{rank}")).expect("id"),
+        rank,
+        ..coordinator_config(fleet)
+    }
+}
+
+/// Scenario 3, in process: the active coordinator is killed mid-mission with a standby
+/// up; the standby takes over with a higher term, treating the plans it heard as
+/// commitments. Every drone arrives, no collision, no plan lost, and no plan of the old
+/// coordinator follows the first of the new one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let fabric = Fabric::start().await?;
+    let watcher = fabric.session().await?;
+    let heard = listen_to_plans(&watcher, "ffo").await?;
+    let first = RunningCoordinator::start(&fabric, coordinator("ffo", 0), planner()).await?;
+    let second = RunningCoordinator::start_standby(&fabric, coordinator("ffo", 1), planner()).await?;
+    let sessions = fabric.sessions(16).await?;
+    let mut config = swarm_config("ffo", missions(16, 3, "r"));
+    // Four join late (mission s), after the kill: only the standby can plan them.
+    config.joins = (12..16).map(|i| (i, 10.0 + (i - 12) as f64)).collect();
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    wait_for_mode(&watcher, "ffo", AgentMode::Flying).await?;
+    let killed_at = std::time::Instant::now();
+    first.kill().await?;
+    let (report, sessions) = within(Duration::from_secs(300), "the swarm", swarm).await??;
+    let report = report?;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_safe_arrivals(&report);
+    assert_eq!(report.plan_gaps, 0, "plans lost");
+    let summary = second.stop().await?;
+    assert!(summary.planning_rounds > 0, "the standby planned after the takeover: {summary:?}");
+    let heard = heard.lock().expect("log").clone();
+    fn from<'a>(heard: &'a [Heard], id: &'a str) -> impl Iterator<Item = &'a Heard> + 'a {
+        heard.iter().filter(move |h| h.coordinator.as_ref().map(|c| c.as_str()) == Some(id))
+    }
+    let takeover = from(&heard, "c1").next().expect("a plan of the new coordinator");
+    assert!(
+        from(&heard, "c0").all(|h| h.at < takeover.at),
+        "the old coordinator published after the new one's first plan"
+    );
+    assert!(from(&heard, "c0").all(|h| h.term < takeover.term), "the new term is higher");
+    eprintln!(
+        "takeover: first plan of the standby {:.3} s (wall) after the kill",
+        (takeover.at - killed_at).as_secs_f64()
+    );
+    close_all(sessions).await?;
+    watcher.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    fabric.close().await
 }

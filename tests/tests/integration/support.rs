@@ -28,6 +28,7 @@ pub fn coordinator_config(fleet: &str) -> CoordinatorConfig {
         lead_s: 0.2,
         round_budget: Duration::from_millis(150),
         period: Duration::from_millis(200),
+        rank: 0,
     }
 }
 
