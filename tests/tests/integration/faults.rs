@@ -249,3 +249,119 @@ async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow:
     watcher.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     fabric.close().await
 }
+
+/// The release `coordinator` binary beside this test binary (`target/release/deps/..`).
+fn coordinator_binary() -> anyhow::Result<std::path::PathBuf> {
+    let exe = std::env::current_exe()?;
+    let dir = exe.parent().and_then(|d| d.parent()).ok_or_else(|| anyhow::anyhow!("no target folder above {exe:?}"))?;
+    let bin = dir.join("coordinator");
+    anyhow::ensure!(
+        bin.exists(),
+        "{} is missing: build it first (cargo build --release -p ntm-coordinator)",
+        bin.display()
+    );
+    Ok(bin)
+}
+
+/// Scenario 3 with real processes: four coordinator processes (ranks 0 to 3) on the
+/// fabric's router, 64 drones; the active one is killed with SIGKILL three times during
+/// the mission (a standby each time). Prints the takeover times.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "full size with real processes (minutes); needs the release coordinator binary; figures in the README"]
+async fn the_active_coordinator_process_is_killed_three_times() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let bin = coordinator_binary()?;
+    let fabric = Fabric::start().await?;
+    let watcher = fabric.session().await?;
+    let heard = listen_to_plans(&watcher, "fkill").await?;
+    let keys = FleetKeys::new(&Id::try_from("fkill")?);
+    let candidates = watcher
+        .liveliness()
+        .declare_subscriber(keys.candidates())
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut children = Vec::new();
+    for rank in 0..4u32 {
+        let child = tokio::process::Command::new(&bin)
+            .args([
+                "--env",
+                crate::support::ENV,
+                "--fleet",
+                "fkill",
+                "--id",
+                &format!("c{rank}"),
+                "--rank",
+                &rank.to_string(),
+            ])
+            .args(["--mode", "client", "--connect", &fabric.endpoint, "--no-multicast-scouting"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .kill_on_drop(true)
+            .spawn()?;
+        children.push(child);
+    }
+    within(Duration::from_secs(60), "four candidate tokens", async {
+        let mut up = std::collections::BTreeSet::new();
+        while let Ok(s) = candidates.recv_async().await {
+            up.insert(s.key_expr().to_string());
+            if up.len() == 4 {
+                return;
+            }
+        }
+    })
+    .await?;
+    let sessions = fabric.sessions(64).await?;
+    let mut config = swarm_config("fkill", missions(64, 1, "k"));
+    config.speedup = 2.0;
+    // A quarter join during the mission, so that every new active coordinator has drones
+    // to take off.
+    config.joins = (48..64).map(|i| (i, 4.0 + 2.0 * (i - 48) as f64)).collect();
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    wait_for_mode(&watcher, "fkill", AgentMode::Flying).await?;
+    let mut kills = Vec::new();
+    for (k, child) in children.iter_mut().take(3).enumerate() {
+        tokio::time::sleep(Duration::from_secs(if k == 0 { 2 } else { 5 })).await;
+        child.start_kill()?; // SIGKILL
+        kills.push(std::time::Instant::now());
+        let _ = child.wait().await;
+    }
+    let (report, sessions) = within(Duration::from_secs(400), "the swarm", swarm).await??;
+    let report = report?;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_safe_arrivals(&report);
+    let heard = heard.lock().expect("log").clone();
+    for (k, killed_at) in kills.iter().enumerate() {
+        let next = format!("c{}", k + 1);
+        let first = heard.iter().find(|h| h.coordinator.as_ref().map(|c| c.as_str()) == Some(next.as_str()));
+        match first {
+            Some(h) => eprintln!(
+                "kill {}: first plan of {next} {:.3} s (wall) after it",
+                k + 1,
+                (h.at - *killed_at).as_secs_f64()
+            ),
+            None => eprintln!("kill {}: {next} published no plan", k + 1),
+        }
+        let old = format!("c{k}");
+        if let Some(h) = first {
+            assert!(
+                heard
+                    .iter()
+                    .filter(|x| x.coordinator.as_ref().map(|c| c.as_str()) == Some(old.as_str()))
+                    .all(|x| x.at < h.at),
+                "{old} published after {next} took over"
+            );
+        }
+    }
+    for mut c in children {
+        let _ = c.start_kill();
+        let _ = c.wait().await;
+    }
+    close_all(sessions).await?;
+    watcher.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    fabric.close().await
+}
