@@ -1,15 +1,13 @@
-# ntm: the coordinator and the simulator in one image.
-#   docker build -t ntm .
+# ntm: the coordinator and the simulator in one image, built from nothing (no registry,
+# no base image): scripts/docker-image.sh stages the release binaries, the bundled models
+# and exactly the shared libraries the binaries link (with the dynamic loader) into a
+# folder, and builds this file in it.
+#
+#   scripts/docker-image.sh          # → image ntm:local
+#
 # The image runs `coordinator ...` or `agent-sim ...` (see docker-compose.yml).
-
-FROM rust:1.95-bookworm AS build
-WORKDIR /src
-COPY . .
-RUN cargo build --release --locked -p ntm-coordinator -p ntm-agent-sim
-
-FROM debian:bookworm-slim
-COPY --from=build /src/target/release/coordinator /src/target/release/agent-sim /usr/local/bin/
-# The bundled models, where the binaries look first after $NTM_WEIGHTS_DIR: weights/ beside them.
-COPY --from=build /src/models/weights /usr/local/bin/weights
+FROM scratch
+COPY rootfs/ /
+ENV PATH=/usr/local/bin
 WORKDIR /out
 CMD ["coordinator", "--help"]
