@@ -47,13 +47,13 @@ pub enum NetError {
         detail: String,
     },
     /// Zenoh failed (opening the session, declaring an entity).
-    #[error("zenoh: {0}")]
-    Zenoh(String),
+    #[error("zenoh")]
+    Zenoh(#[source] zenoh::Error),
 }
 
 impl From<zenoh::Error> for NetError {
     fn from(e: zenoh::Error) -> Self {
-        Self::Zenoh(e.to_string())
+        Self::Zenoh(e)
     }
 }
 

@@ -56,7 +56,7 @@ pub struct CheckpointMeta {
 pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
     let bytes = std::fs::read(path).map_err(|e| NtmError::Io(path.to_owned(), e))?;
     let meta: CheckpointMeta =
-        serde_json::from_slice(&bytes).map_err(|e| NtmError::Checkpoint(format!("{}: {e}", path.display())))?;
+        serde_json::from_slice(&bytes).map_err(|source| NtmError::Record { path: path.to_owned(), source })?;
     if meta.format != CHECKPOINT_FORMAT {
         return Err(NtmError::Checkpoint(format!(
             "{}: format {} (this build reads {CHECKPOINT_FORMAT})",
@@ -70,7 +70,7 @@ pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
 /// Writes `tensors` as safetensors to `path` atomically ([`write_atomic`]).
 pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), NtmError> {
     let bytes = safetensors::serialize(tensors.iter(), None)
-        .map_err(|e| NtmError::Checkpoint(format!("{}: cannot serialize the tensors: {e}", path.display())))?;
+        .map_err(|source| NtmError::Serialize { path: path.to_owned(), source })?;
     write_atomic(path, &bytes).map_err(|e| NtmError::Io(path.to_owned(), e))
 }
 
@@ -83,7 +83,8 @@ pub fn write_checkpoint(
     meta: &CheckpointMeta,
 ) -> Result<(), NtmError> {
     write_tensors(weights, tensors)?;
-    let json = serde_json::to_vec_pretty(meta).map_err(|e| NtmError::Checkpoint(e.to_string()))?;
+    let json =
+        serde_json::to_vec_pretty(meta).map_err(|source| NtmError::Record { path: meta_path.to_owned(), source })?;
     write_atomic(meta_path, &json).map_err(|e| NtmError::Io(meta_path.to_owned(), e))
 }
 

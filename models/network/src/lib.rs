@@ -57,6 +57,24 @@ pub enum NtmError {
     /// A checkpoint is corrupt, truncated or does not fit its configuration.
     #[error("checkpoint: {0}")]
     Checkpoint(String),
+    /// A checkpoint's JSON could not be read or written.
+    #[error("checkpoint record {}", .path.display())]
+    Record {
+        /// The JSON file.
+        path: PathBuf,
+        /// serde_json's words.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// Tensors could not be serialized as safetensors.
+    #[error("cannot serialize the tensors of {}", .path.display())]
+    Serialize {
+        /// The file they were for.
+        path: PathBuf,
+        /// The safetensors error.
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
     /// The checkpoint was trained on another scene.
     #[error(
         "the model was trained on scene '{trained}' (fingerprint {trained_fingerprint:.12}…), not on '{scene}' ({scene_fingerprint:.12}…)"
