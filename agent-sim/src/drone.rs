@@ -107,7 +107,7 @@ pub struct Drone {
     /// The highest coordinator term seen in a plan: plans of a lower term come from a
     /// coordinator that another has replaced, and are ignored.
     term: u64,
-    /// Plans ignored because their term was below [`Drone::term`].
+    /// Plans ignored because their term was below the highest term seen.
     pub old_term_ignored: u64,
     intent_seq: u64,
     state_seq: u64,
