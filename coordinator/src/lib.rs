@@ -351,7 +351,15 @@ impl Coordinator {
         if let Err(rejection) = self.fleet.on_intent(sample.key_expr().as_str(), &bytes, &self.planner, Instant::now())
         {
             tracing::warn!(key = %rejection.key, reason = ?rejection.reason, "{}", rejection.detail);
-            net::put(&self.rejection_pub, &rejection).await;
+            self.reject(&rejection).await;
+        }
+    }
+
+    /// Publishes a rejection, while active (a standby counts it but leaves the telling to
+    /// the active coordinator, so that a sender hears of it once).
+    async fn reject(&self, rejection: &Rejection) {
+        if self.election.active.is_some() {
+            net::put(&self.rejection_pub, rejection).await;
         }
     }
 
@@ -367,7 +375,7 @@ impl Coordinator {
                 reason: e.reason(),
                 detail: e.to_string(),
             };
-            net::put(&self.rejection_pub, &rejection).await;
+            self.reject(&rejection).await;
         }
     }
 
