@@ -51,9 +51,6 @@ pub enum SimError {
         #[source]
         source: scenario::ScenarioError,
     },
-    /// The scene could not be loaded.
-    #[error("scene: {0}")]
-    Scene(String),
     /// Zenoh failed.
     #[error(transparent)]
     Net(#[from] ntm_net::NetError),

@@ -3,7 +3,7 @@
 //! a truncated one under its final name.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ntm_common::file::write_atomic;
 use ntm_common::stats::Spread;
@@ -30,8 +30,7 @@ pub fn write_report(path: &Path, report: &SwarmReport) -> Result<(), SimError> {
 }
 
 /// Draws the scene with the flown trajectories (drones with fewer than two points are
-/// skipped). The renderer writes a file itself, so it draws into a temporary file next to
-/// `path` (same extension: it picks the format) that is then written atomically.
+/// skipped), atomically (the renderer's own guarantee).
 pub fn write_png(path: &Path, scene: &Scene, flown: &[(Id, Vec<[f32; 4]>)]) -> Result<(), SimError> {
     let trajectories: Vec<Trajectory> = flown
         .iter()
@@ -41,22 +40,7 @@ pub fn write_png(path: &Path, scene: &Scene, flown: &[(Id, Vec<[f32; 4]>)]) -> R
             Trajectory::from_arrays(&rows).ok()
         })
         .collect();
-    let drawn = drawing_for(path);
-    let result = ntm_render::render_png(scene, &trajectories, &drawn)
-        .map_err(SimError::Render)
-        .and_then(|()| std::fs::read(&drawn).map_err(|source| SimError::Write { path: drawn.clone(), source }))
-        .and_then(|bytes| write(path, &bytes));
-    // Best effort: a leftover drawing is harmless but untidy.
-    let _ = std::fs::remove_file(&drawn);
-    result
-}
-
-/// Where [`write_png`] draws: `a/b.png` → `a/b.draft.png`.
-fn drawing_for(path: &Path) -> PathBuf {
-    match path.extension() {
-        Some(ext) => path.with_extension(format!("draft.{}", ext.to_string_lossy())),
-        None => path.with_extension("draft"),
-    }
+    ntm_render::render_png(scene, &trajectories, path).map_err(SimError::Render)
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), SimError> {

@@ -184,9 +184,11 @@ pub async fn run(
     let state_sub = session.declare_subscriber(keys.states()).with(net::queue()).await?;
     let queryable = session.declare_queryable(keys.plan_service()).with(net::queue()).await?;
     // Another coordinator's plans and statuses: a standby mirrors the plans as commitments,
-    // and every coordinator learns the highest term in use.
-    let plans_sub = session.declare_subscriber(keys.plans()).with(net::queue()).await?;
-    let status_sub = session.declare_subscriber(keys.status()).with(net::queue()).await?;
+    // and every coordinator learns the highest term in use. Its own are not delivered back
+    // (remote origin only): the active one would decode every plan it sends, for nothing.
+    let remote = zenoh::sample::Locality::Remote;
+    let plans_sub = session.declare_subscriber(keys.plans()).allowed_origin(remote).with(net::queue()).await?;
+    let status_sub = session.declare_subscriber(keys.status()).allowed_origin(remote).with(net::queue()).await?;
     let candidates_sub =
         session.liveliness().declare_subscriber(keys.candidates()).history(true).with(net::queue()).await?;
     let mut tick = tokio::time::interval(config.period);

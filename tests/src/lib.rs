@@ -108,27 +108,8 @@ pub struct RunningCoordinator {
 impl RunningCoordinator {
     /// Starts a coordinator and returns once its liveliness token is visible on the fabric.
     pub async fn start(fabric: &Fabric, config: CoordinatorConfig, planner: Arc<Planner>) -> anyhow::Result<Self> {
-        let keys = FleetKeys::new(&config.fleet);
-        let probe = fabric.session().await?;
-        let alive = probe
-            .liveliness()
-            .declare_subscriber(keys.coordinator_alive())
-            .history(true)
-            .await
-            .map_err(|e| anyhow!("{e}"))?;
-        let session = fabric.session().await?;
-        let shutdown = CancellationToken::new();
-        let handle = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
-        within(Duration::from_secs(30), "the coordinator's liveliness token", async {
-            while let Ok(s) = alive.recv_async().await {
-                if s.kind() == SampleKind::Put {
-                    return;
-                }
-            }
-        })
-        .await?;
-        probe.close().await.map_err(|e| anyhow!("{e}"))?;
-        Ok(Self { shutdown, handle, session })
+        let token = FleetKeys::new(&config.fleet).coordinator_alive();
+        Self::start_until(fabric, config, planner, token, "the coordinator's liveliness token").await
     }
 
     /// Starts a coordinator that may stand by (another of lower rank is active) and returns
@@ -138,14 +119,24 @@ impl RunningCoordinator {
         config: CoordinatorConfig,
         planner: Arc<Planner>,
     ) -> anyhow::Result<Self> {
-        let keys = FleetKeys::new(&config.fleet);
+        let token = FleetKeys::new(&config.fleet).candidate(config.rank, &config.id);
+        Self::start_until(fabric, config, planner, token, "the coordinator's candidate token").await
+    }
+
+    /// Starts a coordinator and returns once a liveliness token on `token` is visible.
+    async fn start_until(
+        fabric: &Fabric,
+        config: CoordinatorConfig,
+        planner: Arc<Planner>,
+        token: String,
+        what: &str,
+    ) -> anyhow::Result<Self> {
         let probe = fabric.session().await?;
-        let mine = keys.candidate(config.rank, &config.id);
-        let alive = probe.liveliness().declare_subscriber(&mine).history(true).await.map_err(|e| anyhow!("{e}"))?;
+        let alive = probe.liveliness().declare_subscriber(&token).history(true).await.map_err(|e| anyhow!("{e}"))?;
         let session = fabric.session().await?;
         let shutdown = CancellationToken::new();
         let handle = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
-        within(Duration::from_secs(30), "the coordinator's candidate token", async {
+        within(Duration::from_secs(30), what, async {
             while let Ok(s) = alive.recv_async().await {
                 if s.kind() == SampleKind::Put {
                     return;

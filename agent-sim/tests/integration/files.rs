@@ -97,7 +97,7 @@ fn a_failed_write_names_the_file_and_keeps_the_io_error_as_its_cause() {
 }
 
 #[test]
-fn a_picture_is_drawn_under_its_name_and_its_draft_removed() {
+fn a_picture_is_drawn_under_its_name_and_nothing_else_is_left() {
     let dir = folder("png");
     let path = dir.join("flown.png");
     let scene = Scene::builtin("stonehenge").expect("scene");

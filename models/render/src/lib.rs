@@ -1,6 +1,7 @@
 //! Pictures of a scene a person can read: a top view with height colours and axes in
 //! normalized units, and a shaded perspective view, side by side in one PNG;
-//! trajectories, if given, are drawn over both.
+//! trajectories, if given, are drawn over both; and charts. Every picture is written
+//! atomically (a failed drawing leaves the file as it was).
 
 use std::path::Path;
 
@@ -51,15 +52,38 @@ fn trajectory_colour(i: usize) -> RGBColor {
 
 /// Renders `scene` (and `trajectories`, if any) to a PNG at `path`.
 pub fn render_png(scene: &Scene, trajectories: &[Trajectory], path: &Path) -> Result<(), RenderError> {
-    let fail = |detail: String| RenderError::Draw { path: path.display().to_string(), detail };
-    register_font().map_err(fail)?;
-    let root = BitMapBackend::new(path, (2 * VIEW_PX, VIEW_PX + 40)).into_drawing_area();
-    draw(scene, trajectories, &root).map_err(|e| fail(e.to_string()))?;
-    root.present().map_err(|e| fail(e.to_string()))
+    png(path, (2 * VIEW_PX, VIEW_PX + 40), |root| draw(scene, trajectories, root))
 }
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+fn draw_error(path: &Path, detail: String) -> RenderError {
+    RenderError::Draw { path: path.display().to_string(), detail }
+}
+
+/// Draws a `size` (pixels) picture with `paint` and writes it to `path` atomically: the
+/// backend writes the file itself, so it draws into `<path>.tmp.png` beside it (the
+/// extension picks the format), which is synced and renamed over `path`; a failed drawing
+/// leaves `path` as it was.
+fn png(path: &Path, size: (u32, u32), paint: impl FnOnce(&Area) -> DrawResult) -> Result<(), RenderError> {
+    register_font().map_err(|d| draw_error(path, d))?;
+    let tmp = path.with_extension("tmp.png");
+    let drawn = (|| -> DrawResult {
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
+        paint(&root)?;
+        root.present()?;
+        drop(root);
+        std::fs::File::open(&tmp)?.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    })();
+    if drawn.is_err() {
+        // Best effort: a leftover temporary picture is harmless but untidy.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    drawn.map_err(|e| draw_error(path, e.to_string()))
+}
 
 fn draw(scene: &Scene, trajectories: &[Trajectory], root: &Area) -> DrawResult {
     root.fill(&WHITE)?;
@@ -252,18 +276,15 @@ pub fn line_chart_png(
     y_desc: &str,
     series: &[Series],
 ) -> Result<(), RenderError> {
-    let fail = |detail: String| RenderError::Draw { path: path.display().to_string(), detail };
-    register_font().map_err(fail)?;
     let pts = || series.iter().flat_map(|(_, p)| p.iter()).filter(|(x, y)| *x > 0.0 && *y > 0.0);
     let (x0, x1) = pts().fold((f64::MAX, f64::MIN), |(a, b), (x, _)| (a.min(*x), b.max(*x)));
     let (y0, y1) = pts().fold((f64::MAX, f64::MIN), |(a, b), (_, y)| (a.min(*y), b.max(*y)));
     if x0 > x1 || y0 > y1 {
-        return Err(fail("no positive points to draw".into()));
+        return Err(draw_error(path, "no positive points to draw".into()));
     }
-    let draw = || -> DrawResult {
-        let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    png(path, (900, 600), |root| {
         root.fill(&WHITE)?;
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(20)
             .x_label_area_size(45)
@@ -280,10 +301,8 @@ pub fn line_chart_png(
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
         }
         chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw().map_err(|e| fail(e.to_string()))
+    })
 }
 
 /// Grouped bars: one group per category, one bar per series (values in [0, 1]).
@@ -293,14 +312,11 @@ pub fn bar_chart_png(
     categories: &[String],
     series: &[(String, Vec<f64>)],
 ) -> Result<(), RenderError> {
-    let fail = |detail: String| RenderError::Draw { path: path.display().to_string(), detail };
-    register_font().map_err(fail)?;
     let top = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(0.0f64, f64::max).max(0.05) * 1.15;
     let (groups, bars) = (categories.len(), series.len().max(1));
-    let draw = || -> DrawResult {
-        let root = BitMapBackend::new(path, (1100, 600)).into_drawing_area();
+    png(path, (1100, 600), |root| {
         root.fill(&WHITE)?;
-        let mut chart = ChartBuilder::on(&root)
+        let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
             .margin(20)
             .x_label_area_size(60)
@@ -328,8 +344,6 @@ pub fn bar_chart_png(
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], colour.filled()));
         }
         chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw().map_err(|e| fail(e.to_string()))
+    })
 }

@@ -7,10 +7,10 @@ use std::time::Duration;
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
-use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, Id, Limits};
+use ntm_wire::{AgentMode, Id};
 use tokio_util::sync::CancellationToken;
 
-use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
+use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// Prints the swarm's report and asserts what every fabric test asks of it.
 fn assert_clean(r: &SwarmReport) {
@@ -87,21 +87,6 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     coordinator.stop().await?;
     close_all(sessions).await?;
     fabric.close().await
-}
-
-/// Waits until some drone of `fleet` reports `mode`.
-async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
-    let keys = FleetKeys::new(&Id::try_from(fleet)?);
-    let limits = Limits { bounds: scene().0.bounds };
-    let states = session.declare_subscriber(keys.states()).await.z()?;
-    within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
-        while let Ok(s) = states.recv_async().await {
-            if wire::decode::<AgentState>(&s.payload().to_bytes(), &limits).is_ok_and(|st| st.mode == mode) {
-                return;
-            }
-        }
-    })
-    .await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -10,12 +10,12 @@ use std::time::Duration;
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle, ProxyStats};
 use ntm_tests::{Fabric, RunningCoordinator, close_all, within};
-use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, Id, Limits};
+use ntm_wire::{self as wire, AgentMode, FleetKeys, Id, Limits};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio_util::sync::CancellationToken;
 
-use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
+use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// The faults of drone `i`'s link.
 type FaultPlan = Box<dyn Fn(usize) -> LinkFaults>;
@@ -76,6 +76,12 @@ fn assert_safe_arrivals(r: &SwarmReport) {
     assert_eq!(r.inter_collisions, 0, "inter-agent collisions: {:?}", r.collisions);
 }
 
+/// Every one of `drones` links was cut once, and sessions came back by themselves.
+fn assert_cut_and_reconnected(run: &Run, drones: usize) {
+    assert_eq!(run.cuts, drones, "every link was cut once");
+    assert!(run.connections > drones, "sessions reconnected by themselves: {} connections", run.connections);
+}
+
 /// Every link `one_way` ± `jitter` in both directions.
 fn slow(one_way: Duration, jitter: Duration) -> FaultPlan {
     let d = Delay { one_way, jitter };
@@ -107,8 +113,7 @@ async fn cut_links_sixteen_drones() -> anyhow::Result<()> {
     let plan = cut_once(5, Duration::from_secs(2), Duration::from_secs(6), Duration::from_secs(2));
     let run = fly_through("fcut", 16, 4, 2.0, plan).await?;
     assert_safe_arrivals(&run.report);
-    assert_eq!(run.cuts, 16, "every link was cut once");
-    assert!(run.connections > 16, "sessions reconnected by themselves: {} connections", run.connections);
+    assert_cut_and_reconnected(&run, 16);
     Ok(())
 }
 
@@ -128,8 +133,7 @@ async fn cut_links_sixty_four_drones() -> anyhow::Result<()> {
     let plan = cut_once(7, Duration::from_secs(3), Duration::from_secs(15), Duration::from_secs(2));
     let run = fly_through("fcut64", 64, 1, 1.0, plan).await?;
     assert_safe_arrivals(&run.report);
-    assert_eq!(run.cuts, 64, "every link was cut once");
-    assert!(run.connections > 64, "sessions reconnected by themselves: {} connections", run.connections);
+    assert_cut_and_reconnected(&run, 64);
     Ok(())
 }
 
@@ -175,21 +179,6 @@ async fn listen_to_plans(session: &zenoh::Session, fleet: &str) -> anyhow::Resul
         }
     });
     Ok(heard)
-}
-
-/// Waits until some drone of `fleet` reports `mode`.
-async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
-    let keys = FleetKeys::new(&Id::try_from(fleet)?);
-    let limits = Limits { bounds: scene().0.bounds };
-    let states = session.declare_subscriber(keys.states()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
-        while let Ok(s) = states.recv_async().await {
-            if wire::decode::<AgentState>(&s.payload().to_bytes(), &limits).is_ok_and(|st| st.mode == mode) {
-                return;
-            }
-        }
-    })
-    .await
 }
 
 fn coordinator(fleet: &str, rank: u32) -> ntm_coordinator::CoordinatorConfig {

@@ -9,7 +9,8 @@ use ntm_common::metrics::Thresholds;
 use ntm_common::{ExactSdf, Scene};
 use ntm_coordinator::planner::{Planner, PlannerSettings};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
-use ntm_wire::Id;
+use ntm_tests::{Z, within};
+use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, Id, Limits};
 
 /// The scene of every fabric test.
 pub const ENV: &str = "building_forest";
@@ -71,4 +72,19 @@ pub fn swarm_config(fleet: &str, missions: Vec<Mission>) -> SwarmConfig {
         joins: Vec::new(),
         departures: Vec::new(),
     }
+}
+
+/// Waits until some drone of `fleet` reports `mode`.
+pub async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let limits = Limits { bounds: scene().0.bounds };
+    let states = session.declare_subscriber(keys.states()).await.z()?;
+    within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
+        while let Ok(s) = states.recv_async().await {
+            if wire::decode::<AgentState>(&s.payload().to_bytes(), &limits).is_ok_and(|st| st.mode == mode) {
+                return;
+            }
+        }
+    })
+    .await
 }
