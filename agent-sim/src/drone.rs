@@ -8,7 +8,10 @@
 //!   committed motion. A `hold` before the first plan keeps it on the pad.
 //! - A `follow` plan takes effect at the plan's `time_base_s` (it keeps flying what it
 //!   flies until then). A `hold` makes it hover where it is at `time_base_s`.
-//!   `keep_last` changes nothing.
+//!   `keep_last` changes nothing. Plans taken in but not yet in effect wait in order of
+//!   their time base: a new one replaces those that would take effect at or after its own
+//!   time base, never one before it (that one still takes the drone to where the new plan
+//!   starts).
 //! - A `follow` or `hold` that arrives after its `time_base_s` is *refused*: flying it
 //!   would mean a catch-up motion nobody gated against the other drones. The drone keeps
 //!   flying what it flies (on its pad it stays there) and re-announces its intent at once,
@@ -51,6 +54,24 @@ enum Motion {
     Plan(u64, TimedTrajectory),
 }
 
+impl Motion {
+    /// Where it wants the drone at `t_s`.
+    fn at(&self, t_s: f64) -> Point {
+        match self {
+            Motion::Hover(p) => *p,
+            Motion::Plan(_, t) => t.position_at(t_s),
+        }
+    }
+
+    /// What the drone flies once `pending` takes effect after this motion.
+    fn then(&self, pending: &Pending) -> Motion {
+        match &pending.motion {
+            Some((seq, t)) => Motion::Plan(*seq, t.clone()),
+            None => Motion::Hover(self.at(pending.from_s)),
+        }
+    }
+}
+
 /// A plan received but not yet in effect.
 #[derive(Clone, Debug, PartialEq)]
 struct Pending {
@@ -87,7 +108,8 @@ pub struct Drone {
     /// Its speed limit (nu/s).
     pub max_speed_nu_per_s: f32,
     motion: Motion,
-    pending: Option<Pending>,
+    /// Plans taken in and not yet in effect, in order of `from_s`.
+    pending: Vec<Pending>,
     /// The `seq` of the last plan taken in (0: none from this coordinator).
     pub last_plan_seq: u64,
     /// Plans that never arrived (gaps in `seq`).
@@ -125,7 +147,7 @@ impl Drone {
             mode: AgentMode::Waiting,
             max_speed_nu_per_s,
             motion: Motion::Hover(start),
-            pending: None,
+            pending: Vec::new(),
             last_plan_seq: 0,
             plan_gaps: 0,
             plans_received: 0,
@@ -197,11 +219,11 @@ impl Drone {
                     return Reaction::IntentChanged;
                 }
                 let timed = TimedTrajectory { time_base_s: plan.time_base_s, trajectory };
-                self.pending = Some(Pending { from_s, motion: Some((plan.seq, timed)) });
+                self.schedule(Pending { from_s, motion: Some((plan.seq, timed)) });
             }
             PlanAction::Hold => {
                 self.holds += 1;
-                self.pending = Some(Pending { from_s, motion: None });
+                self.schedule(Pending { from_s, motion: None });
             }
             PlanAction::KeepLast => return Reaction::None,
         }
@@ -221,21 +243,26 @@ impl Drone {
         self.last_plan_seq = 0;
     }
 
-    /// Where what the drone will fly (a pending plan from its start on) puts it at `t_s`.
+    /// Queues `next`: it replaces the pending plans that would take effect at or after it,
+    /// and follows those before it.
+    fn schedule(&mut self, next: Pending) {
+        self.pending.retain(|p| p.from_s < next.from_s);
+        self.pending.push(next);
+    }
+
+    /// Where what the drone will fly (its motion, then each pending plan from its time base
+    /// on) puts it at `t_s`.
     fn position_at(&self, t_s: f64) -> Point {
-        match &self.pending {
-            Some(Pending { from_s, motion: Some((_, t)) }) if *from_s <= t_s => t.position_at(t_s),
-            Some(Pending { from_s, motion: None }) if *from_s <= t_s => self.target(*from_s),
-            _ => self.target(t_s),
+        let due = self.pending.iter().take_while(|p| p.from_s <= t_s);
+        match due.fold(None::<Motion>, |m, p| Some(m.as_ref().unwrap_or(&self.motion).then(p))) {
+            Some(m) => m.at(t_s),
+            None => self.motion.at(t_s),
         }
     }
 
     /// Where the drone's trajectory wants it at `t_s`.
     fn target(&self, t_s: f64) -> Point {
-        match &self.motion {
-            Motion::Hover(p) => *p,
-            Motion::Plan(_, t) => t.position_at(t_s),
-        }
+        self.motion.at(t_s)
     }
 
     /// Advances from `t0_s` to `t1_s` (mission s); returns the motion `(from, to)` for
@@ -245,19 +272,14 @@ impl Drone {
         if !self.on_mission() {
             return None;
         }
-        if let Some(p) = self.pending.take_if(|p| p.from_s <= t1_s) {
-            self.motion = match p.motion {
-                Some((seq, t)) => {
-                    self.mode = AgentMode::Flying;
-                    Motion::Plan(seq, t)
-                }
-                None => {
-                    if self.mode != AgentMode::Waiting {
-                        self.mode = AgentMode::Holding;
-                    }
-                    Motion::Hover(self.target(p.from_s))
-                }
-            };
+        let due = self.pending.iter().take_while(|p| p.from_s <= t1_s).count();
+        for p in self.pending.drain(..due) {
+            self.motion = self.motion.then(&p);
+            match p.motion {
+                Some(_) => self.mode = AgentMode::Flying,
+                None if self.mode != AgentMode::Waiting => self.mode = AgentMode::Holding,
+                None => {}
+            }
         }
         if self.mode == AgentMode::Waiting {
             // On its pad: not in the airspace until its first plan takes it up.
@@ -282,11 +304,12 @@ impl Drone {
     /// Its intent at mission time `now_s`: what it will fly from its time base on.
     pub fn intent(&mut self, now_s: f64) -> AgentIntent {
         self.intent_seq += 1;
-        let (time_base_s, trajectory) = match (&self.pending, &self.motion) {
+        // The latest plan taken in: the one the coordinator answers for.
+        let (time_base_s, trajectory) = match (self.pending.last(), &self.motion) {
             (Some(Pending { motion: Some((_, t)), .. }), _) | (None, Motion::Plan(_, t)) => {
                 (t.time_base_s, to_rows(&t.trajectory))
             }
-            (Some(p), _) => hover_rows(p.from_s, self.target(p.from_s)),
+            (Some(p), _) => hover_rows(p.from_s, self.position_at(p.from_s)),
             (None, Motion::Hover(p)) => hover_rows(now_s, *p),
         };
         AgentIntent {
@@ -297,7 +320,7 @@ impl Drone {
             start: from_point(&self.start),
             goal: from_point(&self.goal),
             trajectory,
-            grounded: self.mode == AgentMode::Waiting && self.pending.is_none(),
+            grounded: self.mode == AgentMode::Waiting && self.pending.is_empty(),
             plan_seq: Some(self.last_plan_seq),
             late_by_s: self.late_by_s,
         }

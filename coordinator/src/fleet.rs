@@ -136,13 +136,33 @@ pub struct MissionClock {
     first: Option<(Instant, f64)>,
     /// The latest (wall, mission s) observation: the mission time is extrapolated from it.
     latest: Option<(Instant, f64)>,
+    /// Whether the observations are states (then intents are no longer observed).
+    from_states: bool,
+}
+
+/// Where a mission time the clock observes comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClockSource {
+    /// An agent's state: `t_s` is the time now.
+    State,
+    /// The start of an agent's intent: the time now for an agent that declares what it
+    /// flies from now on, but later for one that echoes a plan not yet in effect. Used only
+    /// until the first state arrives (a client that sends intents alone): echoes of plans,
+    /// started a lead ahead, would otherwise speed the clock up, and with it the next
+    /// plans' lead.
+    Intent,
 }
 
 impl MissionClock {
-    /// Records that mission time `t_s` was current at `wall`.
-    pub fn observe(&mut self, wall: Instant, t_s: f64) {
+    /// Records that mission time `t_s` was current at `wall`, by `source`.
+    pub fn observe(&mut self, wall: Instant, t_s: f64, source: ClockSource) {
         if !t_s.is_finite() {
             return;
+        }
+        match source {
+            ClockSource::Intent if self.from_states => return,
+            ClockSource::State if !self.from_states => *self = Self { from_states: true, ..Self::default() },
+            _ => {}
         }
         self.first.get_or_insert((wall, t_s));
         match self.latest {
@@ -300,7 +320,7 @@ impl FleetState {
     /// A state sample: feeds the mission clock (states are checked, not otherwise used).
     pub fn on_state(&mut self, bytes: &[u8], wall: Instant) -> Result<(), wire::WireError> {
         let state: AgentState = wire::decode(bytes, &self.limits)?;
-        self.clock.observe(wall, state.t_s);
+        self.clock.observe(wall, state.t_s, ClockSource::State);
         Ok(())
     }
 
@@ -366,7 +386,7 @@ impl FleetState {
             }
         }
         let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
-        self.clock.observe(wall, timed.start_s());
+        self.clock.observe(wall, timed.start_s(), ClockSource::Intent);
         if let Some(late_by_s) = msg.late_by_s {
             self.lag.observe(wall, late_by_s);
         }

@@ -528,3 +528,29 @@ fn reported_lateness_widens_the_lead_at_once_and_fades_by_half_lives() {
     assert!((lag.at(now + LAG_HALF_LIFE) - 3.0).abs() < 1e-12);
     assert!(lag.at(now + 10 * LAG_HALF_LIFE) < 0.01);
 }
+
+/// The mission clock runs at the rate the agents' states show: intents that echo plans
+/// starting a lead ahead do not speed it up once states are heard (they did, and the
+/// faster clock widened the next plans' lead, and so on: a 16-drone mission at 10× ran
+/// with plans starting 35 mission s ahead).
+#[test]
+fn the_mission_clock_follows_states_and_is_not_sped_up_by_echoed_plans() {
+    use ntm_coordinator::fleet::{ClockSource, MissionClock};
+    let w0 = Instant::now();
+    let mut clock = MissionClock::default();
+    // A client that sends an intent alone: its time base starts the clock.
+    clock.observe(w0, 1.0, ClockSource::Intent);
+    assert_eq!(clock.rate(w0), None, "one observation gives no rate");
+    // States at ten times real time replace what intents said.
+    for k in 0..=10 {
+        let wall = w0 + Duration::from_millis(100 * k);
+        clock.observe(wall, 3.0 + k as f64, ClockSource::State);
+        // Every drone echoes its plan, which starts 5 mission s ahead.
+        clock.observe(wall, 3.0 + k as f64 + 5.0, ClockSource::Intent);
+    }
+    let wall = w0 + Duration::from_secs(1);
+    let rate = clock.rate(wall).expect("a rate after 1 s of states");
+    assert!((rate - 10.0).abs() < 1e-6, "rate {rate}");
+    let now_s = clock.now_s(wall).expect("a time");
+    assert!((now_s - 13.0).abs() < 1e-6, "now {now_s}");
+}

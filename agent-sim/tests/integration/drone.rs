@@ -170,3 +170,40 @@ fn a_drone_that_loses_its_coordinator_keeps_flying_its_plan() {
     );
     assert_eq!(d.mode, AgentMode::Flying);
 }
+
+/// A plan whose time base lies after that of a plan not yet in effect starts where that
+/// plan puts the drone: both are flown, in turn (the first is not dropped, which would
+/// leave the drone on its pad until the second and then fly it straight to where the
+/// second starts, a motion nobody gated).
+#[test]
+fn a_plan_behind_one_not_yet_in_effect_is_flown_after_it() {
+    let mut d = drone();
+    let first = follow(1, 2.0, d.start);
+    assert_eq!(d.on_plan(&first, 1.0), Reaction::IntentChanged);
+    let first_path = from_rows(&first.trajectory).expect("rows");
+    let at_4 = first_path.position_at(2.0);
+    let second = follow(2, 4.0, at_4);
+    assert_eq!(d.on_plan(&second, 1.5), Reaction::IntentChanged, "it starts where the first plan puts the drone");
+    assert_eq!(d.stale_refused, 0);
+    assert_eq!(d.intent(1.5).plan_seq, Some(2));
+    fly(&mut d, 1.5, 3.0);
+    let on_first = first_path.position_at(1.0);
+    assert_eq!(d.mode, AgentMode::Flying);
+    assert!((d.position - on_first).norm() < 1e-3, "on the first plan at 3 s: {:?} vs {on_first:?}", d.position);
+    fly(&mut d, 3.0, 5.0);
+    let on_second = from_rows(&second.trajectory).expect("rows").position_at(1.0);
+    assert!((d.position - on_second).norm() < 1e-3, "on the second plan at 5 s: {:?} vs {on_second:?}", d.position);
+}
+
+/// A plan with an earlier time base replaces one not yet in effect.
+#[test]
+fn a_plan_before_one_not_yet_in_effect_replaces_it() {
+    let mut d = drone();
+    assert_eq!(d.on_plan(&follow(1, 4.0, d.start), 1.0), Reaction::IntentChanged);
+    let sooner = follow(2, 2.0, d.start);
+    assert_eq!(d.on_plan(&sooner, 1.5), Reaction::IntentChanged);
+    fly(&mut d, 1.5, 6.0);
+    let on_sooner = from_rows(&sooner.trajectory).expect("rows").position_at(4.0);
+    assert!((d.position - on_sooner).norm() < 1e-3, "on the sooner plan: {:?} vs {on_sooner:?}", d.position);
+    assert_eq!(d.plan_seq(), Some(2));
+}
