@@ -31,8 +31,8 @@ pub struct Args {
     /// coordinators.
     #[arg(long, default_value = "coordinator")]
     pub id: String,
-    /// Its rank among the fleet's coordinators: the live one with the lowest (rank, id) is
-    /// active, the others stand by and take over when it goes (WIRE.md, *Failover*).
+    /// Its rank among the fleet's coordinators: when no coordinator is active, the live one
+    /// with the lowest (rank, id) takes over; the others stand by (WIRE.md, *Failover*).
     #[arg(long, default_value_t = 0)]
     pub rank: u32,
     /// Optimizer steps after the network (default 10 with a model, 200 without).

@@ -105,8 +105,8 @@ pub struct CoordinatorConfig {
     pub round_budget: Duration,
     /// Period of the rounds that look at the fleet without being triggered (wall).
     pub period: Duration,
-    /// Its place in the election among the fleet's coordinators: the live one with the
-    /// lowest `(rank, id)` is active, the others stand by (WIRE.md, *Failover*).
+    /// Its place in the election among the fleet's coordinators: when none is active, the
+    /// live one with the lowest `(rank, id)` takes over (WIRE.md, *Failover*).
     pub rank: u32,
 }
 
@@ -191,6 +191,10 @@ pub async fn run(
     let status_sub = session.declare_subscriber(keys.status()).allowed_origin(remote).with(net::queue()).await?;
     let candidates_sub =
         session.liveliness().declare_subscriber(keys.candidates()).history(true).with(net::queue()).await?;
+    // The active coordinator's token (whoever holds it) and this session's own links: a
+    // standby elects again when the token goes, an active one stands by when isolated.
+    let active_sub = session.liveliness().declare_subscriber(keys.coordinator_alive()).with(net::queue()).await?;
+    let links = session.info().transport_events_listener().with(net::queue()).await?;
     let mut tick = tokio::time::interval(config.period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let me = (config.rank, config.id.clone());
@@ -201,6 +205,11 @@ pub async fn run(
     // must not take over for the moment its history takes to arrive.
     coordinator.election.live = live_candidates(&session, &keys).await;
     coordinator.election.live.insert(me);
+    // The caller's session is open: its declarations were exchanged when it opened, so the
+    // first election need not wait (only a link that comes back later does).
+    if !net::is_isolated(&session).await {
+        coordinator.election.may_take_over_from = Some(Instant::now());
+    }
     coordinator.elect().await;
     loop {
         let handled = tokio::select! {
@@ -212,7 +221,9 @@ pub async fn run(
             s = candidates_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_candidate(&s).await; Ok(()) }
             s = plans_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_heard_plan(&s).await; Ok(()) }
             s = status_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_heard_status(&s).await; Ok(()) }
-            _ = tick.tick() => { coordinator.on_tick(); Ok(()) }
+            s = active_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_active_token(&s).await; Ok(()) }
+            e = links.recv_async() => { let Ok(_) = e else { break }; coordinator.on_link_change().await; Ok(()) }
+            _ = tick.tick() => { coordinator.on_tick().await; Ok(()) }
             done = coordinator.round_finished() => coordinator.on_round_finished(done).await,
         };
         if let Err(e) = handled {
@@ -242,15 +253,25 @@ async fn live_candidates(session: &zenoh::Session, keys: &FleetKeys) -> BTreeSet
 /// How long the first election waits for the candidates already up.
 const CANDIDATES_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// How long a standby must have been linked to the fleet before it may take over: a link
+/// that just came back brings the tokens of the coordinator that took over meanwhile a
+/// moment later (measured: a liveliness query sent as the link opened found none).
+const LINKED_BEFORE_TAKEOVER: Duration = Duration::from_secs(1);
+
 /// Who is active among the fleet's coordinators, as this one sees it.
 #[derive(Debug, Default)]
 struct Election {
-    /// The live candidates' `(rank, id)`, this one's included: the lowest is active.
+    /// The live candidates' `(rank, id)`, this one's included: the lowest takes over when
+    /// no coordinator is active.
     live: BTreeSet<(u32, Id)>,
     /// The highest term seen in another coordinator's plans or statuses.
     max_term_seen: u64,
     /// While active: its term and the coordinator token agents follow.
     active: Option<(u64, LivelinessToken)>,
+    /// From when a standby may take over (wall): [`LINKED_BEFORE_TAKEOVER`] after its link
+    /// came back, so that the tokens of a coordinator that took over while it was cut off
+    /// reach it first; `None` while isolated.
+    may_take_over_from: Option<Instant>,
 }
 
 /// The network loop's state: what [`run`] keeps between events, one method per event.
@@ -410,14 +431,54 @@ impl Coordinator {
         (self.config.rank, self.config.id.clone())
     }
 
-    /// Becomes active when this is the lowest live candidate, stands by when it is not.
+    /// A standby takes over when no coordinator is active, it is the lowest live candidate
+    /// and it reaches the rest of the fleet. An active one is never displaced by a
+    /// candidate of lower rank coming up (it stands by only on a higher term, or when
+    /// isolated): a coordinator that comes back from a cut link finds the fleet served by
+    /// the one that took over, and joins it as a standby.
     async fn elect(&mut self) {
-        let lowest = self.election.live.first().cloned();
-        let mine = lowest.as_ref() == Some(&self.me());
-        match (&self.election.active, mine) {
-            (None, true) => self.take_over().await,
-            (Some(_), false) => self.stand_by("a coordinator of lower rank is up"),
-            _ => {}
+        if self.election.active.is_some() || self.election.live.first() != Some(&self.me()) {
+            return;
+        }
+        let settled = self.election.may_take_over_from.is_some_and(|t| Instant::now() >= t);
+        if !settled || net::is_isolated(&self.session).await || self.another_is_active().await {
+            return;
+        }
+        self.take_over().await;
+    }
+
+    /// Whether another coordinator's token is up (a liveliness query, at most 1 s; a
+    /// failed query counts as yes, so that the next tick asks again).
+    async fn another_is_active(&self) -> bool {
+        let key = self.keys.coordinator_alive();
+        let Ok(replies) = self.session.liveliness().get(key).timeout(CANDIDATES_TIMEOUT).await else {
+            return true;
+        };
+        let mut any = false;
+        while let Ok(reply) = replies.recv_async().await {
+            any |= reply.result().is_ok();
+        }
+        any
+    }
+
+    /// The active coordinator's token came or went: when it went, a standby may take over.
+    async fn on_active_token(&mut self, sample: &Sample) {
+        if sample.kind() == SampleKind::Delete {
+            self.elect().await;
+        }
+    }
+
+    /// A link of this session opened or closed: an active coordinator left with no link
+    /// stands by (it reaches nobody; the others elect a successor); a standby whose link
+    /// is back may take over.
+    async fn on_link_change(&mut self) {
+        if net::is_isolated(&self.session).await {
+            self.election.may_take_over_from = None;
+            if self.election.active.is_some() {
+                self.stand_by("isolated: no link to any other Zenoh node");
+            }
+        } else {
+            self.election.may_take_over_from.get_or_insert_with(|| Instant::now() + LINKED_BEFORE_TAKEOVER);
         }
     }
 
@@ -484,9 +545,12 @@ impl Coordinator {
         }
     }
 
-    /// The period passed: the next round looks at the fleet even if nothing changed.
-    fn on_tick(&mut self) {
+    /// The period passed: the next round looks at the fleet even if nothing changed, and a
+    /// standby looks again at whether it should take over (a link that came back, a
+    /// token's end that it missed).
+    async fn on_tick(&mut self) {
         self.fleet.dirty = true;
+        self.elect().await;
     }
 
     /// Resolves when the running round finishes; never while none runs.

@@ -105,35 +105,39 @@ pub struct RunningCoordinator {
     session: zenoh::Session,
 }
 
+/// What a started coordinator is waited for: its coordinator token (it is active) or its
+/// candidate token (it may stand by, another being active).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Expect {
+    /// Return once the fleet's coordinator token is visible.
+    Active,
+    /// Return once its own candidate token is visible.
+    Standby,
+}
+
 impl RunningCoordinator {
-    /// Starts a coordinator and returns once its liveliness token is visible on the fabric.
+    /// Starts a coordinator on a session of its own and returns once its liveliness token
+    /// is visible on the fabric.
     pub async fn start(fabric: &Fabric, config: CoordinatorConfig, planner: Arc<Planner>) -> anyhow::Result<Self> {
-        let token = FleetKeys::new(&config.fleet).coordinator_alive();
-        Self::start_until(fabric, config, planner, token, "the coordinator's liveliness token").await
+        Self::start_on(fabric, fabric.session().await?, config, planner, Expect::Active).await
     }
 
-    /// Starts a coordinator that may stand by (another of lower rank is active) and returns
-    /// once its candidate token is visible on the fabric.
-    pub async fn start_standby(
+    /// Starts a coordinator on `session` (for instance one through a [`proxy`]) and returns
+    /// once the token `expect` names is visible on the fabric.
+    pub async fn start_on(
         fabric: &Fabric,
+        session: zenoh::Session,
         config: CoordinatorConfig,
         planner: Arc<Planner>,
+        expect: Expect,
     ) -> anyhow::Result<Self> {
-        let token = FleetKeys::new(&config.fleet).candidate(config.rank, &config.id);
-        Self::start_until(fabric, config, planner, token, "the coordinator's candidate token").await
-    }
-
-    /// Starts a coordinator and returns once a liveliness token on `token` is visible.
-    async fn start_until(
-        fabric: &Fabric,
-        config: CoordinatorConfig,
-        planner: Arc<Planner>,
-        token: String,
-        what: &str,
-    ) -> anyhow::Result<Self> {
+        let keys = FleetKeys::new(&config.fleet);
+        let (token, what) = match expect {
+            Expect::Active => (keys.coordinator_alive(), "the coordinator's liveliness token"),
+            Expect::Standby => (keys.candidate(config.rank, &config.id), "the coordinator's candidate token"),
+        };
         let probe = fabric.session().await?;
         let alive = probe.liveliness().declare_subscriber(&token).history(true).await.map_err(|e| anyhow!("{e}"))?;
-        let session = fabric.session().await?;
         let shutdown = CancellationToken::new();
         let handle = tokio::spawn(ntm_coordinator::run(session.clone(), config, planner, shutdown.clone()));
         within(Duration::from_secs(30), what, async {

@@ -14,7 +14,11 @@
 //!   proxy's start and refuses new ones (closing them at once) for its duration: to the
 //!   client and to the router it is a broken link, which Zenoh must notice and repair by
 //!   itself.
-//! - [`ProxyHandle::cut_all_for`] does the same now, for scripted scenarios.
+//! - Each of [`LinkFaults::stalls`] holds every byte in both directions for its duration
+//!   (the connections stay open and nothing is lost: a silent link, as a partition that
+//!   heals is to TCP); a stall longer than Zenoh's lease makes both ends close the link.
+//! - [`ProxyHandle::cut_all_for`] and [`ProxyHandle::stall_all_for`] do the same now, for
+//!   scripted scenarios.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -38,12 +42,14 @@ pub struct Delay {
     pub jitter: Duration,
 }
 
-/// A cut: the link is broken at `at` (from the proxy's start) and refused for `for_`.
+/// When a fault comes and how long it lasts: a cut (the link broken at `at`, from the
+/// proxy's start, and reconnections refused for `for_`) or a stall (nothing passes for
+/// `for_`).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Cut {
+pub struct Window {
     /// When, from the proxy's start.
     pub at: Duration,
-    /// How long reconnections are refused afterwards.
+    /// How long it lasts.
     pub for_: Duration,
 }
 
@@ -55,7 +61,9 @@ pub struct LinkFaults {
     /// Upstream → client.
     pub down: Delay,
     /// Cuts, in any order.
-    pub cuts: Vec<Cut>,
+    pub cuts: Vec<Window>,
+    /// Stalls, in any order.
+    pub stalls: Vec<Window>,
 }
 
 /// Counters of what the proxy did, for the test's report.
@@ -67,6 +75,8 @@ pub struct ProxyStats {
     pub cuts: AtomicUsize,
     /// Connections refused while their link was cut.
     pub refused: AtomicUsize,
+    /// Stalls made (scheduled or scripted).
+    pub stalls: AtomicUsize,
     /// Bytes relayed, both directions.
     pub bytes: AtomicU64,
 }
@@ -82,6 +92,8 @@ pub struct ProxyHandle {
     refuse_until: Arc<Mutex<Option<Instant>>>,
     /// Bumped by a scripted cut: every live link closes on a change.
     cut_epoch: watch::Sender<u64>,
+    /// Until when nothing is relayed (a stall); in the past when none is on.
+    stalled_until: watch::Sender<Instant>,
     /// Stops the listener and every link.
     stop: CancellationToken,
     /// The listener's and the links' tasks.
@@ -94,6 +106,15 @@ impl std::fmt::Debug for ProxyHandle {
     }
 }
 
+/// A scheduled fault and its duration.
+#[derive(Clone, Copy, Debug)]
+enum Fault {
+    /// [`ProxyHandle::cut_all_for`].
+    Cut(Duration),
+    /// [`ProxyHandle::stall_all_for`].
+    Stall(Duration),
+}
+
 /// Relay buffer per read (bytes).
 const CHUNK: usize = 16 * 1024;
 
@@ -104,28 +125,49 @@ impl ProxyHandle {
         let listener = TcpListener::bind("127.0.0.1:0").await?;
         let endpoint = format!("tcp/{}", listener.local_addr()?);
         let (cut_epoch, _) = watch::channel(0u64);
+        let (stalled_until, _) = watch::channel(Instant::now());
         let handle = Self {
             endpoint,
             stats: Arc::new(ProxyStats::default()),
             refuse_until: Arc::new(Mutex::new(None)),
             cut_epoch,
+            stalled_until,
             stop: CancellationToken::new(),
             tasks: TaskTracker::new(),
         };
+        let start = Instant::now();
         for cut in faults.cuts.clone() {
-            let h = handle.clone();
-            let at = Instant::now() + cut.at;
-            handle.tasks.spawn(async move {
-                tokio::select! {
-                    _ = h.stop.cancelled() => {}
-                    _ = tokio::time::sleep_until(at) => h.cut_all_for(cut.for_).await,
-                }
-            });
+            handle.schedule(start + cut.at, Fault::Cut(cut.for_));
+        }
+        for stall in faults.stalls.clone() {
+            handle.schedule(start + stall.at, Fault::Stall(stall.for_));
         }
         let h = handle.clone();
         let upstream = upstream.to_owned();
         handle.tasks.spawn(async move { h.accept_loop(listener, upstream, seed, faults).await });
         Ok(handle)
+    }
+
+    /// Makes `fault` at `at`, unless the proxy stops first.
+    fn schedule(&self, at: Instant, fault: Fault) {
+        let h = self.clone();
+        self.tasks.spawn(async move {
+            tokio::select! {
+                _ = h.stop.cancelled() => {}
+                _ = tokio::time::sleep_until(at) => match fault {
+                    Fault::Cut(for_) => h.cut_all_for(for_).await,
+                    Fault::Stall(for_) => h.stall_all_for(for_),
+                },
+            }
+        });
+    }
+
+    /// Holds every byte of every link, both directions, for `duration` from now (or longer,
+    /// if a stall already holds them longer); the connections stay open.
+    pub fn stall_all_for(&self, duration: Duration) {
+        self.stats.stalls.fetch_add(1, Ordering::Relaxed);
+        let end = Instant::now() + duration;
+        self.stalled_until.send_modify(|t| *t = (*t).max(end));
     }
 
     /// Cuts every live connection now and refuses new ones for `duration` (or longer, if
@@ -185,8 +227,12 @@ impl ProxyHandle {
             rng.set_stream(2 * link as u64 + direction);
             rng
         };
-        let up = pump(client_rx, server_tx, faults.up, stream(0), link_done.clone(), self.stats.clone());
-        let down = pump(server_rx, client_tx, faults.down, stream(1), link_done.clone(), self.stats.clone());
+        let pump = |rx, tx, delay, direction| {
+            let stall = self.stalled_until.subscribe();
+            pump(rx, tx, delay, stream(direction), stall, link_done.clone(), self.stats.clone())
+        };
+        let up = pump(client_rx, server_tx, faults.up, 0);
+        let down = pump(server_rx, client_tx, faults.down, 1);
         let mut epoch = self.cut_epoch.subscribe();
         tokio::select! {
             _ = self.stop.cancelled() => {}
@@ -199,13 +245,15 @@ impl ProxyHandle {
     }
 }
 
-/// Copies `rx` to `tx`, each chunk released `delay ± jitter` after it was read and never
-/// before the previous one; ends when either side closes or `done` is cancelled.
+/// Copies `rx` to `tx`, each chunk released `delay ± jitter` after it was read, never
+/// before the previous one and never while `stall` lies ahead; ends when either side
+/// closes or `done` is cancelled.
 async fn pump(
     mut rx: tokio::net::tcp::OwnedReadHalf,
     mut tx: tokio::net::tcp::OwnedWriteHalf,
     delay: Delay,
     mut rng: ChaCha8Rng,
+    stall: watch::Receiver<Instant>,
     done: CancellationToken,
     stats: Arc<ProxyStats>,
 ) {
@@ -230,6 +278,14 @@ async fn pump(
     let writer = async {
         while let Some((at, bytes)) = queue_rx.recv().await {
             tokio::time::sleep_until(at).await;
+            // A stall may be made (or extended) while we sleep until its end.
+            loop {
+                let until = *stall.borrow();
+                if until <= Instant::now() {
+                    break;
+                }
+                tokio::time::sleep_until(until).await;
+            }
             if tx.write_all(&bytes).await.is_err() {
                 return;
             }

@@ -197,3 +197,15 @@ pub async fn shutdown_signal() {
     #[cfg(not(unix))]
     let _ = tokio::signal::ctrl_c().await;
 }
+
+/// Whether `session` reaches no other Zenoh node: a client or peer with no open transport
+/// (its links to the router are down). A router is never isolated by this test: it is the
+/// place the others connect to, so it has no link of its own to lose.
+///
+/// A coordinator that is isolated neither takes over nor stays active (WIRE.md,
+/// *Failover*): whatever it published would reach nobody, and what it planned from would
+/// already be stale when its link came back.
+pub async fn is_isolated(session: &zenoh::Session) -> bool {
+    let router = session.config().get_typed::<String>("mode").is_ok_and(|m| m == "router");
+    !router && session.info().transports().await.next().is_none()
+}

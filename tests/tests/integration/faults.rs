@@ -8,8 +8,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use ntm_agent_sim::swarm::{self, SwarmReport};
-use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle, ProxyStats};
-use ntm_tests::{Fabric, RunningCoordinator, close_all, within};
+use ntm_tests::proxy::{Delay, LinkFaults, ProxyHandle, ProxyStats, Window};
+use ntm_tests::{Expect, Fabric, RunningCoordinator, close_all, within};
 use ntm_wire::{self as wire, AgentMode, FleetKeys, Id, Limits};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -28,11 +28,21 @@ struct Run {
     connections: usize,
     /// Cuts they made.
     cuts: usize,
+    /// Stalls they made.
+    stalls: usize,
 }
 
-/// Flies `n` drones, each through a proxy of its own with `plan(i)`, and returns the
-/// report (asserting only that the run ended).
-async fn fly_through(fleet: &str, n: usize, seed: u64, speedup: f64, plan: FaultPlan) -> anyhow::Result<Run> {
+/// Flies `n` drones, each through a proxy of its own with `plan(i)` (and `joins` as in
+/// [`swarm::SwarmConfig::joins`]), and returns the report (asserting only that the run
+/// ended).
+async fn fly_through(
+    fleet: &str,
+    n: usize,
+    seed: u64,
+    speedup: f64,
+    plan: FaultPlan,
+    joins: Vec<(usize, f64)>,
+) -> anyhow::Result<Run> {
     let _serial = SERIAL.lock().await;
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config(fleet), planner()).await?;
@@ -45,6 +55,7 @@ async fn fly_through(fleet: &str, n: usize, seed: u64, speedup: f64, plan: Fault
     }
     let mut config = swarm_config(fleet, missions(n, seed, "d"));
     config.speedup = speedup;
+    config.joins = joins;
     let (scene, sdf) = scene();
     let report = within(
         Duration::from_secs(400),
@@ -55,8 +66,9 @@ async fn fly_through(fleet: &str, n: usize, seed: u64, speedup: f64, plan: Fault
     eprintln!("{}", ntm_agent_sim::output::report_text(&report));
     let count = |f: fn(&ProxyStats) -> usize| proxies.iter().map(|p| f(&p.stats)).sum::<usize>();
     let (connections, cuts) = (count(|s| s.links.load(Ordering::Relaxed)), count(|s| s.cuts.load(Ordering::Relaxed)));
+    let stalls = count(|s| s.stalls.load(Ordering::Relaxed));
     eprintln!(
-        "proxies: {connections} connections, {cuts} cuts, {} refused",
+        "proxies: {connections} connections, {cuts} cuts, {stalls} stalls, {} refused",
         count(|s| s.refused.load(Ordering::Relaxed))
     );
     let summary = coordinator.stop().await?;
@@ -66,7 +78,7 @@ async fn fly_through(fleet: &str, n: usize, seed: u64, speedup: f64, plan: Fault
     }
     close_all(sessions).await?;
     fabric.close().await?;
-    Ok(Run { report, connections, cuts })
+    Ok(Run { report, connections, cuts, stalls })
 }
 
 fn assert_safe_arrivals(r: &SwarmReport) {
@@ -85,23 +97,44 @@ fn assert_cut_and_reconnected(run: &Run, drones: usize) {
 /// Every link `one_way` ± `jitter` in both directions.
 fn slow(one_way: Duration, jitter: Duration) -> FaultPlan {
     let d = Delay { one_way, jitter };
-    Box::new(move |_| LinkFaults { up: d, down: d, cuts: Vec::new() })
+    Box::new(move |_| LinkFaults { up: d, down: d, ..Default::default() })
 }
 
-/// Every drone's link cut once for `for_`, at a seeded time in `[from, to)` after it
-/// connected.
-fn cut_once(seed: u64, from: Duration, to: Duration, for_: Duration) -> FaultPlan {
+/// Every drone's link cut (or stalled) once for `for_`, at a seeded time in `[from, to)`
+/// after it connected.
+fn once(fault: Fault, seed: u64, from: Duration, to: Duration, for_: Duration) -> FaultPlan {
     Box::new(move |drone| {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(drone as u64);
         let at = Duration::from_secs_f64(rng.gen_range(from.as_secs_f64()..to.as_secs_f64()));
-        LinkFaults { cuts: vec![Cut { at, for_ }], ..Default::default() }
+        fault.at(Window { at, for_ })
     })
+}
+
+/// Which fault a [`FaultPlan`] makes.
+#[derive(Clone, Copy, Debug)]
+enum Fault {
+    /// The link breaks and reconnections are refused.
+    Cut,
+    /// Nothing passes, the link stays open.
+    Stall,
+}
+
+impl Fault {
+    /// A link with this fault in `window` and nothing else.
+    fn at(self, window: Window) -> LinkFaults {
+        match self {
+            Fault::Cut => LinkFaults { cuts: vec![window], ..Default::default() },
+            Fault::Stall => LinkFaults { stalls: vec![window], ..Default::default() },
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn slow_links_sixteen_drones() -> anyhow::Result<()> {
-    let run = fly_through("fslow", 16, 3, 2.0, slow(Duration::from_millis(300), Duration::from_millis(100))).await?;
+    let run =
+        fly_through("fslow", 16, 3, 2.0, slow(Duration::from_millis(300), Duration::from_millis(100)), Vec::new())
+            .await?;
     assert_safe_arrivals(&run.report);
     Ok(())
 }
@@ -110,10 +143,35 @@ async fn slow_links_sixteen_drones() -> anyhow::Result<()> {
 async fn cut_links_sixteen_drones() -> anyhow::Result<()> {
     // Cuts fall while the drones fly (they take off within about a second; the mission
     // takes about ten at this clock).
-    let plan = cut_once(5, Duration::from_secs(2), Duration::from_secs(6), Duration::from_secs(2));
-    let run = fly_through("fcut", 16, 4, 2.0, plan).await?;
+    let plan = once(Fault::Cut, 5, Duration::from_secs(2), Duration::from_secs(6), Duration::from_secs(2));
+    let run = fly_through("fcut", 16, 4, 2.0, plan, Vec::new()).await?;
     assert_safe_arrivals(&run.report);
     assert_cut_and_reconnected(&run, 16);
+    Ok(())
+}
+
+/// Every drone's link goes silent once for 2 s (shorter than the lease: the link stays,
+/// its messages come late).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_links_sixteen_drones() -> anyhow::Result<()> {
+    let plan = once(Fault::Stall, 8, Duration::from_secs(2), Duration::from_secs(6), Duration::from_secs(2));
+    let run = fly_through("fstall", 16, 5, 2.0, plan, Vec::new()).await?;
+    assert_safe_arrivals(&run.report);
+    assert_eq!(run.stalls, 16, "every link stalled once");
+    Ok(())
+}
+
+/// A partition: every drone's link silent at once for 14 s, longer than Zenoh's 10 s
+/// lease, so that both ends give the link up and the sessions reconnect when it heals
+/// (what `docker network disconnect` does to the swarm's container). Four drones are
+/// due to take off during it: they need the coordinator after the partition.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_partition_longer_than_the_lease_sixteen_drones() -> anyhow::Result<()> {
+    let window = Window { at: Duration::from_secs(2), for_: Duration::from_secs(14) };
+    let joins = (12..16).map(|i| (i, 4.0 + 2.0 * (i - 12) as f64)).collect();
+    let run = fly_through("fpart", 16, 6, 1.0, Box::new(move |_| Fault::Stall.at(window)), joins).await?;
+    assert_safe_arrivals(&run.report);
+    assert!(run.connections > 16, "sessions reconnected after the lease: {} connections", run.connections);
     Ok(())
 }
 
@@ -121,7 +179,9 @@ async fn cut_links_sixteen_drones() -> anyhow::Result<()> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "full size (minutes); its figures are in the README"]
 async fn slow_links_sixty_four_drones() -> anyhow::Result<()> {
-    let run = fly_through("fslow64", 64, 1, 1.0, slow(Duration::from_millis(300), Duration::from_millis(100))).await?;
+    let run =
+        fly_through("fslow64", 64, 1, 1.0, slow(Duration::from_millis(300), Duration::from_millis(100)), Vec::new())
+            .await?;
     assert_safe_arrivals(&run.report);
     Ok(())
 }
@@ -130,8 +190,8 @@ async fn slow_links_sixty_four_drones() -> anyhow::Result<()> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "full size (minutes); its figures are in the README"]
 async fn cut_links_sixty_four_drones() -> anyhow::Result<()> {
-    let plan = cut_once(7, Duration::from_secs(3), Duration::from_secs(15), Duration::from_secs(2));
-    let run = fly_through("fcut64", 64, 1, 1.0, plan).await?;
+    let plan = once(Fault::Cut, 7, Duration::from_secs(3), Duration::from_secs(15), Duration::from_secs(2));
+    let run = fly_through("fcut64", 64, 1, 1.0, plan, Vec::new()).await?;
     assert_safe_arrivals(&run.report);
     assert_cut_and_reconnected(&run, 64);
     Ok(())
@@ -149,7 +209,7 @@ async fn a_drone_whose_plans_come_late_refuses_them_until_one_comes_in_time() ->
                 if drone == 0 { LinkFaults { down: late, ..Default::default() } } else { LinkFaults::default() }
             },
         );
-    let run = fly_through("flate", 8, 6, 2.0, plan).await?;
+    let run = fly_through("flate", 8, 6, 2.0, plan, Vec::new()).await?;
     assert_safe_arrivals(&run.report);
     assert!(run.report.late_refused >= 1, "the slow drone refused late plans: {}", run.report.late_refused);
     Ok(())
@@ -200,7 +260,14 @@ async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow:
     let watcher = fabric.session().await?;
     let heard = listen_to_plans(&watcher, "ffo").await?;
     let first = RunningCoordinator::start(&fabric, coordinator("ffo", 0), planner()).await?;
-    let second = RunningCoordinator::start_standby(&fabric, coordinator("ffo", 1), planner()).await?;
+    let second = RunningCoordinator::start_on(
+        &fabric,
+        fabric.session().await?,
+        coordinator("ffo", 1),
+        planner(),
+        Expect::Standby,
+    )
+    .await?;
     let sessions = fabric.sessions(16).await?;
     let mut config = swarm_config("ffo", missions(16, 3, "r"));
     // Four join late (mission s), after the kill: only the standby can plan them.
@@ -234,6 +301,95 @@ async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow:
         "takeover: first plan of the standby {:.3} s (wall) after the kill",
         (takeover.at - killed_at).as_secs_f64()
     );
+    close_all(sessions).await?;
+    watcher.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    fabric.close().await
+}
+
+/// Waits until the liveliness token `key` goes and comes back (a link cut and repaired).
+async fn gone_and_back(
+    watcher: &zenoh::Session,
+    key: String,
+) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<()>>> {
+    let sub = watcher.liveliness().declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(async move {
+        within(Duration::from_secs(60), "a token to go and come back", async {
+            let mut gone = false;
+            while let Ok(s) = sub.recv_async().await {
+                match s.kind() {
+                    zenoh::sample::SampleKind::Delete => gone = true,
+                    zenoh::sample::SampleKind::Put if gone => return,
+                    zenoh::sample::SampleKind::Put => {}
+                }
+            }
+        })
+        .await
+    })
+}
+
+/// Split brain: each coordinator reaches the router through a proxy of its own. First the
+/// standby's link is cut for 3 s: cut off, it sees the active one vanish, but must not take
+/// over (it reaches nobody) and comes back as a standby. Then the active one's link is cut
+/// for 3 s: the standby takes over, the old one (isolated) stands by at once and comes back
+/// as a standby of the new term. The two never serve the fleet at once: no plan of the
+/// standby before the active one's cut, no plan of the old one after the new one's first;
+/// every drone arrives without collision.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn coordinators_cut_off_from_each_other_never_serve_the_fleet_at_once() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let fleet = "fsplit";
+    let fabric = Fabric::start().await?;
+    let watcher = fabric.session().await?;
+    let heard = listen_to_plans(&watcher, fleet).await?;
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let (link_a, link_b) = (
+        ProxyHandle::start(fabric.address(), 1, LinkFaults::default()).await?,
+        ProxyHandle::start(fabric.address(), 2, LinkFaults::default()).await?,
+    );
+    let session_a = within(Duration::from_secs(30), "a session", fabric.session_via(&link_a.endpoint)).await??;
+    let first =
+        RunningCoordinator::start_on(&fabric, session_a, coordinator(fleet, 0), planner(), Expect::Active).await?;
+    let session_b = within(Duration::from_secs(30), "a session", fabric.session_via(&link_b.endpoint)).await??;
+    let second =
+        RunningCoordinator::start_on(&fabric, session_b, coordinator(fleet, 1), planner(), Expect::Standby).await?;
+    let sessions = fabric.sessions(16).await?;
+    let mut config = swarm_config(fleet, missions(16, 5, "s"));
+    // At 2× (the cuts and reconnections take seconds of wall time), six joining from
+    // 7 s to 13 s (wall) on, so that each coordinator has drones to take off.
+    config.speedup = 2.0;
+    config.joins = (10..16).map(|i| (i, 14.0 + 2.4 * (i - 10) as f64)).collect();
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    wait_for_mode(&watcher, fleet, AgentMode::Flying).await?;
+    let b_back = gone_and_back(&watcher, keys.candidate(1, &Id::try_from("c1")?)).await?;
+    link_b.cut_all_for(Duration::from_secs(3)).await;
+    b_back.await?;
+    let a_cut_at = std::time::Instant::now();
+    let a_back = gone_and_back(&watcher, keys.candidate(0, &Id::try_from("c0")?)).await?;
+    link_a.cut_all_for(Duration::from_secs(3)).await;
+    a_back.await?;
+    let (report, sessions) = within(Duration::from_secs(300), "the swarm", swarm).await??;
+    let report = report?;
+    eprintln!("{}", ntm_agent_sim::output::report_text(&report));
+    assert_safe_arrivals(&report);
+    let (old, new) = (first.stop().await?, second.stop().await?);
+    eprintln!("c0: {} planning rounds; c1: {} planning rounds", old.planning_rounds, new.planning_rounds);
+    let heard = heard.lock().expect("log").clone();
+    let from = |id: &'static str| heard.iter().filter(move |h| h.coordinator.as_ref().map(|c| c.as_str()) == Some(id));
+    assert!(from("c1").all(|h| h.at > a_cut_at), "the standby published while the active coordinator was up");
+    let takeover = from("c1").next().expect("the standby took over when the active one was cut off");
+    assert!(from("c0").all(|h| h.at < takeover.at), "the old coordinator published after the new one's first plan");
+    assert!(from("c0").all(|h| h.term < takeover.term), "the new term is higher");
+    eprintln!(
+        "takeover: first plan of c1 {:.3} s (wall) after c0's link was cut",
+        (takeover.at - a_cut_at).as_secs_f64()
+    );
+    for p in [&link_a, &link_b] {
+        p.stop().await;
+    }
     close_all(sessions).await?;
     watcher.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     fabric.close().await

@@ -1,9 +1,9 @@
-//! The fault proxy itself, against a TCP echo server: known delays and known cuts.
+//! The fault proxy itself, against a TCP echo server: known delays, cuts and stalls.
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use ntm_tests::proxy::{Cut, Delay, LinkFaults, ProxyHandle};
+use ntm_tests::proxy::{Delay, LinkFaults, ProxyHandle, Window};
 use ntm_tests::within;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -48,7 +48,7 @@ async fn delays_add_up_per_direction_and_jitter_stays_in_its_band() -> anyhow::R
     let faults = LinkFaults {
         up: Delay { one_way: Duration::from_millis(60), jitter: Duration::from_millis(20) },
         down: Delay { one_way: Duration::from_millis(40), jitter: Duration::ZERO },
-        cuts: Vec::new(),
+        ..Default::default()
     };
     let proxy = ProxyHandle::start(&upstream, 7, faults).await?;
     let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
@@ -65,7 +65,7 @@ async fn delays_add_up_per_direction_and_jitter_stays_in_its_band() -> anyhow::R
 #[tokio::test]
 async fn a_cut_breaks_the_link_and_refuses_reconnection_for_its_duration() -> anyhow::Result<()> {
     let upstream = echo_server().await?;
-    let cut = Cut { at: Duration::from_millis(200), for_: Duration::from_millis(600) };
+    let cut = Window { at: Duration::from_millis(200), for_: Duration::from_millis(600) };
     let proxy = ProxyHandle::start(&upstream, 1, LinkFaults { cuts: vec![cut], ..Default::default() }).await?;
     let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
     within(LIMIT, "echo before the cut", round_trip(&mut s)).await??;
@@ -88,6 +88,30 @@ async fn a_cut_breaks_the_link_and_refuses_reconnection_for_its_duration() -> an
     assert!(reconnected >= Duration::from_millis(500), "the link came back after {reconnected:?}");
     assert_eq!(proxy.stats.cuts.load(Ordering::Relaxed), 1);
     assert!(proxy.stats.refused.load(Ordering::Relaxed) >= refused);
+    proxy.stop().await;
+    Ok(())
+}
+
+#[tokio::test]
+async fn a_stall_holds_every_byte_for_its_duration_and_keeps_the_link() -> anyhow::Result<()> {
+    let upstream = echo_server().await?;
+    let stall = Window { at: Duration::from_millis(200), for_: Duration::from_millis(600) };
+    let proxy = ProxyHandle::start(&upstream, 1, LinkFaults { stalls: vec![stall], ..Default::default() }).await?;
+    let started = Instant::now();
+    let mut s = within(LIMIT, "connect", TcpStream::connect(addr_of(&proxy.endpoint))).await??;
+    let before = within(LIMIT, "echo before the stall", round_trip(&mut s)).await??;
+    assert!(before < Duration::from_millis(150), "{before:?}");
+    tokio::time::sleep_until((started + Duration::from_millis(300)).into()).await;
+    // Sent 300 ms in, inside the stall: it comes back when the stall ends (800 ms), on the
+    // same connection.
+    within(LIMIT, "echo through the stall", round_trip(&mut s)).await??;
+    let back = started.elapsed();
+    assert!(back >= Duration::from_millis(780), "the stall held the bytes: back after {back:?}");
+    assert!(back < Duration::from_millis(1500), "{back:?}");
+    let after = within(LIMIT, "echo after the stall", round_trip(&mut s)).await??;
+    assert!(after < Duration::from_millis(150), "{after:?}");
+    assert_eq!(proxy.stats.links.load(Ordering::Relaxed), 1, "one connection throughout");
+    assert_eq!(proxy.stats.stalls.load(Ordering::Relaxed), 1);
     proxy.stop().await;
     Ok(())
 }
