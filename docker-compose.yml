@@ -1,6 +1,6 @@
 # ntm on one Docker host, each part its own container with its own address: a Zenoh
-# router, two coordinators (the lower rank active, the other a hot standby: WIRE.md,
-# *Failover*), a 64-drone swarm and a monitor. The image is built from nothing (no
+# router, two coordinators (the first up is active, the lower rank if both come up at
+# once; the other is a hot standby: WIRE.md, *Failover*), a 64-drone swarm and a monitor. The image is built from nothing (no
 # registry, no base image): first
 #
 #   scripts/docker-image.sh                                        # → ntm:local

@@ -76,6 +76,16 @@ def main():
         for agent_id, payload, _ in garbage:
             s.put(f"{root}/agent/{agent_id}/intent", payload)
         wanted = {(f"{root}/agent/{a}/intent", r) for a, _, r in garbage}
+        # A state must name the agent of its key.
+        s.put(f"{root}/agent/{agent}/state", cbor2.dumps({
+            "v": 1, "agent": "py-other", "seq": 1, "t_s": 0.0, "position": start,
+            "velocity_nu_per_s": [0.0, 0.0, 0.0], "mode": "waiting"}))
+        wanted.add((f"{root}/agent/{agent}/state", "inconsistent"))
+        # An intent whose liveliness token never comes is dropped after 5 s, and told.
+        s.put(f"{root}/agent/py-ghost/intent", cbor2.dumps({
+            "v": 1, "agent": "py-ghost", "seq": 1, "time_base_s": 0.0, "start": [-0.9, 0.9, 0.9],
+            "goal": goal, "grounded": True, "trajectory": [[0.0, -0.9, 0.9, 0.9], [1.0, -0.9, 0.9, 0.9]]}))
+        wanted.add((f"{root}/agent/py-ghost/intent", "no_token"))
         while wanted:
             r = recv(rejections, 30, "rejection")
             expect((r["key"], r["reason"]) in wanted, f"an expected rejection, got {r}")

@@ -50,6 +50,9 @@ fn load_scene(env: &str) -> anyhow::Result<(Scene, ExactSdf)> {
     Ok((scene, sdf))
 }
 
+/// How long the drones' sessions may take to close at the end (see [`net::close_all`]).
+const SESSION_CLOSE_DEADLINE: std::time::Duration = std::time::Duration::from_secs(2);
+
 async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
     let env = a.env.as_deref().context("--env is required")?;
     let mut config = a.to_config()?;
@@ -65,15 +68,19 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
         sessions.push(net::open(&zenoh).await.context("opening a drone's Zenoh session")?);
     }
     eprintln!("agent-sim: {} drones on {env}, speedup {}×; waiting for a coordinator", sessions.len(), config.speedup);
-    let report = swarm::run(&sessions, &scene, &sdf, &config, shutdown_on_signal()).await?;
-    for s in sessions {
-        s.close().await.map_err(|e| anyhow::anyhow!("closing a session: {e}"))?;
-    }
-    print!("{}", output::report_text(&report));
-    if let Some(p) = &a.report {
-        output::write_report(p, &report)?;
-    }
-    write_outputs(&a.output, &scene, &report.flown)?;
+    let report = swarm::run(&sessions, &scene, &sdf, &config, shutdown_on_signal()).await;
+    // The report before the sessions close: closing one whose link is dead takes Zenoh's
+    // close timeout, and what the mission showed must not wait for it (or be lost to it).
+    let report = report.map_err(anyhow::Error::from).and_then(|report| {
+        print!("{}", output::report_text(&report));
+        if let Some(p) = &a.report {
+            output::write_report(p, &report)?;
+        }
+        write_outputs(&a.output, &scene, &report.flown)?;
+        Ok(report)
+    });
+    net::close_all(sessions, SESSION_CLOSE_DEADLINE).await;
+    let report = report?;
     Ok(report.arrived + report.departed == report.agents && report.env_collisions == 0 && report.inter_collisions == 0)
 }
 

@@ -13,6 +13,15 @@ use ntm_wire::{
 
 use crate::planner::{AgentDecision, Decision, Planner, RoundAgent, RoundOutcome};
 
+/// Refuses a payload on `key` unless the key is `<agent>` + `suffix` for the agent the
+/// payload names.
+fn check_named_by(keys: &FleetKeys, key: &str, suffix: &str, agent: &Id) -> Result<(), (RejectReason, String)> {
+    if keys.agent_of(key).as_ref() != Some(agent) || !key.ends_with(suffix) {
+        return Err((RejectReason::Inconsistent, format!("agent {:?} does not match the key {key}", agent.as_str())));
+    }
+    Ok(())
+}
+
 /// Distance under which two starts are the same mission start (nu): an intent whose
 /// start differs from its id's registered start comes from another drone.
 const SAME_START_NU: f32 = 1e-4;
@@ -34,6 +43,28 @@ pub const LOST_GRACE_S: f64 = 2.0;
 /// goal (it hovers where it stopped) is dropped then, so that no sender's state lives
 /// forever; its token coming back restores it.
 pub const LOST_MAX: Duration = Duration::from_secs(60);
+/// Wall time an id that sent an intent may go without a liveliness token: a token and an
+/// intent travel apart, so the intent may come first; an id whose token never comes is
+/// forgotten then (and told so, `no_token`), so that no sender's state lives forever.
+pub const NO_TOKEN_GRACE: Duration = Duration::from_secs(5);
+/// Ids without a token kept at once: intents of further ones are refused (`no_token`),
+/// so that a flood of made-up ids takes bounded memory.
+pub const MAX_WITHOUT_TOKEN: usize = 1024;
+/// The largest step an agent's intent `seq` may take past the last one accepted: a drone
+/// counts one per intent, so a larger step is a forgery or a bug, and accepting it would
+/// lock the agent out of every later intent (`seq_jump`).
+pub const MAX_SEQ_STEP: u64 = 100_000;
+/// Bounds of the mission clock's rate (mission s per wall s).
+pub const CLOCK_RATE_BOUNDS: (f64, f64) = (1e-2, 1e3);
+/// Wall time by which a state's time may stray from the clock's estimate, at the clock's
+/// rate, plus [`CLOCK_SLACK_S`]; a state beyond it is refused (`implausible_time`).
+pub const CLOCK_TOLERANCE: Duration = Duration::from_secs(5);
+/// Mission time a state may stray from the estimate whatever the rate (s).
+pub const CLOCK_SLACK_S: f64 = 1.0;
+/// Wall time after the last accepted state at which the clock starts afresh from the next
+/// one: a mission restarted (every time new) is taken up within it, while one sender that
+/// lies beside honest ones stays refused.
+pub const CLOCK_STALE: Duration = Duration::from_secs(5);
 
 /// One agent of the fleet.
 #[derive(Clone, Debug, Default)]
@@ -60,6 +91,9 @@ struct Member {
     /// its next intent says what it flies, whatever plan `seq` it names (it counts plans
     /// from 0 again after either).
     rejoined: bool,
+    /// When it was first heard of (wall): an intent without a token is kept for
+    /// [`NO_TOKEN_GRACE`] from then.
+    since: Option<Instant>,
 }
 
 impl Member {
@@ -97,6 +131,11 @@ impl Member {
     /// It was lost and is kept committed: an obstacle, never replanned.
     fn lost(&self) -> bool {
         !self.alive && self.lost_at.is_some()
+    }
+
+    /// Its token has not come (yet): only an intent was heard.
+    fn without_token(&self) -> bool {
+        !self.alive && self.lost_at.is_none()
     }
 }
 
@@ -140,6 +179,15 @@ pub struct MissionClock {
     from_states: bool,
 }
 
+/// Why the clock refused a time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImplausibleTime {
+    /// The clock's estimate of the time now (mission s).
+    pub estimate_s: f64,
+    /// How far a time may stray from it now (mission s).
+    pub tolerance_s: f64,
+}
+
 /// Where a mission time the clock observes comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ClockSource {
@@ -154,21 +202,32 @@ pub enum ClockSource {
 }
 
 impl MissionClock {
-    /// Records that mission time `t_s` was current at `wall`, by `source`.
-    pub fn observe(&mut self, wall: Instant, t_s: f64, source: ClockSource) {
+    /// Records that mission time `t_s` was current at `wall`, by `source`; refuses a time
+    /// far from the estimate (more than the rate × [`CLOCK_TOLERANCE`] +
+    /// [`CLOCK_SLACK_S`]), unless the clock went [`CLOCK_STALE`] without a state (then it
+    /// starts afresh from this one).
+    pub fn observe(&mut self, wall: Instant, t_s: f64, source: ClockSource) -> Result<(), ImplausibleTime> {
         if !t_s.is_finite() {
-            return;
+            return Ok(());
         }
+        let stale = self.latest.is_some_and(|(w, _)| wall.saturating_duration_since(w) >= CLOCK_STALE);
         match source {
-            ClockSource::Intent if self.from_states => return,
-            ClockSource::State if !self.from_states => *self = Self { from_states: true, ..Self::default() },
+            ClockSource::Intent if self.from_states => return Ok(()),
+            ClockSource::State if !self.from_states || stale => *self = Self { from_states: true, ..Self::default() },
             _ => {}
+        }
+        if let (Some(estimate_s), Some(rate)) = (self.now_s(wall), self.rate(wall)) {
+            let tolerance_s = rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+            if (t_s - estimate_s).abs() > tolerance_s {
+                return Err(ImplausibleTime { estimate_s, tolerance_s });
+            }
         }
         self.first.get_or_insert((wall, t_s));
         match self.latest {
             Some((_, latest)) if latest >= t_s => {}
             _ => self.latest = Some((wall, t_s)),
         }
+        Ok(())
     }
 
     /// Mission seconds per wall second: measured once the observations span
@@ -179,7 +238,7 @@ impl MissionClock {
         let (w1, m1) = self.latest?;
         let span = w1.duration_since(w0);
         if span >= CLOCK_SPAN && m1 > m0 {
-            Some(((m1 - m0) / span.as_secs_f64()).clamp(1e-3, 1e4))
+            Some(((m1 - m0) / span.as_secs_f64()).clamp(CLOCK_RATE_BOUNDS.0, CLOCK_RATE_BOUNDS.1))
         } else if wall.saturating_duration_since(w0) >= CLOCK_PATIENCE {
             Some(1.0)
         } else {
@@ -258,6 +317,16 @@ impl FleetState {
         }
     }
 
+    /// How many ids it keeps state for: live, lost, or waiting for their token.
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    /// Whether it keeps no id at all.
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
     /// Agents whose liveliness token is up, sorted.
     pub fn alive(&self) -> Vec<Id> {
         self.members.iter().filter(|(_, m)| m.alive).map(|(id, _)| id.clone()).collect()
@@ -276,6 +345,7 @@ impl FleetState {
         let id = self.keys.agent_of(key)?;
         if put {
             let member = self.members.entry(id.clone()).or_default();
+            member.since.get_or_insert(wall);
             member.rejoined |= member.lost();
             member.alive = true;
             member.lost_at = None;
@@ -317,24 +387,62 @@ impl FleetState {
         before - self.members.len()
     }
 
-    /// A state sample: feeds the mission clock (states are checked, not otherwise used).
-    pub fn on_state(&mut self, bytes: &[u8], wall: Instant) -> Result<(), wire::WireError> {
-        let state: AgentState = wire::decode(bytes, &self.limits)?;
-        self.clock.observe(wall, state.t_s, ClockSource::State);
-        Ok(())
+    /// A state sample on `key`: feeds the mission clock when its agent's token is up
+    /// (states are checked, not otherwise used), or the rejection to publish (also
+    /// counted). A state of an agent without a token is dropped without a word: a drone's
+    /// first states may come before its token does.
+    pub fn on_state(&mut self, key: &str, bytes: &[u8], wall: Instant) -> Result<(), Rejection> {
+        self.check_state(key, bytes, wall).map_err(|(reason, detail)| self.rejection(key, reason, detail))
+    }
+
+    fn check_state(&mut self, key: &str, bytes: &[u8], wall: Instant) -> Result<(), (RejectReason, String)> {
+        let state: AgentState = wire::decode(bytes, &self.limits).map_err(|e| (e.reason(), e.to_string()))?;
+        check_named_by(&self.keys, key, "/state", &state.agent)?;
+        if !self.members.get(&state.agent).is_some_and(|m| m.alive) {
+            return Ok(());
+        }
+        self.clock.observe(wall, state.t_s, ClockSource::State).map_err(|e| {
+            let detail = format!(
+                "t_s {} is more than {:.3} s from the mission clock's {:.3} s",
+                state.t_s, e.tolerance_s, e.estimate_s
+            );
+            (RejectReason::ImplausibleTime, detail)
+        })
+    }
+
+    /// Forgets the ids whose intent came [`NO_TOKEN_GRACE`] before `wall` and whose token
+    /// never did; returns the rejections to publish (also counted).
+    pub fn expire_without_token(&mut self, wall: Instant) -> Vec<Rejection> {
+        let expired: Vec<Id> = self
+            .members
+            .iter()
+            .filter(|(_, m)| {
+                m.without_token() && m.since.is_some_and(|t| wall.saturating_duration_since(t) >= NO_TOKEN_GRACE)
+            })
+            .map(|(id, _)| id.clone())
+            .collect();
+        expired
+            .into_iter()
+            .map(|id| {
+                self.members.remove(&id);
+                let detail = format!(
+                    "no liveliness token {} came within {NO_TOKEN_GRACE:?} of its intent: the intent is dropped",
+                    self.keys.agent_alive(&id)
+                );
+                self.rejection(&self.keys.intent(&id), RejectReason::NoToken, detail)
+            })
+            .collect()
+    }
+
+    /// A rejection of the payload on `key`, counted.
+    fn rejection(&mut self, key: &str, reason: RejectReason, detail: String) -> Rejection {
+        self.rejected_total += 1;
+        Rejection { v: WIRE_VERSION, agent: self.keys.agent_of(key), key: key.to_owned(), reason, detail }
     }
 
     /// An intent sample on `key`: accepted, or the rejection to publish (also counted).
     pub fn on_intent(&mut self, key: &str, bytes: &[u8], planner: &Planner, wall: Instant) -> Result<(), Rejection> {
-        self.check_intent(key, bytes, planner, wall).map_err(|(reason, detail)| {
-            self.rejected_total += 1;
-            Rejection { v: WIRE_VERSION, agent: self.keys.agent_of(key), key: key.to_owned(), reason, detail }
-        })
-    }
-
-    /// Counts a rejection made elsewhere (a state that [`FleetState::on_state`] refused).
-    pub fn count_rejection(&mut self) {
-        self.rejected_total += 1;
+        self.check_intent(key, bytes, planner, wall).map_err(|(reason, detail)| self.rejection(key, reason, detail))
     }
 
     fn check_intent(
@@ -345,12 +453,7 @@ impl FleetState {
         wall: Instant,
     ) -> Result<(), (RejectReason, String)> {
         let msg: AgentIntent = wire::decode(bytes, &self.limits).map_err(|e| (e.reason(), e.to_string()))?;
-        if self.keys.agent_of(key).as_ref() != Some(&msg.agent) || !key.ends_with("/intent") {
-            return Err((
-                RejectReason::Inconsistent,
-                format!("agent {:?} does not match the key {key}", msg.agent.as_str()),
-            ));
-        }
+        check_named_by(&self.keys, key, "/intent", &msg.agent)?;
         let trajectory = wire::from_rows(&msg.trajectory).map_err(|e| (RejectReason::Malformed, e.to_string()))?;
         let (start, goal) = (wire::to_point(&msg.start), wire::to_point(&msg.goal));
         let current = trajectory.first().position;
@@ -364,7 +467,16 @@ impl FleetState {
                 return Err((RejectReason::InsideObstacle, detail));
             }
         }
+        let without_token = self.members.values().filter(|m| m.without_token()).count();
+        if !self.members.contains_key(&msg.agent) && without_token >= MAX_WITHOUT_TOKEN {
+            let detail = format!(
+                "{without_token} ids wait for their liveliness token already: declare {} before sending intents",
+                self.keys.agent_alive(&msg.agent)
+            );
+            return Err((RejectReason::NoToken, detail));
+        }
         let member = self.members.entry(msg.agent.clone()).or_default();
+        member.since.get_or_insert(wall);
         if member.lost() {
             // Its token is not (yet) back: its intent cannot be answered, and its committed
             // motion stays what it was told.
@@ -384,9 +496,16 @@ impl FleetState {
                 // Old or repeated: the newer one is already in hand.
                 return Ok(());
             }
+            if msg.seq - known.seq > MAX_SEQ_STEP {
+                let detail =
+                    format!("seq {} is more than {MAX_SEQ_STEP} past the last accepted, {}", msg.seq, known.seq);
+                return Err((RejectReason::SeqJump, detail));
+            }
         }
         let timed = TimedTrajectory { time_base_s: msg.time_base_s, trajectory };
-        self.clock.observe(wall, timed.start_s(), ClockSource::Intent);
+        // Before any state: a time far from the estimate is not a clock reading (it still
+        // says what the agent flies).
+        let _ = self.clock.observe(wall, timed.start_s(), ClockSource::Intent);
         if let Some(late_by_s) = msg.late_by_s {
             self.lag.observe(wall, late_by_s);
         }

@@ -12,6 +12,7 @@
 //!   publishes their plans and status. The loop's state is a private `Coordinator` with
 //!   one handler per event; an event whose handling fails is logged, never the end of the
 //!   loop.
+//! - [`rejections`]: rejections in the log, one summary line per interval.
 //! - [`cli`]: the binary's flags and their validation into a [`CoordinatorConfig`].
 //!
 //! The binary (`src/main.rs`) opens the session and calls [`run`].
@@ -19,6 +20,7 @@
 pub mod cli;
 pub mod fleet;
 pub mod planner;
+pub mod rejections;
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque, btree_map};
 use std::path::PathBuf;
@@ -45,6 +47,7 @@ use zenoh::sample::{Sample, SampleKind};
 
 use crate::fleet::FleetState;
 use crate::planner::{Decision, Planner, PlannerError, PlannerSettings, RoundAgent, RoundOutcome};
+use crate::rejections::RejectionLog;
 
 /// What went wrong: in starting the coordinator (then [`run`] returns it), or in handling
 /// one event (then it is logged and the loop goes on).
@@ -153,6 +156,11 @@ const LEAD_WINDOW: usize = 16;
 
 /// Wall time the optimizer may spend on one plan-service request (both attempts).
 const SERVICE_BUDGET: Duration = Duration::from_secs(2);
+
+/// Wall time a whole plan-service request may take (search, optimizer, gate): a request
+/// still planning then is answered `internal` (its work still holds the service's one slot
+/// until it ends, so a flood of slow requests waits instead of taking every core).
+pub const SERVICE_DEADLINE: Duration = Duration::from_secs(10);
 
 /// A finished round, handed back from the blocking pool.
 #[derive(Debug)]
@@ -291,6 +299,8 @@ struct Coordinator {
     status_pub: Publisher<'static>,
     /// Where rejected intents and states are reported (the plan service shares it).
     rejection_pub: Arc<Publisher<'static>>,
+    /// Rejected intents and states in the log, rate-limited.
+    rejection_log: RejectionLog,
     /// A plan publisher per live agent, declared when its token appears, so that a round's
     /// plans go out without declaring anything.
     plan_pubs: BTreeMap<Id, Publisher<'static>>,
@@ -326,7 +336,7 @@ impl Coordinator {
             planner: Arc::clone(&planner),
             limits,
             rejection_pub: Arc::clone(&rejection_pub),
-            slots: Semaphore::new(1),
+            slots: Arc::new(Semaphore::new(1)),
             rejected_total: AtomicU64::new(0),
         });
         Ok(Self {
@@ -337,6 +347,7 @@ impl Coordinator {
             planner,
             status_pub,
             rejection_pub,
+            rejection_log: RejectionLog::new(Instant::now()),
             plan_pubs: BTreeMap::new(),
             summary: RunSummary::default(),
             running: None,
@@ -373,14 +384,15 @@ impl Coordinator {
         let bytes = sample.payload().to_bytes();
         if let Err(rejection) = self.fleet.on_intent(sample.key_expr().as_str(), &bytes, &self.planner, Instant::now())
         {
-            tracing::warn!(key = %rejection.key, reason = ?rejection.reason, "{}", rejection.detail);
             self.reject(&rejection).await;
         }
     }
 
-    /// Publishes a rejection, while active (a standby counts it but leaves the telling to
-    /// the active coordinator, so that a sender hears of it once).
-    async fn reject(&self, rejection: &Rejection) {
+    /// Logs a rejection (rate-limited) and publishes it, while active (a standby counts it
+    /// but leaves the telling to the active coordinator, so that a sender hears of it
+    /// once).
+    async fn reject(&mut self, rejection: &Rejection) {
+        self.rejection_log.record(rejection, Instant::now());
         if self.election.active.is_some() {
             net::put(&self.rejection_pub, rejection).await;
         }
@@ -388,16 +400,8 @@ impl Coordinator {
 
     /// A state: feeds the mission clock, or is rejected (counted and published).
     async fn on_state(&mut self, sample: &Sample) {
-        if let Err(e) = self.fleet.on_state(&sample.payload().to_bytes(), Instant::now()) {
-            self.fleet.count_rejection();
-            let key = sample.key_expr().to_string();
-            let rejection = Rejection {
-                v: WIRE_VERSION,
-                agent: self.keys.agent_of(&key),
-                key,
-                reason: e.reason(),
-                detail: e.to_string(),
-            };
+        let bytes = sample.payload().to_bytes();
+        if let Err(rejection) = self.fleet.on_state(sample.key_expr().as_str(), &bytes, Instant::now()) {
             self.reject(&rejection).await;
         }
     }
@@ -409,10 +413,7 @@ impl Coordinator {
             return;
         }
         let service = Arc::clone(&self.service);
-        self.tasks.spawn(async move {
-            let Ok(_slot) = service.slots.acquire().await else { return };
-            serve_query(query, &service).await
-        });
+        self.tasks.spawn(async move { serve_query(query, &service).await });
     }
 
     /// A coordinator's candidate token appeared or vanished: elect again.
@@ -550,6 +551,11 @@ impl Coordinator {
     /// token's end that it missed).
     async fn on_tick(&mut self) {
         self.fleet.dirty = true;
+        let now = Instant::now();
+        for rejection in self.fleet.expire_without_token(now) {
+            self.reject(&rejection).await;
+        }
+        self.rejection_log.flush_if_due(now);
         self.elect().await;
     }
 
@@ -744,7 +750,7 @@ struct PlanService {
     rejection_pub: Arc<Publisher<'static>>,
     /// One-shot requests plan one at a time beside the rounds: a flood of queries waits
     /// instead of taking every core from the fleet.
-    slots: Semaphore,
+    slots: Arc<Semaphore>,
     /// Requests refused since start: counted by the tasks, added to the fleet's count in
     /// every status and in the summary.
     rejected_total: AtomicU64,
@@ -756,8 +762,16 @@ async fn serve_query(query: Query, service: &PlanService) {
     let key = query.key_expr().to_string();
     let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
     let (planner, limits) = (Arc::clone(&service.planner), service.limits);
-    let answer = tokio::task::spawn_blocking(move || plan_request(&planner, &bytes, &limits)).await;
-    let result = answer.unwrap_or_else(|e| Err((RejectReason::Internal, error_chain(&CoordinatorError::Task(e)))));
+    let Ok(slot) = Arc::clone(&service.slots).acquire_owned().await else { return };
+    let work = tokio::task::spawn_blocking(move || {
+        let _slot = slot;
+        plan_request(&planner, &bytes, &limits)
+    });
+    let result = match tokio::time::timeout(SERVICE_DEADLINE, work).await {
+        Ok(Ok(answer)) => answer,
+        Ok(Err(e)) => Err((RejectReason::Internal, error_chain(&CoordinatorError::Task(e)))),
+        Err(_) => Err((RejectReason::Internal, format!("the request took longer than {SERVICE_DEADLINE:?}"))),
+    };
     let sent = match result {
         Ok(reply) => match wire::encode(&reply) {
             Ok(b) => query.reply(key.clone(), b).await,

@@ -539,18 +539,153 @@ fn the_mission_clock_follows_states_and_is_not_sped_up_by_echoed_plans() {
     let w0 = Instant::now();
     let mut clock = MissionClock::default();
     // A client that sends an intent alone: its time base starts the clock.
-    clock.observe(w0, 1.0, ClockSource::Intent);
+    clock.observe(w0, 1.0, ClockSource::Intent).expect("a first time");
     assert_eq!(clock.rate(w0), None, "one observation gives no rate");
     // States at ten times real time replace what intents said.
     for k in 0..=10 {
         let wall = w0 + Duration::from_millis(100 * k);
-        clock.observe(wall, 3.0 + k as f64, ClockSource::State);
+        clock.observe(wall, 3.0 + k as f64, ClockSource::State).expect("a state");
         // Every drone echoes its plan, which starts 5 mission s ahead.
-        clock.observe(wall, 3.0 + k as f64 + 5.0, ClockSource::Intent);
+        clock.observe(wall, 3.0 + k as f64 + 5.0, ClockSource::Intent).expect("not observed");
     }
     let wall = w0 + Duration::from_secs(1);
     let rate = clock.rate(wall).expect("a rate after 1 s of states");
     assert!((rate - 10.0).abs() < 1e-6, "rate {rate}");
     let now_s = clock.now_s(wall).expect("a time");
     assert!((now_s - 13.0).abs() < 1e-6, "now {now_s}");
+}
+
+/// A fleet state on fleet `t`, its keys and the scene's free start and goal.
+fn empty_fleet() -> (FleetState, FleetKeys, Point, Point) {
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let fleet = FleetState::new(keys.clone(), Limits { bounds: planner().scene().bounds });
+    (fleet, keys, Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9))
+}
+
+fn state(agent: &str, seq: u64, t_s: f64) -> Vec<u8> {
+    let msg = wire::AgentState {
+        v: WIRE_VERSION,
+        agent: Id::try_from(agent).expect("id"),
+        seq,
+        t_s,
+        position: [0.0, 0.0, 0.9],
+        velocity_nu_per_s: [0.0; 3],
+        mode: wire::AgentMode::Flying,
+        plan_seq: None,
+    };
+    wire::encode(&msg).expect("encode")
+}
+
+/// An intent may come before its token, so it is kept for the token a while; an id whose
+/// token never comes is forgotten then and told why.
+#[test]
+fn an_intent_whose_token_never_comes_is_dropped_and_told_after_the_grace() {
+    use ntm_coordinator::fleet::NO_TOKEN_GRACE;
+    let (mut fleet, keys, s, g) = empty_fleet();
+    let now = Instant::now();
+    let ghost = Id::try_from("ghost").expect("id");
+    fleet.on_intent(&keys.intent(&ghost), &intent("ghost", 1, s, g), planner(), now).expect("kept for its token");
+    assert_eq!(fleet.len(), 1);
+    assert!(fleet.round_agents().is_empty(), "no token, no planning");
+    assert!(fleet.expire_without_token(now + NO_TOKEN_GRACE - Duration::from_millis(1)).is_empty());
+    let told = fleet.expire_without_token(now + NO_TOKEN_GRACE);
+    assert_eq!(told.len(), 1);
+    assert_eq!((told[0].reason, told[0].key.as_str()), (RejectReason::NoToken, keys.intent(&ghost).as_str()));
+    assert_eq!((fleet.len(), fleet.rejected_total), (0, 1));
+    // The token coming in time makes it a member like any other.
+    let late = Id::try_from("late").expect("id");
+    fleet.on_intent(&keys.intent(&late), &intent("late", 1, s, g), planner(), now).expect("kept");
+    fleet.on_liveliness(&keys.agent_alive(&late), true, now + Duration::from_secs(1));
+    assert!(fleet.expire_without_token(now + 2 * NO_TOKEN_GRACE).is_empty());
+    assert_eq!(fleet.round_agents().len(), 1);
+}
+
+/// 100,000 made-up ids take no more than MAX_WITHOUT_TOKEN entries, and none once they
+/// expire; every one refused is counted.
+#[test]
+fn a_flood_of_made_up_ids_takes_bounded_memory() {
+    use ntm_coordinator::fleet::{MAX_WITHOUT_TOKEN, NO_TOKEN_GRACE};
+    let (mut fleet, keys, s, g) = empty_fleet();
+    let now = Instant::now();
+    let mut refused = 0u64;
+    for k in 0..100_000 {
+        let id = format!("x{k}");
+        let key = keys.intent(&Id::try_from(id.as_str()).expect("id"));
+        if let Err(r) = fleet.on_intent(&key, &intent(&id, 1, s, g), planner(), now) {
+            assert_eq!(r.reason, RejectReason::NoToken);
+            refused += 1;
+        }
+        assert!(fleet.len() <= MAX_WITHOUT_TOKEN);
+    }
+    assert_eq!(refused, 100_000 - MAX_WITHOUT_TOKEN as u64);
+    assert_eq!(fleet.expire_without_token(now + NO_TOKEN_GRACE).len(), MAX_WITHOUT_TOKEN);
+    assert_eq!((fleet.len(), fleet.rejected_total), (0, 100_000));
+}
+
+/// A `seq` far past the last accepted one would lock the agent out of every later intent:
+/// it is refused, and the drone's own next intent still goes through.
+#[test]
+fn a_seq_jump_is_refused_and_does_not_lock_the_agent_out() {
+    use ntm_coordinator::fleet::MAX_SEQ_STEP;
+    let (mut fleet, keys, s, g) = empty_fleet();
+    let (now, a) = (Instant::now(), Id::try_from("a").expect("id"));
+    fleet.on_liveliness(&keys.agent_alive(&a), true, now);
+    fleet.on_intent(&keys.intent(&a), &intent("a", 1, s, g), planner(), now).expect("accepted");
+    let jump = fleet.on_intent(&keys.intent(&a), &intent("a", u64::MAX, s, g), planner(), now);
+    assert_eq!(jump.expect_err("a jump").reason, RejectReason::SeqJump);
+    fleet.on_intent(&keys.intent(&a), &intent("a", 1 + MAX_SEQ_STEP, s, g), planner(), now).expect("within the step");
+    fleet.dirty = false;
+    fleet
+        .on_intent(&keys.intent(&a), &intent("a", 2 + MAX_SEQ_STEP, s, Point::new(0.0, 0.5, 0.9)), planner(), now)
+        .expect("the next");
+    assert!(fleet.dirty, "the agent's next intent is taken in");
+}
+
+/// Only live agents move the mission clock, a time far from its estimate is refused, and a
+/// state must name the agent of its key.
+#[test]
+fn one_participant_cannot_move_the_mission_clock() {
+    let (mut fleet, keys, _, _) = empty_fleet();
+    let w0 = Instant::now();
+    let (a, liar) = (Id::try_from("a").expect("id"), Id::try_from("liar").expect("id"));
+    fleet.on_liveliness(&keys.agent_alive(&a), true, w0);
+    fleet.on_liveliness(&keys.agent_alive(&liar), true, w0);
+    for k in 0..=10u32 {
+        let wall = w0 + Duration::from_millis(100) * k;
+        fleet.on_state(&keys.state(&a), &state("a", u64::from(k) + 1, f64::from(k) * 0.1), wall).expect("a state");
+    }
+    let wall = w0 + Duration::from_secs(1);
+    // An unknown id's state is dropped; a live one far from the clock is refused.
+    fleet
+        .on_state(&keys.state(&Id::try_from("nobody").expect("id")), &state("nobody", 1, 1e12), wall)
+        .expect("dropped");
+    let lie = fleet.on_state(&keys.state(&liar), &state("liar", 1, 1e12), wall);
+    assert_eq!(lie.expect_err("a lie").reason, RejectReason::ImplausibleTime);
+    let now_s = fleet.clock.now_s(wall).expect("a time");
+    assert!((now_s - 1.0).abs() < 1e-6, "the clock stays at {now_s}");
+    let wrong_key = fleet.on_state(&keys.state(&a), &state("liar", 2, 1.0), wall);
+    assert_eq!(wrong_key.expect_err("a mismatch").reason, RejectReason::Inconsistent);
+    assert_eq!(fleet.rejected_total, 2);
+}
+
+/// A flood of rejections writes one full line per reason and interval, then one line of
+/// counts: 100,000 bad payloads make a few lines, not one each.
+#[test]
+fn rejections_are_logged_once_per_reason_and_interval_then_summed() {
+    use ntm_coordinator::rejections::{LOG_INTERVAL, RejectionLog};
+    let t0 = Instant::now();
+    let mut log = RejectionLog::new(t0);
+    let rejection = |reason| Rejection { v: WIRE_VERSION, agent: None, key: "k".into(), reason, detail: "d".into() };
+    let mut full_lines = 0;
+    for k in 0..100_000u32 {
+        let reason = if k % 10 == 0 { RejectReason::NonFinite } else { RejectReason::Malformed };
+        full_lines += usize::from(log.record(&rejection(reason), t0 + Duration::from_micros(u64::from(k))));
+    }
+    assert_eq!(full_lines, 2, "the first of each reason");
+    assert_eq!(log.flush_if_due(t0 + LOG_INTERVAL / 2), None, "not before the interval ends");
+    let counts = log.flush_if_due(t0 + LOG_INTERVAL).expect("a summary");
+    assert_eq!(counts.get(&RejectReason::Malformed), Some(&90_000));
+    assert_eq!(counts.get(&RejectReason::NonFinite), Some(&10_000));
+    assert_eq!(log.flush_if_due(t0 + 2 * LOG_INTERVAL), None, "a quiet interval says nothing");
+    assert!(log.record(&rejection(RejectReason::Malformed), t0 + 2 * LOG_INTERVAL), "a new interval starts afresh");
 }

@@ -89,11 +89,10 @@ impl Fabric {
     }
 }
 
-/// Closes every session of `sessions`.
+/// Closes every session of `sessions` (at once, for at most 30 s; one that cannot close
+/// is logged).
 pub async fn close_all(sessions: Vec<zenoh::Session>) -> anyhow::Result<()> {
-    for s in sessions {
-        s.close().await.map_err(|e| anyhow!("closing a session: {e}"))?;
-    }
+    net::close_all(sessions, Duration::from_secs(30)).await;
     Ok(())
 }
 

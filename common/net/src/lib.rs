@@ -209,3 +209,38 @@ pub async fn is_isolated(session: &zenoh::Session) -> bool {
     let router = session.config().get_typed::<String>("mode").is_ok_and(|m| m == "router");
     !router && session.info().transports().await.next().is_none()
 }
+
+/// Closes `sessions` all at once and waits for them, for at most `deadline`: a session
+/// whose link is dead cannot close in order (Zenoh gives up on each after its close
+/// timeout, 10 s; measured after a partition, such closes held up the caller for minutes,
+/// and blocked the async workers they ran on). So each close runs on a thread of its own,
+/// and those still closing at the deadline are left to the process's end. Nothing is
+/// returned: one dead link must neither lose what the caller still has to say nor hold
+/// it up.
+pub async fn close_all(sessions: Vec<zenoh::Session>, deadline: std::time::Duration) {
+    use zenoh::Wait as _;
+    let total = sessions.len();
+    let (done_tx, mut done_rx) = tokio::sync::mpsc::unbounded_channel();
+    for session in sessions {
+        let done = done_tx.clone();
+        std::thread::spawn(move || {
+            let _ = done.send(session.close().wait().is_ok());
+        });
+    }
+    drop(done_tx);
+    let (mut closed, mut failed) = (0usize, 0usize);
+    let _ = tokio::time::timeout(deadline, async {
+        while let Some(ok) = done_rx.recv().await {
+            if ok { closed += 1 } else { failed += 1 }
+        }
+    })
+    .await;
+    if closed < total {
+        tracing::warn!(
+            total,
+            failed,
+            left = total - closed - failed,
+            "sessions still closing at the deadline, left to the process's end"
+        );
+    }
+}

@@ -35,8 +35,10 @@ pub const WIRE_VERSION: u16 = 1;
 pub const MAX_PAYLOAD_BYTES: usize = 1 << 20;
 /// Most waypoints a trajectory may have on the wire.
 pub const MAX_WAYPOINTS: usize = 1024;
-/// Most agents one planning request may ask for.
-pub const MAX_REQUEST_AGENTS: usize = 1024;
+/// Most agents one planning request may ask for: the reply (33 rows per agent from the
+/// coordinator's planner, about 1.2 KB each) must fit [`MAX_PAYLOAD_BYTES`], and the
+/// request its deadline.
+pub const MAX_REQUEST_AGENTS: usize = 256;
 /// Longest agent, fleet or coordinator id (bytes).
 pub const MAX_ID_LEN: usize = 64;
 /// Deepest CBOR nesting accepted (the messages need 4).
@@ -59,11 +61,12 @@ pub enum WireError {
         /// The parser's words.
         detail: String,
     },
-    /// The `v` key is missing or is not [`WIRE_VERSION`].
-    #[error("unsupported wire version {got:?} (this build speaks {WIRE_VERSION})")]
+    /// The `v` key is missing or is not [`WIRE_VERSION`] as an unsigned integer.
+    #[error("unsupported wire version: {got} (this build speaks `v` = {WIRE_VERSION}, an unsigned integer)")]
     UnsupportedVersion {
-        /// The version found, if any.
-        got: Option<i128>,
+        /// What was found: "no `v` key", another number, or a value of another type (a
+        /// float `1.0` is not the integer 1 in CBOR).
+        got: String,
     },
     /// A number is NaN or infinite.
     #[error("{field} is not finite")]
@@ -164,9 +167,11 @@ pub fn decode<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<M, WireEr
         return Err(malformed("not a CBOR map".into()));
     };
     let version = entries.iter().find_map(|(k, v)| (k.as_text() == Some("v")).then_some(v));
-    match version.and_then(ciborium::Value::as_integer).map(i128::from) {
-        Some(v) if v == i128::from(WIRE_VERSION) => {}
-        got => return Err(WireError::UnsupportedVersion { got }),
+    match version.map(|v| (v, v.as_integer().map(i128::from))) {
+        Some((_, Some(n))) if n == i128::from(WIRE_VERSION) => {}
+        Some((_, Some(n))) => return Err(WireError::UnsupportedVersion { got: format!("`v` = {n}") }),
+        Some((v, None)) => return Err(WireError::UnsupportedVersion { got: format!("`v` = {v:?}, not an integer") }),
+        None => return Err(WireError::UnsupportedVersion { got: "no `v` key".into() }),
     }
     let msg: M = value.deserialized().map_err(|e| malformed(e.to_string()))?;
     msg.validate(limits)?;

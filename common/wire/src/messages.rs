@@ -387,6 +387,13 @@ pub enum RejectReason {
     /// The coordinator failed (its planner, or the task that ran it), not the payload: the
     /// same request may succeed when sent again.
     Internal,
+    /// An intent of an agent whose liveliness token did not come (within 5 s), or of one
+    /// more id while 1,024 wait for theirs.
+    NoToken,
+    /// An intent `seq` more than 100,000 past the last one accepted for the agent.
+    SeqJump,
+    /// A state whose time is far from the mission clock's estimate.
+    ImplausibleTime,
 }
 
 /// A rejected payload, so that its sender learns why.

@@ -148,8 +148,12 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
         raw(reencode(|v| if let ciborium::Value::Map(e) = v {
             e.retain(|(k, _)| k.as_text() != Some("v"))
         })),
-        WireError::UnsupportedVersion { got: None }
+        WireError::UnsupportedVersion { got: "no `v` key".into() }
     );
+    // A float 1.0 is not the integer 1; the detail says so.
+    let float = raw(reencode(set("v", ciborium::Value::Float(1.0))));
+    assert_eq!(float.reason(), RejectReason::UnsupportedVersion);
+    assert!(float.to_string().contains("Float(1.0), not an integer"), "{float}");
     assert_eq!(raw(reencode(set("v", ciborium::Value::Text("1".into())))).reason(), RejectReason::UnsupportedVersion);
     assert_eq!(raw(reencode(set("agent", ciborium::Value::Text("a/b".into())))).reason(), RejectReason::Malformed);
     assert_eq!(raw(reencode(set("agent", ciborium::Value::Text(String::new())))).reason(), RejectReason::Malformed);
@@ -232,6 +236,9 @@ fn every_reject_reason_is_sent_as_its_code() {
         RejectReason::InsideObstacle => "inside_obstacle",
         RejectReason::DuplicateAgent => "duplicate_agent",
         RejectReason::Internal => "internal",
+        RejectReason::NoToken => "no_token",
+        RejectReason::SeqJump => "seq_jump",
+        RejectReason::ImplausibleTime => "implausible_time",
     };
     let all = [
         RejectReason::Malformed,
@@ -245,6 +252,9 @@ fn every_reject_reason_is_sent_as_its_code() {
         RejectReason::InsideObstacle,
         RejectReason::DuplicateAgent,
         RejectReason::Internal,
+        RejectReason::NoToken,
+        RejectReason::SeqJump,
+        RejectReason::ImplausibleTime,
     ];
     for reason in all {
         let rejection = Rejection { v: WIRE_VERSION, agent: None, key: "k".into(), reason, detail: String::new() };
@@ -314,6 +324,29 @@ fn every_message_round_trips() {
         decode::<PlanRequest>(&encode(&bad).expect("encode"), &limits()).map_err(|e| e.reason()),
         Err(RejectReason::WrongLength)
     );
+    // At most 256 agents: their reply must fit the payload limit.
+    let n = ntm_wire::MAX_REQUEST_AGENTS;
+    let most = PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]; n], goals: vec![[0.5, 0.5, 0.5]; n] };
+    assert!(decode::<PlanRequest>(&encode(&most).expect("encode"), &limits()).is_ok());
+    let too_many = PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]; n + 1], goals: vec![[0.5, 0.5, 0.5]; n + 1] };
+    assert_eq!(
+        decode::<PlanRequest>(&encode(&too_many).expect("encode"), &limits()).map_err(|e| e.reason()),
+        Err(RejectReason::WrongLength)
+    );
+    // The coordinator's trajectories: 33 rows of float32 values (5 bytes each in CBOR).
+    let row = |k: usize, j: usize| {
+        let f = |x: f32| f64::from(x);
+        [f(j as f32 * 0.303_030_3), f(0.123_456_7 * k as f32), f(-0.765_432_1), f(0.456_789_1 + j as f32 * 1e-3)]
+    };
+    let reply = PlanReply {
+        v: 1,
+        planner: PlannerKind::Ntm,
+        trajectories: (0..n).map(|k| (0..33).map(|j| row(k, j)).collect()).collect(),
+        valid: vec![true; n],
+        latency_ms: 1.5,
+    };
+    let bytes = encode(&reply).expect("encode");
+    assert!(bytes.len() < ntm_wire::MAX_PAYLOAD_BYTES, "the largest reply fits: {} bytes", bytes.len());
 }
 
 #[test]

@@ -98,16 +98,40 @@ async fn garbage_is_rejected_with_reasons_and_the_coordinator_stays_up() -> anyh
     dup_pub.put(bytes(&dup)).await.z()?;
     let mut impostor = intent("dup", start, goal);
     impostor.seq = 2;
+    // Under dup's own key and start, a seq that would lock it out of every later intent.
+    let mut jump = intent("dup", m[1].start, m[1].goal);
+    jump.seq = u64::MAX;
+    // A state under dup's key that names another agent.
+    let state = wire::AgentState {
+        v: WIRE_VERSION,
+        agent: Id::try_from("other")?,
+        seq: 1,
+        t_s: 0.0,
+        position: dup.start,
+        velocity_nu_per_s: [0.0; 3],
+        mode: wire::AgentMode::Waiting,
+        plan_seq: None,
+    };
+    publisher(keys.state(&dup_id)).await?.put(wire::encode(&state)?).await.z()?;
+    // An intent whose token never comes: told after the grace.
+    let ghost_id = Id::try_from("ghost")?;
+    publisher(keys.intent(&ghost_id)).await?.put(bytes(&intent("ghost", start, goal))).await.z()?;
 
     let mut expected: Vec<(String, RejectReason)> =
         cases.iter().map(|(a, _, r)| (keys.intent(&Id::try_from(*a).expect("id")), *r)).collect();
+    let garbage_keys: Vec<String> = expected.iter().map(|(k, _)| k.clone()).collect();
     expected.push((keys.intent(&dup_id), RejectReason::DuplicateAgent));
+    expected.push((keys.intent(&dup_id), RejectReason::SeqJump));
+    expected.push((keys.state(&dup_id), RejectReason::Inconsistent));
+    expected.push((keys.intent(&ghost_id), RejectReason::NoToken));
     let mut sent_impostor = false;
     within(Duration::from_secs(60), "every rejection", async {
         while !expected.is_empty() {
-            // The impostor goes out once the first "dup" intent has certainly been taken in.
-            if !sent_impostor && expected.len() == 1 {
+            // The impostor and the jump go out once the first "dup" intent has certainly
+            // been taken in (the rejections before it came after it).
+            if !sent_impostor && !expected.iter().any(|(k, _)| garbage_keys.contains(k)) {
                 dup_pub.put(bytes(&impostor)).await.z()?;
+                dup_pub.put(bytes(&jump)).await.z()?;
                 sent_impostor = true;
             }
             let s = rejections.recv_async().await.z()?;
@@ -145,13 +169,13 @@ async fn garbage_is_rejected_with_reasons_and_the_coordinator_stays_up() -> anyh
         loop {
             let s = status.recv_async().await.z()?;
             let st: CoordinatorStatus = wire::decode(&s.payload().to_bytes(), &limits)?;
-            if st.rejected_total >= 8 {
+            if st.rejected_total >= 11 {
                 return anyhow::Ok(st);
             }
         }
     })
     .await??;
-    assert_eq!(counted.rejected_total, 8);
+    assert_eq!(counted.rejected_total, 11);
 
     // The plan service: garbage gets an error reply with the rejection; a good request plans.
     let replies =
@@ -175,5 +199,69 @@ async fn garbage_is_rejected_with_reasons_and_the_coordinator_stays_up() -> anyh
 
     coordinator.stop().await?;
     client.close().await.z()?;
+    fabric.close().await
+}
+
+/// One participant cannot move the mission clock: while two drones fly, a live id and an
+/// id without a token send states at 10¹² s. The live one is refused (`implausible_time`),
+/// the other dropped, and the two drones that join afterwards are still planned and every
+/// drone arrives (plans starting at the liar's time would have held them for ever).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_liar_about_the_time_does_not_stall_the_fleet() -> anyhow::Result<()> {
+    use ntm_agent_sim::swarm;
+    use tokio_util::sync::CancellationToken;
+    let _serial = SERIAL.lock().await;
+    let fleet = "fclock";
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config(fleet), planner()).await?;
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let limits = Limits { bounds: scene().0.bounds };
+    let liar = fabric.session().await?;
+    let rejections = liar.declare_subscriber(keys.rejections()).with(net::queue()).await.z()?;
+    let sessions = fabric.sessions(4).await?;
+    let mut config = crate::support::swarm_config(fleet, missions(4, 11, "c"));
+    // Two take off after the lies: planned from a clock the liar moved, they would wait
+    // for a plan starting at 10¹² s.
+    config.joins = vec![(2, 20.0), (3, 25.0)];
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    crate::support::wait_for_mode(&liar, fleet, wire::AgentMode::Flying).await?;
+    let (live, nobody) = (Id::try_from("liar")?, Id::try_from("nobody")?);
+    let _token = liar.liveliness().declare_token(keys.agent_alive(&live)).await.z()?;
+    let lie = |agent: &Id, seq: u64| wire::AgentState {
+        v: WIRE_VERSION,
+        agent: agent.clone(),
+        seq,
+        t_s: 1e12,
+        position: [0.0, 0.0, 0.9],
+        velocity_nu_per_s: [0.0; 3],
+        mode: wire::AgentMode::Flying,
+        plan_seq: None,
+    };
+    let (live_pub, nobody_pub) = (
+        net::publisher(&liar, keys.state(&live), net::Urgency::Data).await?,
+        net::publisher(&liar, keys.state(&nobody), net::Urgency::Data).await?,
+    );
+    let mut refused = 0u32;
+    for seq in 1..=20 {
+        live_pub.put(wire::encode(&lie(&live, seq))?).await.z()?;
+        nobody_pub.put(wire::encode(&lie(&nobody, seq))?).await.z()?;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        while let Ok(Some(s)) = rejections.try_recv() {
+            let r: Rejection = wire::decode(&s.payload().to_bytes(), &limits)?;
+            assert_eq!((r.key.as_str(), r.reason), (keys.state(&live).as_str(), RejectReason::ImplausibleTime));
+            refused += 1;
+        }
+    }
+    let (report, sessions) = within(Duration::from_secs(120), "the swarm", swarm).await??;
+    let report = report?;
+    assert_eq!(report.arrived, report.agents, "every drone arrives: {report:?}");
+    assert!(refused >= 1, "the live liar's states were refused");
+    coordinator.stop().await?;
+    ntm_tests::close_all(sessions).await?;
+    liar.close().await.z()?;
     fabric.close().await
 }
