@@ -265,3 +265,158 @@ async fn a_liar_about_the_time_does_not_stall_the_fleet() -> anyhow::Result<()> 
     liar.close().await.z()?;
     fabric.close().await
 }
+
+/// The process's resident memory (KiB), from `/proc/self/status`.
+fn rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// Sends `count` mutations (seeded) of a good intent, state and plan request over Zenoh to
+/// a running coordinator; only payloads that this build's decoder refuses are sent, so
+/// that each must come back as one rejection. Afterwards a good drone gets its plan within
+/// a second, every bad payload is counted, and the process's memory has not grown by
+/// more than 10 %. Returns (payloads sent, RSS before and after in KiB).
+async fn fuzz(count: usize, seed: u64) -> anyhow::Result<(usize, u64, u64)> {
+    use rand::{Rng, SeedableRng};
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config("ffz"), planner()).await?;
+    let keys = FleetKeys::new(&Id::try_from("ffz")?);
+    let limits = Limits { bounds: scene().0.bounds };
+    let client = fabric.session().await?;
+    let status = client.declare_subscriber(keys.status()).with(net::queue()).await.z()?;
+    let m = missions(1, 13, "z");
+    let (start, goal) = (m[0].start, m[0].goal);
+    let fz = Id::try_from("fz")?;
+    let good_intent = bytes(&intent("fz", start, goal));
+    let good_state = wire::encode(&wire::AgentState {
+        v: WIRE_VERSION,
+        agent: fz.clone(),
+        seq: 1,
+        t_s: 0.0,
+        position: [0.0, 0.0, 0.9],
+        velocity_nu_per_s: [0.0; 3],
+        mode: wire::AgentMode::Waiting,
+        plan_seq: None,
+    })?;
+    let good_request = wire::encode(&PlanRequest {
+        v: WIRE_VERSION,
+        starts: vec![[f64::from(start.x), f64::from(start.y), f64::from(start.z)]],
+        goals: vec![[f64::from(goal.x), f64::from(goal.y), f64::from(goal.z)]],
+    })?;
+    let (intent_pub, state_pub) = (
+        net::publisher(&client, keys.intent(&fz), net::Urgency::Data).await?,
+        net::publisher(&client, keys.state(&fz), net::Urgency::Data).await?,
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mutate = |rng: &mut rand_chacha::ChaCha8Rng, good: &[u8]| {
+        let mut b = good.to_vec();
+        for _ in 0..rng.gen_range(1..=4) {
+            match rng.gen_range(0..3) {
+                _ if b.is_empty() => b.push(rng.r#gen()),
+                0 => {
+                    let i = rng.gen_range(0..b.len());
+                    b[i] = rng.r#gen();
+                }
+                1 => b.truncate(rng.gen_range(0..b.len())),
+                _ => {
+                    let i = rng.gen_range(0..=b.len());
+                    b.insert(i, rng.r#gen());
+                }
+            }
+        }
+        b
+    };
+    let rss_before = rss_kib().unwrap_or(0);
+    let mut sent = 0usize;
+    while sent < count {
+        let kind = rng.gen_range(0..3);
+        let good = [&good_intent, &good_state, &good_request][kind];
+        let bad = mutate(&mut rng, good);
+        let refused = match kind {
+            0 => wire::decode::<AgentIntent>(&bad, &limits).is_err(),
+            1 => wire::decode::<wire::AgentState>(&bad, &limits).is_err(),
+            _ => wire::decode::<PlanRequest>(&bad, &limits).is_err(),
+        };
+        if !refused {
+            continue;
+        }
+        match kind {
+            0 => intent_pub.put(bad).await.z()?,
+            1 => state_pub.put(bad).await.z()?,
+            _ => {
+                let replies =
+                    client.get(keys.plan_service()).payload(bad).timeout(Duration::from_secs(30)).await.z()?;
+                within(Duration::from_secs(30), "the service's reply", replies.recv_async()).await?.z()?;
+            }
+        }
+        sent += 1;
+    }
+    // A good drone afterwards, as a drone joins (its token, its intent, its states every
+    // 50 ms from the same mission time on): answered with a plan within a second.
+    let plans = client.declare_subscriber(keys.plan(&fz)).with(net::queue()).await.z()?;
+    let _token = client.liveliness().declare_token(keys.agent_alive(&fz)).await.z()?;
+    let mut second = intent("fz", start, goal);
+    second.seq = 2;
+    let asked = std::time::Instant::now();
+    intent_pub.put(bytes(&second)).await.z()?;
+    let planned = async {
+        loop {
+            let s = plans.recv_async().await.z()?;
+            // Its first round's answer: a plan to follow, or to hold and be tried again.
+            if wire::decode::<Plan>(&s.payload().to_bytes(), &limits).is_ok() {
+                return anyhow::Ok(());
+            }
+        }
+    };
+    let states = async {
+        for seq in 2.. {
+            let t_s = asked.elapsed().as_secs_f64();
+            let state = wire::AgentState { seq, t_s, ..wire::decode(&good_state, &limits)? };
+            state_pub.put(wire::encode(&state)?).await.z()?;
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        anyhow::Ok(())
+    };
+    within(Duration::from_secs(1), "a plan for the good drone within 1 s", async {
+        tokio::select! { p = planned => p, s = states => s }
+    })
+    .await??;
+    eprintln!("fuzz: a good drone planned {:.0} ms after its intent", asked.elapsed().as_secs_f64() * 1e3);
+    let counted = within(Duration::from_secs(30), "a status counting every bad payload", async {
+        loop {
+            let s = status.recv_async().await.z()?;
+            let st: CoordinatorStatus = wire::decode(&s.payload().to_bytes(), &limits)?;
+            if st.rejected_total >= sent as u64 {
+                return anyhow::Ok(st.rejected_total);
+            }
+        }
+    })
+    .await??;
+    assert_eq!(counted, sent as u64, "every bad payload rejected once");
+    let rss_after = rss_kib().unwrap_or(0);
+    coordinator.stop().await?;
+    client.close().await.z()?;
+    fabric.close().await?;
+    Ok((sent, rss_before, rss_after))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fuzzed_payloads_are_each_rejected_and_the_coordinator_stays_up() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let (sent, before, after) = fuzz(3_000, 1).await?;
+    eprintln!("fuzz: {sent} payloads, RSS {before} KiB → {after} KiB");
+    assert!(after as f64 <= before as f64 * 1.10, "memory grew from {before} KiB to {after} KiB");
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "long (minutes); its figures are in the README"]
+async fn a_hundred_thousand_fuzzed_payloads() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let (sent, before, after) = fuzz(100_000, 2).await?;
+    eprintln!("fuzz: {sent} payloads, RSS {before} KiB → {after} KiB");
+    assert!(after as f64 <= before as f64 * 1.10, "memory grew from {before} KiB to {after} KiB");
+    Ok(())
+}
