@@ -157,9 +157,10 @@ const LEAD_WINDOW: usize = 16;
 /// Wall time the optimizer may spend on one plan-service request (both attempts).
 const SERVICE_BUDGET: Duration = Duration::from_secs(2);
 
-/// Wall time a whole plan-service request may take (search, optimizer, gate): a request
-/// still planning then is answered `internal` (its work still holds the service's one slot
-/// until it ends, so a flood of slow requests waits instead of taking every core).
+/// Wall time a whole plan-service request may take (its wait for the service's one slot,
+/// search, optimizer, gate): a request not answered by then is answered `internal` (work
+/// already started still holds the slot until it ends, so a flood of slow requests waits
+/// instead of taking every core).
 pub const SERVICE_DEADLINE: Duration = Duration::from_secs(10);
 
 /// A finished round, handed back from the blocking pool.
@@ -761,15 +762,21 @@ struct PlanService {
 async fn serve_query(query: Query, service: &PlanService) {
     let key = query.key_expr().to_string();
     let bytes = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-    let (planner, limits) = (Arc::clone(&service.planner), service.limits);
-    let Ok(slot) = Arc::clone(&service.slots).acquire_owned().await else { return };
-    let work = tokio::task::spawn_blocking(move || {
-        let _slot = slot;
-        plan_request(&planner, &bytes, &limits)
-    });
+    let (planner, limits, slots) = (Arc::clone(&service.planner), service.limits, Arc::clone(&service.slots));
+    // The deadline covers the wait for the slot too: under a flood of requests, each one
+    // waiting is answered when its time is up, and takes no memory after that.
+    let work = async move {
+        let slot = slots.acquire_owned().await.map_err(|_| "the plan service is shutting down".to_owned())?;
+        tokio::task::spawn_blocking(move || {
+            let _slot = slot;
+            plan_request(&planner, &bytes, &limits)
+        })
+        .await
+        .map_err(|e| error_chain(&CoordinatorError::Task(e)))
+    };
     let result = match tokio::time::timeout(SERVICE_DEADLINE, work).await {
         Ok(Ok(answer)) => answer,
-        Ok(Err(e)) => Err((RejectReason::Internal, error_chain(&CoordinatorError::Task(e)))),
+        Ok(Err(detail)) => Err((RejectReason::Internal, detail)),
         Err(_) => Err((RejectReason::Internal, format!("the request took longer than {SERVICE_DEADLINE:?}"))),
     };
     let sent = match result {

@@ -412,7 +412,7 @@ async fn fuzzed_payloads_are_each_rejected_and_the_coordinator_stays_up() -> any
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "long (minutes); its figures are in the README"]
+#[ignore = "100,000 payloads (about 20 s; over the memory bar today); its figures are in the README"]
 async fn a_hundred_thousand_fuzzed_payloads() -> anyhow::Result<()> {
     let _serial = SERIAL.lock().await;
     let (sent, before, after) = fuzz(100_000, 2).await?;
