@@ -254,10 +254,7 @@ impl Drone {
     /// on) puts it at `t_s`.
     fn position_at(&self, t_s: f64) -> Point {
         let due = self.pending.iter().take_while(|p| p.from_s <= t_s);
-        match due.fold(None::<Motion>, |m, p| Some(m.as_ref().unwrap_or(&self.motion).then(p))) {
-            Some(m) => m.at(t_s),
-            None => self.motion.at(t_s),
-        }
+        due.fold(self.motion.clone(), |m, p| m.then(p)).at(t_s)
     }
 
     /// Where the drone's trajectory wants it at `t_s`.

@@ -91,7 +91,7 @@ struct Member {
     /// its next intent says what it flies, whatever plan `seq` it names (it counts plans
     /// from 0 again after either).
     rejoined: bool,
-    /// When it was first heard of (wall): an intent without a token is kept for
+    /// When its first intent came (wall): an intent without a token is kept for
     /// [`NO_TOKEN_GRACE`] from then.
     since: Option<Instant>,
 }
@@ -345,7 +345,6 @@ impl FleetState {
         let id = self.keys.agent_of(key)?;
         if put {
             let member = self.members.entry(id.clone()).or_default();
-            member.since.get_or_insert(wall);
             member.rejoined |= member.lost();
             member.alive = true;
             member.lost_at = None;
@@ -467,10 +466,12 @@ impl FleetState {
                 return Err((RejectReason::InsideObstacle, detail));
             }
         }
-        let without_token = self.members.values().filter(|m| m.without_token()).count();
-        if !self.members.contains_key(&msg.agent) && without_token >= MAX_WITHOUT_TOKEN {
+        // Counted only for a new id: an intent of a known agent costs no scan of the fleet.
+        if !self.members.contains_key(&msg.agent)
+            && self.members.values().filter(|m| m.without_token()).count() >= MAX_WITHOUT_TOKEN
+        {
             let detail = format!(
-                "{without_token} ids wait for their liveliness token already: declare {} before sending intents",
+                "{MAX_WITHOUT_TOKEN} ids wait for their liveliness token already: declare {} before sending intents",
                 self.keys.agent_alive(&msg.agent)
             );
             return Err((RejectReason::NoToken, detail));
