@@ -6,6 +6,8 @@
 # $OUT/flown.png. Exit status: 0 when every drone arrived without a collision.
 #
 #   scripts/demo.sh                 # OUT=demo-out PORT=7447 AGENTS=64 SPEEDUP=10 SEED=1
+#   SECURE=1 scripts/demo.sh        # the same over the secured profile (WIRE.md, *Security*):
+#                                   # credentials in $OUT/credentials, mTLS, per-drone rules
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-demo-out}
@@ -21,8 +23,22 @@ cargo build --release --locked --workspace --all-targets
 BIN=${CARGO_TARGET_DIR:-target}/release
 mkdir -p "$OUT"
 
-"$BIN/coordinator" --env "$ENV" --mode router --listen "tcp/127.0.0.1:$PORT" --no-multicast-scouting \
-    > "$OUT/coordinator.log" 2>&1 &
+# The coordinator is the router. Secured: it runs with the router's config (TLS only,
+# access control) and each drone's session with the drone's own certificate.
+if [ "${SECURE:-0}" = 1 ]; then
+    CREDENTIALS="$OUT/credentials"
+    "$BIN/coordinator" credentials --out "$CREDENTIALS" --agents "$AGENTS" --id-prefix drone- \
+        --router-endpoint "tls/127.0.0.1:$PORT"
+    ENDPOINT="tls/127.0.0.1:$PORT"
+    COORDINATOR_ZENOH=(--zenoh-config "$CREDENTIALS/router.json5" --listen "$ENDPOINT")
+    SWARM_ZENOH=(--agent-configs "$CREDENTIALS/agents" --connect "$ENDPOINT")
+else
+    ENDPOINT="tcp/127.0.0.1:$PORT"
+    COORDINATOR_ZENOH=(--mode router --listen "$ENDPOINT" --no-multicast-scouting)
+    SWARM_ZENOH=(--connect "$ENDPOINT" --no-multicast-scouting)
+fi
+
+"$BIN/coordinator" --env "$ENV" "${COORDINATOR_ZENOH[@]}" > "$OUT/coordinator.log" 2>&1 &
 COORDINATOR=$!
 trap 'kill -INT $COORDINATOR 2>/dev/null || true; wait $COORDINATOR 2>/dev/null || true' EXIT
 
@@ -33,6 +49,5 @@ for _ in $(seq 600); do
     sleep 0.1
 done
 
-"$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" \
-    --connect "tcp/127.0.0.1:$PORT" --no-multicast-scouting \
+"$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" "${SWARM_ZENOH[@]}" \
     --report "$OUT/report.json" --png "$OUT/flown.png" --timeout-s 300

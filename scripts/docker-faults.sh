@@ -9,10 +9,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export COMPOSE_PROJECT_NAME=${COMPOSE_PROJECT_NAME:-ntmfaults}
-compose() { docker-compose -f docker-compose.yml "$@"; }
+# SECURE=1: the same over the secured profile (docker-compose.secure.yml; credentials
+# written afresh into ./secure first).
+files=(-f docker-compose.yml)
+[ "${SECURE:-0}" = 1 ] && files+=(-f docker-compose.secure.yml)
+compose() { docker-compose "${files[@]}" "$@"; }
 cleanup() { compose logs > "${FAULT_LOG:-/dev/null}" 2>&1 || true; compose down -v --remove-orphans >/dev/null 2>&1 || true; }
 trap cleanup EXIT
 mkdir -p out
+if [ "${SECURE:-0}" = 1 ]; then
+    rm -rf secure
+    compose run --rm credentials >/dev/null 2>&1 || { compose run --rm credentials; exit 1; }
+fi
 
 compose up -d router coordinator-a coordinator-b monitor >/dev/null 2>&1
 # Readiness: a coordinator says it is active (the first up; the lower rank if both come

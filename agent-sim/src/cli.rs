@@ -73,9 +73,27 @@ pub struct SwarmArgs {
     /// Where to write what was flown.
     #[command(flatten)]
     pub output: OutputArgs,
+    /// A folder of per-drone Zenoh configs, `<id>.json5` (the `agents/` folder that
+    /// `coordinator credentials` writes): each drone's session opens with its own (its
+    /// own certificate); the other Zenoh flags still override them.
+    #[arg(long, value_name = "DIR", conflicts_with = "config_file")]
+    pub agent_configs: Option<PathBuf>,
     /// Zenoh session flags (every drone opens its own session; default mode: client).
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+}
+
+impl SwarmArgs {
+    /// The session flags of drone `id`: its own config file under `--agent-configs`, or
+    /// the swarm's flags (client mode unless chosen).
+    pub fn zenoh_for(&self, id: &Id) -> ZenohArgs {
+        match &self.agent_configs {
+            Some(dir) => {
+                ZenohArgs { config_file: Some(ntm_net::credentials::agent_config(dir, id)), ..self.zenoh.clone() }
+            }
+            None => client_by_default(&self.zenoh),
+        }
+    }
 }
 
 /// Where the flown trajectories go (swarm and monitor alike).

@@ -62,10 +62,10 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
         (None, Some(n)) if n > 0 => scenario::sample_missions(&scene, &sdf, n, a.seed, &a.id_prefix)?,
         _ => anyhow::bail!("give --agents N (N > 0) or --scenario FILE"),
     };
-    let zenoh = client_by_default(&a.zenoh);
     let mut sessions = Vec::with_capacity(config.missions.len());
-    for _ in &config.missions {
-        sessions.push(net::open(&zenoh).await.context("opening a drone's Zenoh session")?);
+    for m in &config.missions {
+        let session = net::open(&a.zenoh_for(&m.id)).await;
+        sessions.push(session.with_context(|| format!("opening the Zenoh session of drone {}", m.id))?);
     }
     eprintln!("agent-sim: {} drones on {env}, speedup {}×; waiting for a coordinator", sessions.len(), config.speedup);
     let report = swarm::run(&sessions, &scene, &sdf, &config, shutdown_on_signal()).await;

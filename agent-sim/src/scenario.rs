@@ -44,7 +44,7 @@ pub fn sample_missions(
         .zip(goals)
         .enumerate()
         .map(|(i, (start, goal))| {
-            let id = Id::try_from(format!("{prefix}{i:03}")).map_err(SimError::MissionId)?;
+            let id = Id::numbered(prefix, i).map_err(SimError::MissionId)?;
             Ok(Mission { id, start, goal })
         })
         .collect()

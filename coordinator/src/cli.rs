@@ -6,18 +6,104 @@ use std::time::Duration;
 use ntm_common::cli::{InvalidArg, positive};
 use ntm_common::metrics::Thresholds;
 use ntm_net::ZenohArgs;
+use ntm_net::credentials::{CredentialsSpec, FleetIdentities};
 use ntm_wire::{DEFAULT_FLEET, Id};
 
 use crate::planner::PlannerSettings;
 use crate::{CoordinatorConfig, ModelChoice};
 
-/// `coordinator --env NAME [...]`: plans a fleet over Zenoh until interrupted.
+/// `coordinator --env NAME [...]`: plans a fleet over Zenoh until interrupted;
+/// `coordinator credentials --out DIR [...]`: writes a secured fleet's certificates and
+/// Zenoh configs.
 #[derive(Clone, Debug, clap::Parser)]
-#[command(name = "coordinator", version, about)]
+#[command(name = "coordinator", version, about, args_conflicts_with_subcommands = true)]
 pub struct Args {
+    /// The coordinator (when no subcommand is given).
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// `credentials`: write a fleet's credentials instead of coordinating.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// Subcommands.
+#[derive(Clone, Debug, clap::Subcommand)]
+pub enum Command {
+    /// Write what a secured fleet needs (WIRE.md, *Security*): a CA, a certificate per
+    /// identity (a drone's common name is its agent id), the router's config with its
+    /// access control, and one Zenoh config per coordinator, drone and monitor.
+    Credentials(CredentialsArgs),
+}
+
+/// Flags of `coordinator credentials`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct CredentialsArgs {
+    /// The folder to write (created; a CA already there is reused, so that certificates
+    /// handed out before stay valid).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// The fleet id the rules are written for.
+    #[arg(long, default_value = DEFAULT_FLEET)]
+    pub fleet: String,
+    /// Coordinator identities (repeatable).
+    #[arg(long = "coordinator", value_name = "ID", default_values_t = [String::from("coordinator")])]
+    pub coordinators: Vec<String>,
+    /// Drones numbered `<id-prefix>000` … (as `agent-sim --agents N` names them).
+    #[arg(long, default_value_t = 0)]
+    pub agents: usize,
+    /// Prefix of the numbered drones' ids.
+    #[arg(long, default_value = "drone-")]
+    pub id_prefix: String,
+    /// Further drones by id (repeatable).
+    #[arg(long = "agent", value_name = "ID")]
+    pub extra_agents: Vec<String>,
+    /// Monitor identities (repeatable).
+    #[arg(long = "monitor", value_name = "ID", default_values_t = [String::from("monitor")])]
+    pub monitors: Vec<String>,
+    /// Endpoints the participants dial, `tls/<host>:<port>` (repeatable); the router's
+    /// certificate is valid for their hosts.
+    #[arg(long = "router-endpoint", value_name = "ENDPOINT", default_values_t = [String::from("tls/localhost:7447")])]
+    pub router_endpoints: Vec<String>,
+    /// Further DNS names or IP addresses the router's certificate is valid for.
+    #[arg(long = "router-name", value_name = "NAME")]
+    pub router_names: Vec<String>,
+    /// Endpoints the router listens on (repeatable).
+    #[arg(long = "router-listen", value_name = "ENDPOINT", default_values_t = [String::from("tls/0.0.0.0:7447")])]
+    pub router_listen: Vec<String>,
+    /// Days the certificates are valid (the CA: ten times as long).
+    #[arg(long, default_value_t = 90)]
+    pub valid_days: u32,
+}
+
+impl TryFrom<&CredentialsArgs> for CredentialsSpec {
+    type Error = InvalidArg;
+    fn try_from(a: &CredentialsArgs) -> Result<Self, InvalidArg> {
+        let ids = |flag: &'static str, v: &[String]| v.iter().map(|s| id(flag, s)).collect::<Result<Vec<_>, _>>();
+        let mut agents = (0..a.agents)
+            .map(|i| Id::numbered(&a.id_prefix, i).map_err(|e| InvalidArg { flag: "id-prefix", detail: e.to_string() }))
+            .collect::<Result<Vec<_>, _>>()?;
+        agents.extend(ids("agent", &a.extra_agents)?);
+        Ok(CredentialsSpec {
+            identities: FleetIdentities {
+                fleet: id("fleet", &a.fleet)?,
+                coordinators: ids("coordinator", &a.coordinators)?,
+                agents,
+                monitors: ids("monitor", &a.monitors)?,
+            },
+            router_endpoints: a.router_endpoints.clone(),
+            router_names: a.router_names.clone(),
+            router_listen: a.router_listen.clone(),
+            valid_days: a.valid_days,
+        })
+    }
+}
+
+/// Flags of the coordinator itself.
+#[derive(Clone, Debug, clap::Args)]
+pub struct RunArgs {
     /// The scene: a built-in name (stonehenge, ice_forest, building_forest) or a mesh file.
     #[arg(long)]
-    pub env: String,
+    pub env: Option<String>,
     /// NTM checkpoint (`.safetensors`, its `.json` beside it); default: the scene's bundled model.
     #[arg(long, value_name = "PATH", conflicts_with = "no_model")]
     pub model: Option<PathBuf>,
@@ -72,9 +158,10 @@ fn id(flag: &'static str, s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag, detail: e.to_string() })
 }
 
-impl TryFrom<&Args> for CoordinatorConfig {
+impl TryFrom<&RunArgs> for CoordinatorConfig {
     type Error = InvalidArg;
-    fn try_from(a: &Args) -> Result<Self, InvalidArg> {
+    fn try_from(a: &RunArgs) -> Result<Self, InvalidArg> {
+        let env = a.env.clone().ok_or_else(|| InvalidArg { flag: "env", detail: "is required".into() })?;
         positive("cruise-speed", a.cruise_speed.into())?;
         positive("max-speed", a.max_speed.into())?;
         positive("min-horizon-s", a.min_horizon_s.into())?;
@@ -99,7 +186,7 @@ impl TryFrom<&Args> for CoordinatorConfig {
         };
         let default_steps = if model == ModelChoice::None { 200 } else { 10 };
         Ok(CoordinatorConfig {
-            env: a.env.clone(),
+            env,
             fleet: id("fleet", &a.fleet)?,
             id: id("id", &a.id)?,
             model,

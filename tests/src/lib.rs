@@ -16,6 +16,7 @@ use std::time::Duration;
 use anyhow::{Context, anyhow};
 use ntm_coordinator::planner::Planner;
 use ntm_coordinator::{CoordinatorConfig, RunSummary};
+use ntm_net::credentials::FleetFiles;
 use ntm_net::{self as net, ZenohArgs};
 use ntm_wire::FleetKeys;
 use tokio_util::sync::CancellationToken;
@@ -39,29 +40,57 @@ pub async fn within<T>(limit: Duration, what: &str, fut: impl Future<Output = T>
 #[derive(Debug)]
 pub struct Fabric {
     router: zenoh::Session,
-    /// `tcp/127.0.0.1:<port>`, read back from the router.
+    /// `tcp/127.0.0.1:<port>` (or `tls/…` when secured), read back from the router.
     pub endpoint: String,
+    /// The secured profile's files, when the router enforces it: [`Fabric::session`] then
+    /// opens as the monitor [`MONITOR`].
+    secured: Option<FleetFiles>,
 }
+
+/// The monitor identity a secured fabric's plain [`Fabric::session`] uses.
+pub const MONITOR: &str = "monitor";
 
 impl Fabric {
     /// Opens the router on `tcp/127.0.0.1:0` and reads back its port.
     pub async fn start() -> anyhow::Result<Self> {
         init_logging();
         let router = net::open(&ZenohArgs::loopback("router", None, Some("tcp/127.0.0.1:0"))).await?;
-        let endpoint = router
-            .info()
-            .locators()
-            .await
-            .iter()
-            .map(ToString::to_string)
-            .find(|l| l.starts_with("tcp/127.0.0.1:"))
-            .context("the router reports no tcp/127.0.0.1 locator")?;
-        Ok(Self { router, endpoint })
+        let endpoint = bound(&router, "tcp/127.0.0.1:").await?;
+        Ok(Self { router, endpoint, secured: None })
     }
 
-    /// A client session joined to the router.
+    /// Opens a router with the secured profile of `files` (its `router.json5`: mTLS and
+    /// access control), listening on `tls/127.0.0.1:0`. The credentials must name
+    /// `tls/127.0.0.1:<any port>` as the router's endpoint and have a monitor [`MONITOR`].
+    pub async fn start_secured(files: FleetFiles) -> anyhow::Result<Self> {
+        init_logging();
+        let args = ZenohArgs {
+            config_file: Some(files.router()),
+            listen: vec!["tls/127.0.0.1:0".into()],
+            ..ZenohArgs::default()
+        };
+        let router = net::open(&args).await?;
+        let endpoint = bound(&router, "tls/127.0.0.1:").await?;
+        Ok(Self { router, endpoint, secured: Some(files) })
+    }
+
+    /// A client session joined to the router (as the monitor when secured).
     pub async fn session(&self) -> anyhow::Result<zenoh::Session> {
-        Ok(net::open(&ZenohArgs::loopback("client", Some(&self.endpoint), None)).await?)
+        match &self.secured {
+            Some(files) => self.session_as(&files.monitor(&ntm_wire::Id::try_from(MONITOR)?)).await,
+            None => Ok(net::open(&ZenohArgs::loopback("client", Some(&self.endpoint), None)).await?),
+        }
+    }
+
+    /// A client session with the Zenoh config `config` (an identity of the secured
+    /// profile), dialing this router.
+    pub async fn session_as(&self, config: &std::path::Path) -> anyhow::Result<zenoh::Session> {
+        let args = ZenohArgs {
+            config_file: Some(config.to_owned()),
+            connect: vec![self.endpoint.clone()],
+            ..ZenohArgs::default()
+        };
+        Ok(net::open(&args).await?)
     }
 
     /// A client session that reaches the router through `endpoint` (a [`proxy`]).
@@ -87,6 +116,18 @@ impl Fabric {
     pub async fn close(self) -> anyhow::Result<()> {
         self.router.close().await.map_err(|e| anyhow!("closing the router: {e}"))
     }
+}
+
+/// The locator of `router` that starts with `prefix`.
+async fn bound(router: &zenoh::Session, prefix: &str) -> anyhow::Result<String> {
+    router
+        .info()
+        .locators()
+        .await
+        .iter()
+        .map(ToString::to_string)
+        .find(|l| l.starts_with(prefix))
+        .with_context(|| format!("the router reports no {prefix} locator"))
 }
 
 /// Closes every session of `sessions` (at once, for at most 30 s; one that cannot close

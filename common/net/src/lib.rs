@@ -14,6 +14,14 @@
 //!
 //! Sequence numbers in the messages (see `WIRE.md`) make any loss that still happens
 //! (a peer restarting, a link cut) visible to the receiver.
+//!
+//! # Layout
+//! - this module: [`ZenohArgs`] (flags and json5 files), publishers, subscribers'
+//!   queues, [`put`], the shutdown signal, [`is_isolated`], [`close_all`];
+//! - [`credentials`]: the secured profile (a CA, a certificate per identity, the router's
+//!   access control and every participant's config).
+
+pub mod credentials;
 
 use std::path::{Path, PathBuf};
 

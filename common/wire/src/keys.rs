@@ -98,6 +98,10 @@ impl FleetKeys {
         }
         Some((rank.parse().ok()?, Id::try_from(id).ok()?))
     }
+    /// Every liveliness token of this fleet: `ntm/v1/<fleet>/alive/**`
+    pub fn alive(&self) -> String {
+        format!("{}/alive/**", self.root)
+    }
     /// Everything of this fleet, for monitors: `ntm/v1/<fleet>/**`
     pub fn everything(&self) -> String {
         format!("{}/**", self.root)

@@ -42,6 +42,14 @@ impl TryFrom<&str> for Id {
     }
 }
 
+impl Id {
+    /// The `i`-th of a numbered series of ids, `{prefix}{i:03}` (`drone-000`, `drone-001`,
+    /// …): the simulator's drawn drones and the credentials made for them.
+    pub fn numbered(prefix: &str, i: usize) -> Result<Self, InvalidId> {
+        Self::try_from(format!("{prefix}{i:03}"))
+    }
+}
+
 impl std::str::FromStr for Id {
     type Err = InvalidId;
     fn from_str(s: &str) -> Result<Self, InvalidId> {

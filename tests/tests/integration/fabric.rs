@@ -13,7 +13,7 @@ use tokio_util::sync::CancellationToken;
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// Prints the swarm's report and asserts what every fabric test asks of it.
-fn assert_clean(r: &SwarmReport) {
+pub(crate) fn assert_clean(r: &SwarmReport) {
     eprintln!("{}", ntm_agent_sim::output::report_text(r));
     assert!(!r.timed_out, "the swarm timed out: {r:#?}");
     assert_eq!(r.arrived + r.departed, r.agents, "every drone arrives (or leaves as told): {r:#?}");
@@ -24,7 +24,7 @@ fn assert_clean(r: &SwarmReport) {
 }
 
 /// Flies `config` on `sessions` (at most 300 s) and asserts a clean report.
-async fn fly(sessions: &[zenoh::Session], config: &swarm::SwarmConfig) -> anyhow::Result<SwarmReport> {
+pub(crate) async fn fly(sessions: &[zenoh::Session], config: &swarm::SwarmConfig) -> anyhow::Result<SwarmReport> {
     let (scene, sdf) = scene();
     let report = within(
         Duration::from_secs(300),

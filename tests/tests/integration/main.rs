@@ -18,5 +18,8 @@ mod proxy;
 /// Slow, jittery and cut links between the drones and the router.
 mod faults;
 
+/// The secured profile: mTLS and per-identity access control at the router.
+mod secure;
+
 /// Shared by the fabric and wire tests.
 mod support;

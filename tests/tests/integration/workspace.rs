@@ -21,7 +21,7 @@ fn crate_dependencies_point_one_way() {
     let allowed: BTreeMap<&str, &[&str]> = BTreeMap::from([
         ("ntm-common", &[][..]),
         ("ntm-wire", &["ntm-common"][..]),
-        ("ntm-net", &["ntm-wire"][..]),
+        ("ntm-net", &["ntm-common", "ntm-wire"][..]),
         ("ntm-planning", &["ntm-common"][..]),
         ("ntm-network", &["ntm-common", "ntm-planning"][..]),
         ("ntm-render", &["ntm-common"][..]),
