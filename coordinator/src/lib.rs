@@ -65,6 +65,10 @@ pub enum CoordinatorError {
     /// Zenoh failed.
     #[error(transparent)]
     Net(#[from] net::NetError),
+    /// A planning round failed: nothing of it is published (its agents keep what they
+    /// fly) and they are tried again at the next period.
+    #[error("a planning round failed; its agents keep what they fly until the next period")]
+    Round(#[source] PlannerError),
     /// A blocking planning task panicked or was cancelled.
     #[error("a planning task")]
     Task(#[from] JoinError),
@@ -126,6 +130,9 @@ pub struct RunSummary {
     pub rejected_total: u64,
     /// Rounds dropped because they finished after their plans would have taken effect.
     pub late_rounds: u64,
+    /// Rounds that failed (a planner error or a panic): logged, nothing published (the
+    /// agents keep what they fly), the agents tried again at the next period.
+    pub failed_rounds: u64,
     /// Latency of each planning round (ms), in order.
     pub latencies_ms: Vec<f64>,
 }
@@ -572,7 +579,13 @@ impl Coordinator {
     /// arrive too late (then the fleet is planned again at once).
     async fn on_round_finished(&mut self, done: Result<RoundResult, JoinError>) -> Result<(), CoordinatorError> {
         self.running = None;
-        let round = done??;
+        let result = match done {
+            Ok(Ok(round)) => Ok(round),
+            Ok(Err(e)) => Err(CoordinatorError::Round(e)),
+            Err(e) => Err(CoordinatorError::from(e)),
+        };
+        // The error is logged by the event loop, which goes on.
+        let round = result.inspect_err(|_| self.summary.failed_rounds += 1)?;
         if self.election.active.is_none() {
             // It stood by while the round ran: another coordinator plans now.
             return Ok(());
@@ -668,6 +681,8 @@ impl Coordinator {
         let deadline = wall + self.config.round_budget;
         let planner = Arc::clone(&self.planner);
         self.running = Some(tokio::task::spawn_blocking(move || {
+            // Tests drive a round into an error here (inert unless a test configures it).
+            fail::fail_point!("coordinator::round", |_| Err(PlannerError::Injected));
             let outcome = planner.round(&agents, t0_s, Some(deadline))?;
             Ok(FinishedRound { agents, outcome, started: wall })
         }));

@@ -63,6 +63,9 @@ pub enum PlannerError {
     /// Trajectories could not be formed (a non-finite input).
     #[error("a trajectory")]
     Trajectory(#[from] ntm_common::trajectory::TrajectoryError),
+    /// A fault injected by a test (the fail point `coordinator::round`).
+    #[error("a fault injected by a test")]
+    Injected,
 }
 
 /// The planner's settings.

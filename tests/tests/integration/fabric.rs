@@ -117,3 +117,23 @@ async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
     watcher.close().await.z()?;
     fabric.close().await
 }
+
+/// A round that fails (here: the fail point `coordinator::round`, the first two rounds)
+/// is logged and contained: the coordinator publishes nothing for it, stays up, and the
+/// next rounds plan every drone home.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_round_that_fails_does_not_end_the_coordinator() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config("ffail"), planner()).await?;
+    fail::cfg("coordinator::round", "2*return").map_err(anyhow::Error::msg)?;
+    let sessions = fabric.sessions(4).await?;
+    let report = fly(&sessions, &swarm_config("ffail", missions(4, 5, "x"))).await;
+    fail::remove("coordinator::round");
+    assert_eq!(report?.arrived, 4);
+    let summary = coordinator.stop().await?;
+    assert_eq!(summary.failed_rounds, 2, "both injected failures were rounds: {summary:?}");
+    assert!(summary.planning_rounds > 0, "the rounds after them planned: {summary:?}");
+    close_all(sessions).await?;
+    fabric.close().await
+}
