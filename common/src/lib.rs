@@ -12,6 +12,8 @@
 //! - [`sampling`]: seeded free-space sampling of start/goal sets with clearance.
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
+//! - [`broad_phase`]: which pairs of moving agents can come close (time-windowed boxes,
+//!   sweep and prune): the pair checks look at those alone.
 //! - [`cli`]: flag validation errors and logging, shared by every binary (the offline
 //!   `ntm` too, so it lives here rather than in `ntm-net`).
 //! - [`file`](mod@file): atomic file writes (temporary file, fsync, rename) for every artifact.
@@ -20,6 +22,7 @@
 //! Everything is deterministic: random draws take an explicit seed, the procedural
 //! scenes use `libm` so that they are the same bytes on every machine.
 
+pub mod broad_phase;
 pub mod cli;
 pub mod file;
 pub mod frame;

@@ -109,18 +109,6 @@ pub fn segment_collides(a: &Point, b: &Point, sdf: &ExactSdf, safety_distance_nu
     }
 }
 
-/// Axis-aligned box of a trajectory's waypoints.
-fn waypoint_box(t: &Trajectory) -> Bounds {
-    let first = t.first().position;
-    t.waypoints()
-        .iter()
-        .fold(Bounds::new(first, first), |b, w| Bounds::new(b.min.inf(&w.position), b.max.sup(&w.position)))
-}
-
-fn boxes_within(a: &Bounds, b: &Bounds, dist: f32) -> bool {
-    (0..3).all(|i| a.min[i] - b.max[i] < dist && b.min[i] - a.max[i] < dist)
-}
-
 /// Whether two trajectories collide (see the module doc for each mode).
 pub fn pair_collides(a: &Trajectory, b: &Trajectory, th: &Thresholds, mode: CheckMode) -> bool {
     let dist = th.inter_distance_nu;
@@ -203,16 +191,18 @@ impl FleetCheck {
 pub fn check_fleet(fleet: &Fleet, sdf: &ExactSdf, bounds: &Bounds, th: &Thresholds, mode: CheckMode) -> FleetCheck {
     let t = &fleet.trajectories;
     let env = t.iter().map(|tr| env_collides(tr, sdf, bounds, th.safety_distance_nu, mode)).collect();
-    let boxes: Vec<Bounds> = t.iter().map(waypoint_box).collect();
+    let slack_s = match mode {
+        CheckMode::Waypoints => th.inter_time_s,
+        CheckMode::Continuous => 0.0,
+    };
+    let agents: Vec<Vec<&Trajectory>> = t.iter().map(|tr| vec![tr]).collect();
     let mut inter = vec![false; t.len()];
     let mut pairs = Vec::new();
-    for i in 0..t.len() {
-        for k in i + 1..t.len() {
-            if boxes_within(&boxes[i], &boxes[k], th.inter_distance_nu) && pair_collides(&t[i], &t[k], th, mode) {
-                inter[i] = true;
-                inter[k] = true;
-                pairs.push((i, k));
-            }
+    for (i, k) in crate::broad_phase::agent_pairs(&agents, th.inter_distance_nu, slack_s) {
+        if pair_collides(&t[i], &t[k], th, mode) {
+            inter[i] = true;
+            inter[k] = true;
+            pairs.push((i, k));
         }
     }
     FleetCheck { env, inter, pairs }

@@ -4,14 +4,16 @@
 //! - `clear`: only the drones that took off (the periodic look that finds nothing to do);
 //! - `join`: 8 new drones on their pads while 56 fly.
 //!
-//! Each with the bundled model and, as the baseline in the same process, the optimizer
-//! alone. Medians (and p10–p90) over repeated runs after a warm-up; thread count as the
+//! Each with the bundled model and, as baselines in the same process, the optimizer
+//! alone and the model with every pair checked (no broad phase). `NTM_BENCH_FLEETS=256,1024`
+//! adds take-off rounds of those sizes. Medians (and p10–p90) over repeated runs after a warm-up; thread count as the
 //! environment sets it (`RAYON_NUM_THREADS`).
 //!
 //!     cargo bench -p ntm-coordinator --bench round
 
 use std::time::Instant;
 
+use ntm_common::broad_phase::PairSearch;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene, TimedTrajectory};
 use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
@@ -50,7 +52,9 @@ fn grounded(scene: &Scene, sdf: &ExactSdf, n: usize, seed: u64) -> Vec<RoundAgen
 fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usize, usize) {
     let _ = planner.round(agents, 1.0, None).expect("warm-up");
     let (mut total, mut network, mut planned, mut valid) = (Vec::new(), Vec::new(), 0, 0);
-    for _ in 0..REPEATS {
+    // Large fleets: fewer runs (a 1,024-drone round with every pair checked takes seconds).
+    let repeats = if agents.len() > 64 { 3 } else { REPEATS };
+    for _ in 0..repeats {
         let t = Instant::now();
         let o = planner.round(agents, 1.0, None).expect("round");
         total.push(t.elapsed().as_secs_f64() * 1e3);
@@ -84,6 +88,10 @@ fn main() {
     let sdf = ExactSdf::new(&scene.mesh).expect("sdf");
     let weights = ntm_network::bundled_weights(ENV, 8).expect("bundled weights");
     let ntm = ntm_network::Ntm::load(&weights, &scene).expect("model");
+    let all_pairs = PlannerSettings { pairs: PairSearch::AllPairs, ..settings(10) };
+    let with_model_all_pairs =
+        Planner::new(scene.clone(), Some(ntm_network::Ntm::load(&weights, &scene).expect("model")), all_pairs)
+            .expect("planner");
     let with_model = Planner::new(scene.clone(), Some(ntm), settings(10)).expect("planner");
     let baseline = Planner::new(scene.clone(), None, settings(200)).expect("planner");
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
@@ -101,10 +109,20 @@ fn main() {
     let steady = after_start(&with_model, &start);
     // Only the drones that took off: a periodic round that finds nothing to do.
     let clear: Vec<RoundAgent> = steady.iter().filter(|a| a.following.is_some()).cloned().collect();
-    let cases = [("start", start.clone()), ("steady", steady), ("clear", clear), ("join", join)];
+    let mut cases = vec![("start", start.clone()), ("steady", steady), ("clear", clear), ("join", join)];
+    let big: Vec<usize> = std::env::var("NTM_BENCH_FLEETS")
+        .unwrap_or_default()
+        .split(',')
+        .filter_map(|n| n.trim().parse().ok())
+        .collect();
+    let names: Vec<String> = big.iter().map(|n| format!("start-{n}")).collect();
+    for (n, name) in big.iter().zip(&names) {
+        cases.push((name.as_str(), grounded(&scene, &sdf, *n, 1)));
+    }
     for (name, agents) in &cases {
-        let mut p50 = [0.0; 2];
-        for (k, (label, planner)) in [("ntm", &with_model), ("optimizer-only", &baseline)].into_iter().enumerate() {
+        let mut p50 = [0.0; 3];
+        let planners = [("ntm", &with_model), ("optimizer-only", &baseline), ("ntm all-pairs", &with_model_all_pairs)];
+        for (k, (label, planner)) in planners.into_iter().enumerate() {
             let (t, net, planned, valid) = time_round(planner, agents);
             p50[k] = t.p50;
             println!(
@@ -114,6 +132,10 @@ fn main() {
                 net.p50
             );
         }
-        println!("{name:<8} ntm / optimizer-only = {:.2}", p50[0] / p50[1]);
+        println!(
+            "{name:<8} ntm / optimizer-only = {:.2}; broad phase / all pairs = {:.2}",
+            p50[0] / p50[1],
+            p50[0] / p50[2]
+        );
     }
 }

@@ -199,6 +199,7 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
                 min_horizon_s: a.min_horizon_s,
                 segments: 32,
                 tracking_margin_nu: a.tracking_margin_nu,
+                pairs: ntm_common::broad_phase::PairSearch::BroadPhase,
             },
             lead_s: a.lead_s,
             round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),

@@ -31,6 +31,7 @@
 
 use std::time::Instant;
 
+use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, env_collides, pair_collides};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Waypoint};
@@ -91,6 +92,9 @@ pub struct PlannerSettings {
     /// stray from its plan while tracking it. agent-sim's drones cut a corner by at most
     /// their speed × step / 2 (0.25 nu/s × 0.02 s / 2 = 0.0025 nu).
     pub tracking_margin_nu: f32,
+    /// How the optimizer and the gate find the pairs of agents to check (the broad phase;
+    /// all pairs as the benchmarks' baseline).
+    pub pairs: PairSearch,
 }
 
 impl Default for PlannerSettings {
@@ -107,6 +111,7 @@ impl Default for PlannerSettings {
             min_horizon_s: 4.0,
             segments: 32,
             tracking_margin_nu: 0.0025,
+            pairs: PairSearch::default(),
         }
     }
 }
@@ -333,6 +338,7 @@ impl Planner {
             Some(_) => OptimizerConfig::refinement(th),
             None => OptimizerConfig { thresholds: th, check_every: 5, ..OptimizerConfig::default() },
         };
+        let cfg = OptimizerConfig { pairs: self.settings.pairs, ..cfg };
         Optimizer::new(&self.grid, &self.exact, self.scene.bounds, cfg)
     }
 
@@ -501,10 +507,15 @@ impl Planner {
             .collect();
         // Agents still on the ground after this round (not sent up) are no obstacles.
         let down = |j: usize, verdicts: &[GateVerdict]| agents[j].grounded && verdicts[j] != GateVerdict::Passed;
+        let near = gate_neighbours(agents, th.inter_distance_nu, self.settings.pairs);
         let collides_with_others = |i: usize, committed: &[Trajectory], verdicts: &[GateVerdict]| {
-            agents.iter().enumerate().filter(|&(j, _)| j != i).any(|(j, other)| {
-                (!down(j, verdicts) && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous))
-                    || other.prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
+            near[i].iter().any(|&n| match n {
+                Near::Agent(j) => {
+                    !down(j, verdicts) && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous)
+                }
+                Near::Prior(j) => {
+                    agents[j].prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
+                }
             })
         };
         // Agents on their pads give way first: they wait safely where they are, while an
@@ -605,6 +616,38 @@ struct Fallback {
     decision: Decision,
     /// The motion that decision commits it to (times relative to `t0`).
     motion: Trajectory,
+}
+
+/// What the gate checks an agent against: another agent's motion, or another agent's prior.
+#[derive(Clone, Copy, Debug)]
+enum Near {
+    Agent(usize),
+    Prior(usize),
+}
+
+/// Per agent, the other agents and priors whose motions may come within `reach_nu` of any
+/// motion the gate may commit it to (its candidate or its fallback): the broad phase, so
+/// that the gate's pair checks look at these alone.
+fn gate_neighbours(agents: &[GateAgent<'_>], reach_nu: f32, pairs: PairSearch) -> Vec<Vec<Near>> {
+    let n = agents.len();
+    let with_prior: Vec<usize> = (0..n).filter(|&j| agents[j].prior.is_some()).collect();
+    let motions: Vec<Vec<&Trajectory>> = agents
+        .iter()
+        .map(|a| a.candidate.into_iter().chain([a.fallback]).collect())
+        .chain(with_prior.iter().filter_map(|&j| agents[j].prior).map(|p| vec![p]))
+        .collect();
+    let mut near = vec![Vec::new(); n];
+    for (a, b) in pairs.agent_pairs(&motions, reach_nu, 0.0) {
+        match (a < n, b < n) {
+            (true, true) => {
+                near[a].push(Near::Agent(b));
+                near[b].push(Near::Agent(a));
+            }
+            (true, false) if with_prior[b - n] != a => near[a].push(Near::Prior(with_prior[b - n])),
+            _ => {} // an agent and its own prior, or two priors: never checked
+        }
+    }
+    near
 }
 
 /// Step 2: who is replanned. Agents that fly one of our plans toward their goal without

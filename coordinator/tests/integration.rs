@@ -689,3 +689,29 @@ fn rejections_are_logged_once_per_reason_and_interval_then_summed() {
     assert_eq!(log.flush_if_due(t0 + 2 * LOG_INTERVAL), None, "a quiet interval says nothing");
     assert!(log.record(&rejection(RejectReason::Malformed), t0 + 2 * LOG_INTERVAL), "a new interval starts afresh");
 }
+
+/// The broad phase changes which pairs are looked at, never what a round decides: a
+/// 64-drone take-off (drawn as the simulator draws missions), planned with the pairs of the
+/// broad phase and with every pair, gives the same decisions, trajectories included, and
+/// the gate refused some candidates (its pair checks mattered).
+#[test]
+fn the_broad_phase_decides_as_every_pair_does() {
+    use ntm_common::broad_phase::PairSearch;
+    use rand::SeedableRng;
+    let p = planner();
+    let mut all = config("t");
+    all.settings.pairs = PairSearch::AllPairs;
+    let every_pair = ntm_coordinator::load_planner(&all).expect("planner");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let spec = ntm_common::sampling::FreeSpaceSpec::default();
+    let (starts, goals) = ntm_common::sampling::sample_start_goal_sets(p.sdf(), &p.scene().bounds, 64, &spec, &mut rng)
+        .expect("missions");
+    let agents: Vec<RoundAgent> =
+        starts.iter().zip(&goals).enumerate().map(|(i, (s, g))| agent(&format!("d{i:03}"), *s, *g, true)).collect();
+    let broad = p.round(&agents, 1.0, None).expect("round");
+    let every = every_pair.round(&agents, 1.0, None).expect("round");
+    assert_eq!(broad.decisions, every.decisions);
+    assert_eq!((broad.conflicts_before, broad.conflicts_after), (every.conflicts_before, every.conflicts_after));
+    let follows = broad.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
+    assert!(follows > 0 && follows < agents.len(), "{follows} of {} follow: the gate refused some", agents.len());
+}

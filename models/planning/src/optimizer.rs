@@ -26,6 +26,7 @@
 //! strictly increasing and inter-agent terms compare simultaneous positions. Steps are
 //! Adam-normalized gradient steps (Kingma & Ba 2015) of `learning_rate_nu`.
 
+use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory, Vector, Waypoint};
@@ -94,6 +95,10 @@ pub struct OptimizerConfig {
     /// Run the exact continuous checks every this many steps (0: only when no
     /// margin-inflated constraint is violated on the grid SDF, and at the end).
     pub check_every: usize,
+    /// How the inter-agent term finds its pairs (not recorded: both ways give the same
+    /// result, only the time differs).
+    #[serde(skip)]
+    pub pairs: PairSearch,
 }
 
 fn default_adam_eps() -> f32 {
@@ -112,6 +117,7 @@ impl Default for OptimizerConfig {
             adam_eps: default_adam_eps(),
             min_steps: 0,
             check_every: 10,
+            pairs: PairSearch::default(),
         }
     }
 }
@@ -290,36 +296,67 @@ impl<'a> Optimizer<'a> {
                 }
             }
         }
-        // Inter-agent: closest approach on every common interval.
-        for i in 0..p.len() {
-            for kk in i + 1..p.len() {
-                for j in 0..p[i].len() - 1 {
-                    let r0 = p[i][j] - p[kk][j];
-                    let r1 = p[i][j + 1] - p[kk][j + 1];
-                    let dr = r1 - r0;
-                    let dd = dr.norm_squared();
-                    let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
-                    let r = r0 + dr * u;
-                    let d = r.norm();
-                    let psi = inter_target - d;
-                    if psi <= 0.0 {
-                        continue;
+        // Inter-agent: closest approach on every common interval. The broad phase gives
+        // the pairs whose segments come within reach of each other there (the others add
+        // nothing), in the order of the all-pairs loop, so both sum alike.
+        let mut pair_term = |i: usize, kk: usize, j: usize| {
+            let r0 = p[i][j] - p[kk][j];
+            let r1 = p[i][j + 1] - p[kk][j + 1];
+            let dr = r1 - r0;
+            let dd = dr.norm_squared();
+            let u = if dd > 0.0 { (-r0.dot(&dr) / dd).clamp(0.0, 1.0) } else { 0.0 };
+            let r = r0 + dr * u;
+            let d = r.norm();
+            let psi = inter_target - d;
+            if psi <= 0.0 {
+                return;
+            }
+            active += 1;
+            loss += w.inter * psi * psi;
+            // At an exact meeting r/d is undefined: push apart across the relative
+            // motion, the direction that opens a miss distance.
+            let dir = if d > 1e-7 { r / d } else { miss_direction(&dr) };
+            let g = dir * (-2.0 * w.inter * psi);
+            grad[i][j] += g * (1.0 - u);
+            grad[i][j + 1] += g * u;
+            grad[kk][j] -= g * (1.0 - u);
+            grad[kk][j + 1] -= g * u;
+        };
+        match cfg.pairs {
+            PairSearch::BroadPhase => {
+                for (i, kk, j) in close_segments(p, inter_target) {
+                    pair_term(i, kk, j);
+                }
+            }
+            PairSearch::AllPairs => {
+                for i in 0..p.len() {
+                    for kk in i + 1..p.len() {
+                        for j in 0..p[i].len() - 1 {
+                            pair_term(i, kk, j);
+                        }
                     }
-                    active += 1;
-                    loss += w.inter * psi * psi;
-                    // At an exact meeting r/d is undefined: push apart across the relative
-                    // motion, the direction that opens a miss distance.
-                    let dir = if d > 1e-7 { r / d } else { miss_direction(&dr) };
-                    let g = dir * (-2.0 * w.inter * psi);
-                    grad[i][j] += g * (1.0 - u);
-                    grad[i][j + 1] += g * u;
-                    grad[kk][j] -= g * (1.0 - u);
-                    grad[kk][j + 1] -= g * u;
                 }
             }
         }
         LossAndGradient { loss, active, gradient: grad }
     }
+}
+
+/// The `(agent, other agent, segment)` triples, ascending, whose segments (waypoints `j`
+/// to `j + 1` of a common time grid) come within `reach_nu` of each other: each segment's
+/// box grown by half the reach, the overlapping pairs by the broad phase.
+fn close_segments(p: &[Vec<Vector>], reach_nu: f32) -> Vec<(usize, usize, usize)> {
+    let segments = p.first().map_or(0, |a| a.len().saturating_sub(1));
+    let mut close = Vec::new();
+    for j in 0..segments {
+        let boxes: Vec<_> = p
+            .iter()
+            .map(|a| ntm_common::broad_phase::box_of([Point::from(a[j]), Point::from(a[j + 1])], reach_nu / 2.0))
+            .collect();
+        close.extend(ntm_common::broad_phase::overlapping_pairs(&boxes).into_iter().map(|(i, k)| (i, k, j)));
+    }
+    close.sort_unstable();
+    close
 }
 
 /// A unit vector perpendicular to the relative motion `dr` (any, if `dr` is zero).

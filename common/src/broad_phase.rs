@@ -1,0 +1,172 @@
+//! The broad phase of the pair checks: which pairs of moving agents can come within a
+//! distance of each other, found without looking at every pair.
+//!
+//! Motions are cut into time windows; in each window an agent's motion lies in a box (its
+//! positions at the window's ends and its waypoints inside). Two agents can come within
+//! `reach` of each other at some time only if, in the window holding that time, their
+//! boxes grown by `reach / 2` overlap: a conservative test, so a check that looks only at
+//! the pairs it returns finds every pair an all-pairs check finds. Overlaps are found by
+//! sorting the boxes along `x` and sweeping (sweep and prune), `O(n log n)` per window plus
+//! the pairs that overlap along `x`.
+//!
+//! # Performance
+//! For `n` agents in `w` windows: `O(w · n log n)` plus the overlaps, against `n² / 2`
+//! pair checks; a quiet fleet spread over the scene costs little more than the sort.
+
+use crate::trajectory::Trajectory;
+use crate::{Bounds, Point};
+
+/// How pair checks find their pairs: the broad phase, or every pair (the baseline the
+/// benchmarks compare against; both give the same checks, only the time differs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum PairSearch {
+    /// [`agent_pairs`] and [`overlapping_pairs`].
+    #[default]
+    BroadPhase,
+    /// Every pair.
+    AllPairs,
+}
+
+impl PairSearch {
+    /// [`agent_pairs`], or every pair of agents.
+    pub fn agent_pairs(self, agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
+        match self {
+            Self::BroadPhase => agent_pairs(agents, reach_nu, slack_s),
+            Self::AllPairs => all_pairs(&(0..agents.len()).collect::<Vec<_>>()),
+        }
+    }
+}
+
+/// Every pair `(i, k)`, `i < k`, of `ids` (ascending).
+fn all_pairs(ids: &[usize]) -> Vec<(usize, usize)> {
+    ids.iter().enumerate().flat_map(|(n, &i)| ids[n + 1..].iter().map(move |&k| (i, k))).collect()
+}
+
+/// The pairs `(i, k)`, `i < k`, whose boxes overlap (closed boxes: touching counts), in
+/// ascending order. `None` is a box that overlaps nothing (an agent absent from a window).
+pub fn overlapping_pairs(boxes: &[Option<Bounds>]) -> Vec<(usize, usize)> {
+    let mut order: Vec<(usize, Bounds)> = boxes.iter().enumerate().filter_map(|(i, b)| Some((i, (*b)?))).collect();
+    order.sort_by(|(_, a), (_, b)| a.min.x.total_cmp(&b.min.x));
+    let mut pairs = Vec::new();
+    for (n, (i, bi)) in order.iter().enumerate() {
+        for (k, bk) in order[n + 1..].iter().take_while(|(_, bk)| bk.min.x <= bi.max.x) {
+            if (1..3).all(|a| bi.min[a] <= bk.max[a] && bk.min[a] <= bi.max[a]) {
+                pairs.push((*i.min(k), *i.max(k)));
+            }
+        }
+    }
+    pairs.sort_unstable();
+    pairs
+}
+
+/// The box of `points`, grown by `margin_nu` (`None` for no points).
+pub fn box_of(points: impl IntoIterator<Item = Point>, margin_nu: f32) -> Option<Bounds> {
+    let mut it = points.into_iter();
+    let first = it.next()?;
+    let b = it.fold(Bounds::new(first, first), |b, p| Bounds::new(b.min.inf(&p), b.max.sup(&p)));
+    Some(b.grown(margin_nu))
+}
+
+/// How many windows the span of a set of motions is cut into.
+pub const WINDOWS: usize = 32;
+
+/// The pairs `(i, k)`, `i < k`, ascending, of agents that may come within `reach_nu` of
+/// each other: agent `i` moves along every trajectory of `agents[i]` (several when its
+/// motion is not yet decided, e.g. a candidate and its fallback), and times may be
+/// compared up to `slack_s` apart (a check with a time tolerance). Every pair of
+/// trajectories of two agents closer than `reach_nu` at times at most `slack_s` apart is
+/// in the result.
+pub fn agent_pairs(agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
+    let spans = agents.iter().flatten().map(|t| (t.first().t_s, t.last().t_s));
+    let Some((lo, hi)) = spans.reduce(|(a, b), (c, d)| (a.min(c), b.max(d))) else {
+        return Vec::new();
+    };
+    let window_s = ((hi - lo) / WINDOWS as f32).max(f32::EPSILON);
+    let mut pairs = Vec::new();
+    for w in 0..WINDOWS {
+        let (w0, w1) = (lo + window_s * w as f32 - slack_s, lo + window_s * (w + 1) as f32 + slack_s);
+        let boxes: Vec<Option<Bounds>> = agents
+            .iter()
+            .map(|motions| box_of(motions.iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0))
+            .collect();
+        pairs.extend(overlapping_pairs(&boxes));
+    }
+    pairs.sort_unstable();
+    pairs.dedup();
+    pairs
+}
+
+/// The positions `t` takes in `[w0, w1]` that bound its motion there: at the window's ends
+/// (clamped to its span) and at its waypoints inside. None when `t` is not in the window.
+fn positions_in(t: &Trajectory, w0: f32, w1: f32) -> Vec<Point> {
+    let (a, b) = (w0.max(t.first().t_s), w1.min(t.last().t_s));
+    if a > b {
+        return Vec::new();
+    }
+    let w = t.waypoints();
+    let inside = w[w.partition_point(|p| p.t_s <= a)..].iter().take_while(|p| p.t_s < b).map(|p| p.position);
+    [t.position_at(a), t.position_at(b)].into_iter().chain(inside).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::Waypoint;
+    use rand::{Rng, SeedableRng};
+
+    fn line(t0: f32, t1: f32, a: [f32; 3], b: [f32; 3]) -> Trajectory {
+        let w = |t_s: f32, p: [f32; 3]| Waypoint { t_s, position: Point::from(p) };
+        Trajectory::new(vec![w(t0, a), w(t1, b)]).expect("line")
+    }
+
+    #[test]
+    fn boxes_that_touch_overlap_and_apart_ones_do_not() {
+        let unit = |x: f32| Some(Bounds::new(Point::new(x, 0.0, 0.0), Point::new(x + 1.0, 1.0, 1.0)));
+        assert_eq!(overlapping_pairs(&[unit(0.0), unit(1.0), unit(2.5), None]), vec![(0, 1)]);
+        let high = Some(Bounds::new(Point::new(0.5, 0.0, 5.0), Point::new(0.7, 1.0, 6.0)));
+        assert!(overlapping_pairs(&[unit(0.0), high]).is_empty(), "overlap along x only is no overlap");
+    }
+
+    #[test]
+    fn two_agents_that_cross_at_different_times_are_no_pair() {
+        // Both pass the origin, 10 s apart: their whole-motion boxes overlap, their
+        // windowed boxes do not.
+        let a = line(0.0, 20.0, [-1.0, 0.0, 0.5], [1.0, 0.0, 0.5]);
+        let b = line(0.0, 20.0, [0.0, -1.0, 0.5], [0.0, 1.0, 0.5]);
+        let b_late = line(10.0, 30.0, [0.0, -1.0, 0.5], [0.0, 1.0, 0.5]);
+        assert_eq!(agent_pairs(&[vec![&a], vec![&b]], 0.05, 0.0), vec![(0, 1)]);
+        assert!(agent_pairs(&[vec![&a], vec![&b_late]], 0.05, 0.0).is_empty());
+        assert_eq!(agent_pairs(&[vec![&a], vec![&b_late]], 0.05, 10.0), vec![(0, 1)], "within the time slack");
+    }
+
+    /// Against every pair: every pair of random motions that comes within reach is found.
+    #[test]
+    fn no_close_pair_is_missed() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..20 {
+            let n = rng.gen_range(2..40);
+            let p = |rng: &mut rand_chacha::ChaCha8Rng| {
+                [rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(0.0..1.0)]
+            };
+            let trajectories: Vec<Trajectory> = (0..n)
+                .map(|_| {
+                    let pts = [p(&mut rng), p(&mut rng), p(&mut rng)];
+                    let t0 = rng.gen_range(0.0..5.0);
+                    let times = [t0, t0 + rng.gen_range(0.1..5.0), t0 + rng.gen_range(5.1..10.0)];
+                    let w = times.iter().zip(pts).map(|(&t_s, q)| Waypoint { t_s, position: Point::from(q) }).collect();
+                    Trajectory::new(w).expect("trajectory")
+                })
+                .collect();
+            let reach = 0.3;
+            let agents: Vec<Vec<&Trajectory>> = trajectories.iter().map(|t| vec![t]).collect();
+            let found = agent_pairs(&agents, reach, 0.0);
+            for i in 0..n {
+                for k in i + 1..n {
+                    let close = crate::metrics::closest_approach_nu(&trajectories[i], &trajectories[k])
+                        .is_some_and(|d| d < reach);
+                    assert!(!close || found.binary_search(&(i, k)).is_ok(), "missed ({i}, {k})");
+                }
+            }
+        }
+    }
+}
