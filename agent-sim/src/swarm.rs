@@ -16,7 +16,7 @@ use ntm_common::metrics::Thresholds;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene};
 use ntm_net::{self as net, Urgency};
-use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan, WireError};
+use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, WireError};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -108,6 +108,9 @@ pub struct SwarmReport {
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
     /// plan that answers it (wall ms).
     pub intent_to_plan_ms: Option<Spread>,
+    /// From a drone's first intent to its first `follow` plan, one sample per drone (wall
+    /// ms): admission, the first round's wait for the mission clock included.
+    pub first_plan_ms: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
     /// Planning rounds seen in the coordinator's status.
@@ -240,6 +243,11 @@ struct SimDrone<'a> {
     /// Request intents awaiting a plan: `seq` → when it was published (wall), for the
     /// intent→plan latencies.
     requests: BTreeMap<u64, Instant>,
+    /// When it published its first intent (wall), until its first `follow` plan comes:
+    /// then `None` for good (`first_planned`).
+    first_intent_at: Option<Instant>,
+    /// Whether its first `follow` plan has come.
+    first_planned: bool,
     /// Its flown trajectory `[t_s, x, y, z]` (mission s, nu), every `RECORD_EVERY_S`.
     flown: Vec<[f32; 4]>,
 }
@@ -284,6 +292,9 @@ impl SimDrone<'_> {
         let intent = self.drone.intent(now_s);
         if request {
             self.requests.insert(intent.seq, Instant::now());
+        }
+        if !self.first_planned {
+            self.first_intent_at.get_or_insert_with(Instant::now);
         }
         net::put(&self.link.intent, &intent).await;
     }
@@ -347,6 +358,8 @@ async fn connect<'a>(
             joined: false,
             gone: false,
             requests: BTreeMap::new(),
+            first_intent_at: None,
+            first_planned: false,
         });
     }
     Ok(drones)
@@ -408,6 +421,8 @@ struct Swarm<'a> {
     bad_plans: u64,
     /// Intent→plan latencies (wall ms).
     latencies_ms: Vec<f64>,
+    /// First intent → first `follow` plan, per drone (wall ms).
+    first_plan_ms: Vec<f64>,
     /// The coordinator's planning-round latencies from its status (ms).
     round_ms: Vec<f64>,
 }
@@ -437,6 +452,7 @@ impl<'a> Swarm<'a> {
             next_intent: started + config.intent_period,
             bad_plans: 0,
             latencies_ms: Vec::new(),
+            first_plan_ms: Vec::new(),
             round_ms: Vec::new(),
         }
     }
@@ -483,6 +499,12 @@ impl<'a> Swarm<'a> {
         };
         if let Some(sent) = d.requests.remove(&plan.intent_seq) {
             self.latencies_ms.push(at.duration_since(sent).as_secs_f64() * 1e3);
+        }
+        if plan.action == PlanAction::Follow && !d.first_planned {
+            d.first_planned = true;
+            if let Some(first) = d.first_intent_at.take() {
+                self.first_plan_ms.push(at.duration_since(first).as_secs_f64() * 1e3);
+            }
         }
         if d.in_fleet() && d.drone.on_plan(&plan, self.clock.at(at)) == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
@@ -610,6 +632,7 @@ impl<'a> Swarm<'a> {
             stale_refused: sum(|d| d.stale_refused),
             bad_plans: self.bad_plans,
             intent_to_plan_ms: Spread::of(&self.latencies_ms),
+            first_plan_ms: Spread::of(&self.first_plan_ms),
             round_latency_ms: Spread::of(&self.round_ms),
             rounds_seen: self.round_ms.len() as u64,
             mission_s: self.sim_t_s,

@@ -47,6 +47,7 @@ fn report() -> SwarmReport {
         stale_refused: 0,
         bad_plans: 0,
         intent_to_plan_ms: None,
+        first_plan_ms: None,
         round_latency_ms: None,
         rounds_seen: 3,
         mission_s: 4.5,
