@@ -108,8 +108,9 @@ pub struct SwarmReport {
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
     /// plan that answers it (wall ms).
     pub intent_to_plan_ms: Option<Spread>,
-    /// From a drone's first intent to its first `follow` plan, one sample per drone (wall
-    /// ms): admission, the first round's wait for the mission clock included.
+    /// From a drone's first intent since the coordinator came up to its first `follow`
+    /// plan, one sample per drone (wall ms): admission, the first round's wait for the
+    /// mission clock included.
     pub first_plan_ms: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
@@ -243,8 +244,8 @@ struct SimDrone<'a> {
     /// Request intents awaiting a plan: `seq` → when it was published (wall), for the
     /// intent→plan latencies.
     requests: BTreeMap<u64, Instant>,
-    /// When it published its first intent (wall), until its first `follow` plan comes:
-    /// then `None` for good (`first_planned`).
+    /// When it published its first intent since a coordinator came up (wall), until its
+    /// first `follow` plan comes: then `None` for good (`first_planned`).
     first_intent_at: Option<Instant>,
     /// Whether its first `follow` plan has come.
     first_planned: bool,
@@ -519,6 +520,8 @@ impl<'a> Swarm<'a> {
         for d in self.drones.iter_mut().filter(|d| d.active()) {
             if up {
                 d.drone.on_coordinator_found();
+                // Its first plan is timed from the first intent a coordinator could hear.
+                d.first_intent_at = None;
             } else {
                 d.drone.on_coordinator_lost();
             }

@@ -390,6 +390,7 @@ impl Coordinator {
     /// An intent: taken in, or rejected (logged and published).
     async fn on_intent(&mut self, sample: &Sample) {
         let bytes = sample.payload().to_bytes();
+        tracing::trace!(key = %sample.key_expr(), "intent");
         if let Err(rejection) = self.fleet.on_intent(sample.key_expr().as_str(), &bytes, &self.planner, Instant::now())
         {
             self.reject(&rejection).await;
@@ -679,6 +680,7 @@ impl Coordinator {
         let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
         let t0_s = latest + lead_s;
         let deadline = wall + self.config.round_budget;
+        tracing::debug!(agents = agents.len(), now_s, t0_s, rate, "round starts");
         let planner = Arc::clone(&self.planner);
         self.running = Some(tokio::task::spawn_blocking(move || {
             // Tests drive a round into an error here (inert unless a test configures it).
