@@ -335,6 +335,7 @@ impl Drone {
             velocity_nu_per_s: [self.velocity.x, self.velocity.y, self.velocity.z].map(f64::from),
             mode: self.mode,
             plan_seq: self.plan_seq(),
+            clock_rate: None,
         }
     }
 }

@@ -16,7 +16,9 @@ use ntm_common::metrics::Thresholds;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene};
 use ntm_net::{self as net, Urgency};
-use ntm_wire::{self as wire, AgentMode, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, WireError};
+use ntm_wire::{
+    self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, WireError,
+};
 use serde::Serialize;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -300,9 +302,9 @@ impl SimDrone<'_> {
         net::put(&self.link.intent, &intent).await;
     }
 
-    /// Publishes its state at mission time `now_s`.
-    async fn publish_state(&mut self, now_s: f64) {
-        let state = self.drone.state(now_s);
+    /// Publishes its state at mission time `now_s`, with its clock's rate (`speedup`).
+    async fn publish_state(&mut self, now_s: f64, speedup: f64) {
+        let state = AgentState { clock_rate: Some(speedup), ..self.drone.state(now_s) };
         net::put(&self.link.state, &state).await;
     }
 }
@@ -550,7 +552,7 @@ impl<'a> Swarm<'a> {
         if wall >= self.next_state {
             self.next_state = wall + self.state_period;
             for d in self.drones.iter_mut().filter(|d| d.active()) {
-                d.publish_state(now).await;
+                d.publish_state(now, self.config.speedup).await;
             }
         }
         if wall >= self.next_intent {
@@ -608,7 +610,7 @@ impl<'a> Swarm<'a> {
     async fn announce_arrivals(&mut self, now_s: f64) {
         for d in &mut self.drones {
             if d.in_fleet() && !d.drone.on_mission() && d.link.token.is_some() {
-                d.publish_state(now_s).await;
+                d.publish_state(now_s, self.config.speedup).await;
                 d.link.token = None;
             }
         }

@@ -54,8 +54,12 @@ pub const MAX_WITHOUT_TOKEN: usize = 1024;
 /// counts one per intent, so a larger step is a forgery or a bug, and accepting it would
 /// lock the agent out of every later intent (`seq_jump`).
 pub const MAX_SEQ_STEP: u64 = 100_000;
-/// Bounds of the mission clock's rate (mission s per wall s).
-pub const CLOCK_RATE_BOUNDS: (f64, f64) = (1e-2, 1e3);
+/// Bounds of the mission clock's rate (mission s per wall s), as the wire states them.
+pub use ntm_wire::CLOCK_RATE_BOUNDS;
+/// How many agents' declared clock rates the clock keeps (one per agent, the latest):
+/// until it has measured the rate, it runs at their median, so that one liar among them
+/// moves nothing; an agent beyond these is not heard on its rate.
+pub const RATE_CLAIMS: usize = 1024;
 /// Wall time by which a state's time may stray from the clock's estimate, at the clock's
 /// rate, plus [`CLOCK_SLACK_S`]; a state beyond it is refused (`implausible_time`).
 pub const CLOCK_TOLERANCE: Duration = Duration::from_secs(5);
@@ -169,7 +173,7 @@ struct AcceptedIntent {
 /// Estimates the mission clock from the times agents report, so that plans start a
 /// little ahead of where the agents are (the simulator's clock may run faster than
 /// real time).
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct MissionClock {
     /// The first (wall, mission s) observation: the rate is measured from it.
     first: Option<(Instant, f64)>,
@@ -177,6 +181,8 @@ pub struct MissionClock {
     latest: Option<(Instant, f64)>,
     /// Whether the observations are states (then intents are no longer observed).
     from_states: bool,
+    /// The latest rate each agent's states declared (at most [`RATE_CLAIMS`] agents).
+    claims: BTreeMap<Id, f64>,
 }
 
 /// Why the clock refused a time.
@@ -189,10 +195,15 @@ pub struct ImplausibleTime {
 }
 
 /// Where a mission time the clock observes comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum ClockSource {
-    /// An agent's state: `t_s` is the time now.
-    State,
+    /// An agent's state: `t_s` is the time now; `rate` its clock's rate, if it says.
+    State {
+        /// The agent.
+        agent: Id,
+        /// The state's `clock_rate`.
+        rate: Option<f64>,
+    },
     /// The start of an agent's intent: the time now for an agent that declares what it
     /// flies from now on, but later for one that echoes a plan not yet in effect. Used only
     /// until the first state arrives (a client that sends intents alone): echoes of plans,
@@ -213,7 +224,9 @@ impl MissionClock {
         let stale = self.latest.is_some_and(|(w, _)| wall.saturating_duration_since(w) >= CLOCK_STALE);
         match source {
             ClockSource::Intent if self.from_states => return Ok(()),
-            ClockSource::State if !self.from_states || stale => *self = Self { from_states: true, ..Self::default() },
+            ClockSource::State { .. } if !self.from_states || stale => {
+                *self = Self { from_states: true, ..Self::default() }
+            }
             _ => {}
         }
         if let (Some(estimate_s), Some(rate)) = (self.now_s(wall), self.rate(wall)) {
@@ -221,6 +234,12 @@ impl MissionClock {
             if (t_s - estimate_s).abs() > tolerance_s {
                 return Err(ImplausibleTime { estimate_s, tolerance_s });
             }
+        }
+        if let ClockSource::State { agent, rate: Some(rate) } = source
+            && (CLOCK_RATE_BOUNDS.0..=CLOCK_RATE_BOUNDS.1).contains(&rate)
+            && (self.claims.len() < RATE_CLAIMS || self.claims.contains_key(&agent))
+        {
+            self.claims.insert(agent, rate);
         }
         self.first.get_or_insert((wall, t_s));
         match self.latest {
@@ -231,7 +250,8 @@ impl MissionClock {
     }
 
     /// Mission seconds per wall second: measured once the observations span
-    /// [`CLOCK_SPAN`] of wall time; assumed 1 (real time) when a lone observation is
+    /// [`CLOCK_SPAN`] of wall time; before that, the median of the rates the latest states
+    /// declared (up to [`RATE_CLAIMS`]); assumed 1 (real time) when a lone observation is
     /// [`CLOCK_PATIENCE`] old (a client that sends intents but no states); else unknown.
     pub fn rate(&self, wall: Instant) -> Option<f64> {
         let (w0, m0) = self.first?;
@@ -239,6 +259,10 @@ impl MissionClock {
         let span = w1.duration_since(w0);
         if span >= CLOCK_SPAN && m1 > m0 {
             Some(((m1 - m0) / span.as_secs_f64()).clamp(CLOCK_RATE_BOUNDS.0, CLOCK_RATE_BOUNDS.1))
+        } else if !self.claims.is_empty() {
+            let mut claims: Vec<f64> = self.claims.values().copied().collect();
+            claims.sort_by(f64::total_cmp);
+            Some(claims[claims.len() / 2])
         } else if wall.saturating_duration_since(w0) >= CLOCK_PATIENCE {
             Some(1.0)
         } else {
@@ -400,7 +424,8 @@ impl FleetState {
         if !self.members.get(&state.agent).is_some_and(|m| m.alive) {
             return Ok(());
         }
-        self.clock.observe(wall, state.t_s, ClockSource::State).map_err(|e| {
+        let source = ClockSource::State { agent: state.agent.clone(), rate: state.clock_rate };
+        self.clock.observe(wall, state.t_s, source).map_err(|e| {
             let detail = format!(
                 "t_s {} is more than {:.3} s from the mission clock's {:.3} s",
                 state.t_s, e.tolerance_s, e.estimate_s

@@ -544,7 +544,9 @@ fn the_mission_clock_follows_states_and_is_not_sped_up_by_echoed_plans() {
     // States at ten times real time replace what intents said.
     for k in 0..=10 {
         let wall = w0 + Duration::from_millis(100 * k);
-        clock.observe(wall, 3.0 + k as f64, ClockSource::State).expect("a state");
+        clock
+            .observe(wall, 3.0 + k as f64, ClockSource::State { agent: Id::try_from("a").expect("id"), rate: None })
+            .expect("a state");
         // Every drone echoes its plan, which starts 5 mission s ahead.
         clock.observe(wall, 3.0 + k as f64 + 5.0, ClockSource::Intent).expect("not observed");
     }
@@ -553,6 +555,32 @@ fn the_mission_clock_follows_states_and_is_not_sped_up_by_echoed_plans() {
     assert!((rate - 10.0).abs() < 1e-6, "rate {rate}");
     let now_s = clock.now_s(wall).expect("a time");
     assert!((now_s - 13.0).abs() < 1e-6, "now {now_s}");
+}
+
+/// States that declare their clock's rate give the clock its rate at the first state (no
+/// wait to measure it), at the median of the agents' latest claims: one agent claiming a
+/// far-off rate, however often, moves nothing; once measured, the measurement holds.
+#[test]
+fn declared_clock_rates_count_at_once_and_one_liar_among_them_moves_nothing() {
+    use ntm_coordinator::fleet::{CLOCK_SPAN, ClockSource, MissionClock};
+    let w0 = Instant::now();
+    let state =
+        |agent: &str, rate: f64| ClockSource::State { agent: Id::try_from(agent).expect("id"), rate: Some(rate) };
+    let mut clock = MissionClock::default();
+    clock.observe(w0, 2.0, state("a0", 10.0)).expect("a first state");
+    assert_eq!(clock.rate(w0), Some(10.0), "the rate from the first state");
+    for _ in 0..50 {
+        clock.observe(w0, 2.0, state("liar", 1000.0)).expect("a state");
+    }
+    for k in 1..5 {
+        clock.observe(w0, 2.0, state(&format!("a{k}"), 10.0)).expect("a state");
+    }
+    assert_eq!(clock.rate(w0), Some(10.0), "five honest agents against one liar");
+    // Measured over the span, the states' times run at 4× whatever they claim.
+    let later = w0 + CLOCK_SPAN + Duration::from_millis(100);
+    clock.observe(later, 2.0 + 4.0 * (later - w0).as_secs_f64(), state("a0", 10.0)).expect("a state");
+    let rate = clock.rate(later).expect("a rate");
+    assert!((rate - 4.0).abs() < 1e-6, "the measured rate wins: {rate}");
 }
 
 /// A fleet state on fleet `t`, its keys and the scene's free start and goal.
@@ -572,6 +600,7 @@ fn state(agent: &str, seq: u64, t_s: f64) -> Vec<u8> {
         velocity_nu_per_s: [0.0; 3],
         mode: wire::AgentMode::Flying,
         plan_seq: None,
+        clock_rate: None,
     };
     wire::encode(&msg).expect("encode")
 }

@@ -292,12 +292,31 @@ pub struct AgentState {
     /// `seq` of the plan being flown; absent before the first.
     #[serde(default)]
     pub plan_seq: Option<u64>,
+    /// How fast the agent's mission clock runs: mission seconds per wall second (1: real
+    /// time), in [`CLOCK_RATE_BOUNDS`]. Optional: with it the coordinator plans at once
+    /// instead of first measuring the rate (WIRE.md, *The mission clock*).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_rate: Option<f64>,
 }
+
+/// The clock rates (mission s per wall s) a state may state, and the coordinator measures
+/// at most.
+pub const CLOCK_RATE_BOUNDS: (f64, f64) = (1e-2, 1e3);
 
 impl WireMessage for AgentState {
     const KIND: &'static str = "agent state";
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_finite("t_s", &[self.t_s])?;
+        if let Some(rate) = self.clock_rate {
+            check_finite("clock_rate", &[rate])?;
+            let (lo, hi) = CLOCK_RATE_BOUNDS;
+            if !(lo..=hi).contains(&rate) {
+                return Err(WireError::OutOfBounds {
+                    field: "clock_rate".into(),
+                    detail: format!("{rate} is not in [{lo}, {hi}] mission s per wall s"),
+                });
+            }
+        }
         check_finite("velocity_nu_per_s", &self.velocity_nu_per_s)?;
         check_point("position", &self.position, &limits.bounds)
     }

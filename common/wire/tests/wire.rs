@@ -174,6 +174,29 @@ fn invalid_content_is_rejected_with_a_typed_error_and_reason() {
 }
 
 #[test]
+fn a_declared_clock_rate_must_be_in_bounds() {
+    let state = |clock_rate| AgentState {
+        v: 1,
+        agent: id("a1"),
+        seq: 1,
+        t_s: 0.0,
+        position: [0.0, 0.5, 0.5],
+        velocity_nu_per_s: [0.0; 3],
+        mode: AgentMode::Waiting,
+        plan_seq: None,
+        clock_rate,
+    };
+    let reason = |m: AgentState| decode::<AgentState>(&encode(&m).expect("encode"), &limits()).map_err(|e| e.reason());
+    for ok in [None, Some(1.0), Some(10.0), Some(1e-2), Some(1e3)] {
+        assert!(reason(state(ok)).is_ok(), "{ok:?}");
+    }
+    assert_eq!(reason(state(Some(f64::NAN))).err(), Some(RejectReason::NonFinite));
+    for bad in [0.0, -1.0, 1e-3, 1e4] {
+        assert_eq!(reason(state(Some(bad))).err(), Some(RejectReason::OutOfBounds), "{bad}");
+    }
+}
+
+#[test]
 fn plans_must_be_consistent() {
     let check = |f: &dyn Fn(&mut Plan)| {
         let mut p = plan();
@@ -286,6 +309,7 @@ fn every_message_round_trips() {
         velocity_nu_per_s: [0.1, 0.0, -0.05],
         mode: AgentMode::Flying,
         plan_seq: Some(2),
+        clock_rate: Some(10.0),
     });
     round(CoordinatorStatus {
         v: 1,

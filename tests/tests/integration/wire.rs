@@ -111,6 +111,7 @@ async fn garbage_is_rejected_with_reasons_and_the_coordinator_stays_up() -> anyh
         velocity_nu_per_s: [0.0; 3],
         mode: wire::AgentMode::Waiting,
         plan_seq: None,
+        clock_rate: None,
     };
     publisher(keys.state(&dup_id)).await?.put(wire::encode(&state)?).await.z()?;
     // An intent whose token never comes: told after the grace.
@@ -240,6 +241,7 @@ async fn a_liar_about_the_time_does_not_stall_the_fleet() -> anyhow::Result<()> 
         velocity_nu_per_s: [0.0; 3],
         mode: wire::AgentMode::Flying,
         plan_seq: None,
+        clock_rate: None,
     };
     let (live_pub, nobody_pub) = (
         net::publisher(&liar, keys.state(&live), net::Urgency::Data).await?,
@@ -299,6 +301,7 @@ async fn fuzz(count: usize, seed: u64) -> anyhow::Result<(usize, u64, u64)> {
         velocity_nu_per_s: [0.0; 3],
         mode: wire::AgentMode::Waiting,
         plan_seq: None,
+        clock_rate: None,
     })?;
     let good_request = wire::encode(&PlanRequest {
         v: WIRE_VERSION,
