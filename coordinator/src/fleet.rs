@@ -250,8 +250,8 @@ impl MissionClock {
     }
 
     /// Mission seconds per wall second: measured once the observations span
-    /// [`CLOCK_SPAN`] of wall time; before that, the median of the rates the latest states
-    /// declared (up to [`RATE_CLAIMS`]); assumed 1 (real time) when a lone observation is
+    /// [`CLOCK_SPAN`] of wall time; before that, the (lower) median of the rates the live
+    /// agents' latest states declared (up to [`RATE_CLAIMS`]); assumed 1 (real time) when a lone observation is
     /// [`CLOCK_PATIENCE`] old (a client that sends intents but no states); else unknown.
     pub fn rate(&self, wall: Instant) -> Option<f64> {
         let (w0, m0) = self.first?;
@@ -262,7 +262,9 @@ impl MissionClock {
         } else if !self.claims.is_empty() {
             let mut claims: Vec<f64> = self.claims.values().copied().collect();
             claims.sort_by(f64::total_cmp);
-            Some(claims[claims.len() / 2])
+            // The lower median: between two, the slower rate, whose too short lead makes
+            // plans come late (refused, and the clock soon measured) rather than far ahead.
+            Some(claims[(claims.len() - 1) / 2])
         } else if wall.saturating_duration_since(w0) >= CLOCK_PATIENCE {
             Some(1.0)
         } else {

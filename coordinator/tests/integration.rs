@@ -572,6 +572,7 @@ fn declared_clock_rates_count_at_once_and_one_liar_among_them_moves_nothing() {
     for _ in 0..50 {
         clock.observe(w0, 2.0, state("liar", 1000.0)).expect("a state");
     }
+    assert_eq!(clock.rate(w0), Some(10.0), "one honest agent against one liar: the slower rate");
     for k in 1..5 {
         clock.observe(w0, 2.0, state(&format!("a{k}"), 10.0)).expect("a state");
     }
