@@ -253,14 +253,14 @@ impl<'a> Optimizer<'a> {
     pub fn loss_and_gradient(&self, p: &[Vec<Vector>]) -> LossAndGradient {
         let cfg = &self.cfg;
         let w = cfg.weights;
-        let mut grad = zeros_like(p);
-        let mut loss = 0.0f32;
-        let mut active = 0usize;
         let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
         let inter_target = cfg.thresholds.inter_distance_nu + cfg.inter_margin_nu;
         let inner = self.bounds.shrunk(cfg.thresholds.safety_distance_nu);
         let k = cfg.samples_per_segment.max(1);
-        for (i, agent) in p.iter().enumerate() {
+        // The terms of one agent alone: (loss, active constraints, its gradient row).
+        let alone = |agent: &Vec<Vector>| -> (f32, usize, Vec<Vector>) {
+            let (mut loss, mut active) = (0.0f32, 0usize);
+            let mut grad = vec![Vector::zeros(); agent.len()];
             for j in 0..agent.len() - 1 {
                 let (a, b) = (agent[j], agent[j + 1]);
                 // Environment, sampled along the segment (u = 0 … (k-1)/k; the end is the next segment's start).
@@ -274,15 +274,15 @@ impl<'a> Optimizer<'a> {
                         active += 1;
                         loss += w.env * phi * phi;
                         let g = n * (-2.0 * w.env * phi);
-                        grad[i][j] += g * (1.0 - u);
-                        grad[i][j + 1] += g * u;
+                        grad[j] += g * (1.0 - u);
+                        grad[j + 1] += g * u;
                     }
                 }
                 // Length.
                 let ab = b - a;
                 loss += w.length * ab.norm_squared();
-                grad[i][j] -= ab * (2.0 * w.length);
-                grad[i][j + 1] += ab * (2.0 * w.length);
+                grad[j] -= ab * (2.0 * w.length);
+                grad[j + 1] += ab * (2.0 * w.length);
             }
             // Bounds.
             for (j, q) in agent.iter().enumerate() {
@@ -291,10 +291,22 @@ impl<'a> Optimizer<'a> {
                     if out != 0.0 {
                         active += 1;
                         loss += w.bounds * out * out;
-                        grad[i][j][axis] -= 2.0 * w.bounds * out;
+                        grad[j][axis] -= 2.0 * w.bounds * out;
                     }
                 }
             }
+            (loss, active, grad)
+        };
+        // Each agent's row depends on that agent alone, so computing rows in parallel gives
+        // the same gradient to the bit (only the summed loss may round differently).
+        let rows: Vec<(f32, usize, Vec<Vector>)> =
+            if p.len() >= PARALLEL_AGENTS { p.par_iter().map(alone).collect() } else { p.iter().map(alone).collect() };
+        let (mut loss, mut active) = (0.0f32, 0usize);
+        let mut grad: Positions = Vec::with_capacity(p.len());
+        for (l, a, g) in rows {
+            loss += l;
+            active += a;
+            grad.push(g);
         }
         // Inter-agent: closest approach on every common interval. The broad phase gives
         // the pairs whose segments come within reach of each other there (the others add
@@ -358,6 +370,11 @@ fn close_segments(p: &[Vec<Vector>], reach_nu: f32) -> Vec<(usize, usize, usize)
     close.sort_unstable();
     close
 }
+
+/// Fleets at least this large compute their agents' own terms in parallel (smaller ones:
+/// the threads would cost more than they save, and dataset generation already runs
+/// fleets in parallel).
+const PARALLEL_AGENTS: usize = 32;
 
 /// A unit vector perpendicular to the relative motion `dr` (any, if `dr` is zero).
 fn miss_direction(dr: &Vector) -> Vector {
