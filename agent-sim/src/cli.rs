@@ -89,7 +89,7 @@ impl SwarmArgs {
     pub fn zenoh_for(&self, id: &Id) -> ZenohArgs {
         match &self.agent_configs {
             Some(dir) => {
-                ZenohArgs { config_file: Some(ntm_net::credentials::agent_config(dir, id)), ..self.zenoh.clone() }
+                ZenohArgs { config_file: Some(ntm_net::credentials::config_in(dir, id)), ..self.zenoh.clone() }
             }
             None => client_by_default(&self.zenoh),
         }

@@ -29,7 +29,12 @@ pub enum PairSearch {
 
 impl PairSearch {
     /// [`agent_pairs`], or every pair of agents.
-    pub fn agent_pairs(self, agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
+    pub fn agent_pairs<'a, M: AsRef<[&'a Trajectory]>>(
+        self,
+        agents: &[M],
+        reach_nu: f32,
+        slack_s: f32,
+    ) -> Vec<(usize, usize)> {
         match self {
             Self::BroadPhase => agent_pairs(agents, reach_nu, slack_s),
             Self::AllPairs => all_pairs(&(0..agents.len()).collect::<Vec<_>>()),
@@ -76,8 +81,8 @@ pub const WINDOWS: usize = 32;
 /// compared up to `slack_s` apart (a check with a time tolerance). Every pair of
 /// trajectories of two agents closer than `reach_nu` at times at most `slack_s` apart is
 /// in the result.
-pub fn agent_pairs(agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
-    let spans = agents.iter().flatten().map(|t| (t.first().t_s, t.last().t_s));
+pub fn agent_pairs<'a, M: AsRef<[&'a Trajectory]>>(agents: &[M], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
+    let spans = agents.iter().flat_map(|m| m.as_ref()).map(|t| (t.first().t_s, t.last().t_s));
     let Some((lo, hi)) = spans.reduce(|(a, b), (c, d)| (a.min(c), b.max(d))) else {
         return Vec::new();
     };
@@ -87,7 +92,7 @@ pub fn agent_pairs(agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> 
         let (w0, w1) = (lo + window_s * w as f32 - slack_s, lo + window_s * (w + 1) as f32 + slack_s);
         let boxes: Vec<Option<Bounds>> = agents
             .iter()
-            .map(|motions| box_of(motions.iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0))
+            .map(|motions| box_of(motions.as_ref().iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0))
             .collect();
         pairs.extend(overlapping_pairs(&boxes));
     }
@@ -98,14 +103,15 @@ pub fn agent_pairs(agents: &[Vec<&Trajectory>], reach_nu: f32, slack_s: f32) -> 
 
 /// The positions `t` takes in `[w0, w1]` that bound its motion there: at the window's ends
 /// (clamped to its span) and at its waypoints inside. None when `t` is not in the window.
-fn positions_in(t: &Trajectory, w0: f32, w1: f32) -> Vec<Point> {
+/// (No allocation: the fleet checks run this for every agent and window at every step.)
+fn positions_in(t: &Trajectory, w0: f32, w1: f32) -> impl Iterator<Item = Point> + '_ {
     let (a, b) = (w0.max(t.first().t_s), w1.min(t.last().t_s));
-    if a > b {
-        return Vec::new();
-    }
-    let w = t.waypoints();
-    let inside = w[w.partition_point(|p| p.t_s <= a)..].iter().take_while(|p| p.t_s < b).map(|p| p.position);
-    [t.position_at(a), t.position_at(b)].into_iter().chain(inside).collect()
+    let inside = (a <= b).then(|| {
+        let w = t.waypoints();
+        let between = w[w.partition_point(|p| p.t_s <= a)..].iter().take_while(move |p| p.t_s < b);
+        [t.position_at(a), t.position_at(b)].into_iter().chain(between.map(|p| p.position))
+    });
+    inside.into_iter().flatten()
 }
 
 #[cfg(test)]

@@ -195,7 +195,7 @@ pub fn check_fleet(fleet: &Fleet, sdf: &ExactSdf, bounds: &Bounds, th: &Threshol
         CheckMode::Waypoints => th.inter_time_s,
         CheckMode::Continuous => 0.0,
     };
-    let agents: Vec<Vec<&Trajectory>> = t.iter().map(|tr| vec![tr]).collect();
+    let agents: Vec<[&Trajectory; 1]> = t.iter().map(|tr| [tr]).collect();
     let mut inter = vec![false; t.len()];
     let mut pairs = Vec::new();
     for (i, k) in crate::broad_phase::agent_pairs(&agents, th.inter_distance_nu, slack_s) {

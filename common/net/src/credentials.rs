@@ -140,20 +140,21 @@ impl FleetFiles {
     }
     /// `agents/<id>.json5`: drone `id`'s Zenoh config.
     pub fn agent(&self, id: &Id) -> PathBuf {
-        agent_config(&self.agents_dir(), id)
+        config_in(&self.agents_dir(), id)
     }
     /// `coordinators/<id>.json5`.
     pub fn coordinator(&self, id: &Id) -> PathBuf {
-        self.root.join("coordinators").join(format!("{id}.json5"))
+        config_in(&self.root.join("coordinators"), id)
     }
     /// `monitors/<id>.json5`.
     pub fn monitor(&self, id: &Id) -> PathBuf {
-        self.root.join("monitors").join(format!("{id}.json5"))
+        config_in(&self.root.join("monitors"), id)
     }
 }
 
-/// Drone `id`'s config in a folder of per-drone configs: `<dir>/<id>.json5`.
-pub fn agent_config(dir: &Path, id: &Id) -> PathBuf {
+/// Identity `id`'s config in a folder of configs (e.g. `agent-sim --agent-configs`):
+/// `<dir>/<id>.json5`.
+pub fn config_in(dir: &Path, id: &Id) -> PathBuf {
     dir.join(format!("{id}.json5"))
 }
 
@@ -261,8 +262,7 @@ fn endpoint_host(endpoint: &str) -> Result<String, CredentialsError> {
 
 /// What every config of the profile shares: TLS only, mutual authentication, the CA, no
 /// scouting (a participant reaches the fleet only through the router it is told of).
-fn tls_base(mode: &str, ca_pem: &str, tls: Value) -> Value {
-    let mut tls = tls;
+fn tls_base(mode: &str, ca_pem: &str, mut tls: Value) -> Value {
     tls["root_ca_certificate_base64"] = json!(b64(ca_pem));
     tls["enable_mtls"] = json!(true);
     tls["verify_name_on_connect"] = json!(true);
@@ -327,16 +327,25 @@ impl Message {
 
 /// Rules of one subject: what it may send (ingress, at the router) and what may reach it
 /// (egress).
-#[derive(Default)]
 struct Grants {
+    /// The subject's id; its rules' ids are `<subject>: <n>`.
+    subject: String,
     rules: Vec<Value>,
 }
 
 impl Grants {
+    /// The grants of `subject`, starting with what every role may learn: which
+    /// subscribers and queryables exist in the fleet (so that its publishers and queriers
+    /// know where to send; declarations carry key expressions only, never payloads).
+    fn new(subject: String, keys: &FleetKeys) -> Self {
+        let mut g = Self { subject, rules: Vec::new() };
+        g.receive(&[Message::DeclareSubscriber, Message::DeclareQueryable], &[keys.everything()]);
+        g
+    }
     fn allow(&mut self, ingress: bool, messages: &[Message], keys: &[String]) -> &mut Self {
-        let n = self.rules.len();
+        let id = format!("{}: {}", self.subject, self.rules.len());
         self.rules.push(json!({
-            "id": n.to_string(), // made unique per subject by `access_control`
+            "id": id,
             "permission": "allow",
             "flows": [if ingress { "ingress" } else { "egress" }],
             "messages": messages.iter().map(|m| m.name()).collect::<Vec<_>>(),
@@ -352,18 +361,9 @@ impl Grants {
     }
 }
 
-/// What every role may learn: which subscribers and queryables exist in the fleet (so
-/// that its publishers and queriers know where to send). Declarations carry key
-/// expressions only, never payloads.
-fn declarations(keys: &FleetKeys, g: &mut Grants) {
-    use Message::*;
-    g.receive(&[DeclareSubscriber, DeclareQueryable], &[keys.everything()]);
-}
-
 fn coordinator_grants(keys: &FleetKeys) -> Grants {
     use Message::*;
-    let mut g = Grants::default();
-    declarations(keys, &mut g);
+    let mut g = Grants::new("coordinators".into(), keys);
     g.send(&[Put], &[keys.plans(), keys.status(), keys.rejections()])
         .send(&[LivelinessToken], &[keys.coordinator_alive(), keys.candidates()])
         .send(&[DeclareQueryable, Reply], &[keys.plan_service()])
@@ -377,8 +377,7 @@ fn coordinator_grants(keys: &FleetKeys) -> Grants {
 
 fn agent_grants(keys: &FleetKeys, id: &Id) -> Grants {
     use Message::*;
-    let mut g = Grants::default();
-    declarations(keys, &mut g);
+    let mut g = Grants::new(format!("agent {id}"), keys);
     g.send(&[Put], &[keys.intent(id), keys.state(id)])
         .send(&[LivelinessToken], &[keys.agent_alive(id)])
         .send(&[DeclareSubscriber], &[keys.plan(id), keys.status()])
@@ -390,8 +389,7 @@ fn agent_grants(keys: &FleetKeys, id: &Id) -> Grants {
 
 fn monitor_grants(keys: &FleetKeys) -> Grants {
     use Message::*;
-    let mut g = Grants::default();
-    declarations(keys, &mut g);
+    let mut g = Grants::new("monitors".into(), keys);
     g.send(&[DeclareSubscriber, Query, DeclareLivelinessSubscriber, LivelinessQuery], &[keys.everything()])
         .receive(&[Put, Reply, LivelinessToken], &[keys.everything()]);
     g
@@ -402,25 +400,18 @@ fn monitor_grants(keys: &FleetKeys) -> Grants {
 /// role's rules ([`coordinator_grants`], [`agent_grants`], [`monitor_grants`]).
 fn access_control(identities: &FleetIdentities) -> Value {
     let keys = FleetKeys::new(&identities.fleet);
-    let mut groups: Vec<(String, Vec<&Id>, Grants)> = Vec::new();
-    groups.push(("coordinators".into(), identities.coordinators.iter().collect(), coordinator_grants(&keys)));
+    let mut groups: Vec<(&[Id], Grants)> = vec![(&identities.coordinators, coordinator_grants(&keys))];
     if !identities.monitors.is_empty() {
-        groups.push(("monitors".into(), identities.monitors.iter().collect(), monitor_grants(&keys)));
+        groups.push((&identities.monitors, monitor_grants(&keys)));
     }
-    for id in &identities.agents {
-        groups.push((format!("agent {id}"), vec![id], agent_grants(&keys, id)));
-    }
+    groups.extend(identities.agents.iter().map(|id| (std::slice::from_ref(id), agent_grants(&keys, id))));
     let (mut rules, mut subjects, mut policies) = (Vec::new(), Vec::new(), Vec::new());
-    for (name, names, grants) in groups {
-        let mut ids = Vec::new();
-        for mut rule in grants.rules {
-            let id = format!("{name}: {}", rule["id"].as_str().unwrap_or_default());
-            rule["id"] = json!(id);
-            ids.push(id);
-            rules.push(rule);
-        }
-        subjects.push(json!({ "id": name, "cert_common_names": names.iter().map(|i| i.as_str()).collect::<Vec<_>>() }));
-        policies.push(json!({ "rules": ids, "subjects": [name] }));
+    for (names, grants) in groups {
+        let ids: Vec<Value> = grants.rules.iter().map(|r| r["id"].clone()).collect();
+        let names: Vec<&str> = names.iter().map(Id::as_str).collect();
+        subjects.push(json!({ "id": grants.subject, "cert_common_names": names }));
+        policies.push(json!({ "rules": ids, "subjects": [grants.subject] }));
+        rules.extend(grants.rules);
     }
     json!({
         "enabled": true,
@@ -551,7 +542,10 @@ mod tests {
         let acl = access_control(&spec(&["a", "b"], &["m"]).identities);
         assert_eq!(acl["default_permission"], "deny");
         let rules = acl["rules"].as_array().expect("rules");
-        for rule in rules.iter().filter(|r| r["id"].as_str().is_some_and(|id| id.starts_with("agent a:"))) {
+        let of_a: Vec<&Value> =
+            rules.iter().filter(|r| r["id"].as_str().is_some_and(|id| id.starts_with("agent a:"))).collect();
+        assert_eq!(of_a.len(), 7, "drone a's rules");
+        for rule in of_a {
             let ingress = rule["flows"][0] == "ingress";
             for key in rule["key_exprs"].as_array().expect("keys").iter().filter_map(Value::as_str) {
                 assert!(!key.contains("/b/") && !key.ends_with("/b"), "drone a's rule names drone b: {key}");
