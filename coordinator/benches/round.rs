@@ -1,13 +1,18 @@
-//! Planning rounds of the coordinator on Building Forest, without the network:
-//! - `start`: 64 drones on their pads, none planned (the mission's first round);
-//! - `steady`: the same 64 flying the plans that round gave them, the held ones replanned;
-//! - `clear`: only the drones that took off (the periodic look that finds nothing to do);
-//! - `join`: 8 new drones on their pads while 56 fly.
+//! Planning rounds of the coordinator on Building Forest, for fleets of 64 drones (and the
+//! sizes in `NTM_BENCH_FLEETS`, e.g. `256,1024`):
+//! - `start`: every drone on its pad, none planned (the mission's first round: a take-off
+//!   burst);
+//! - `steady`: the drones that round sent up, flying its plans, every tenth of them with a
+//!   new goal (another replanned drone's: 10 % of the fleet replans);
+//! - `quiet`: the same fleet with nothing to replan (the periodic look that finds nothing
+//!   to do);
+//! - `join` (64 only): 8 new drones on their pads while 56 fly.
 //!
-//! Each with the bundled model and, as baselines in the same process, the optimizer
-//! alone and the model with every pair checked (no broad phase). `NTM_BENCH_FLEETS=256,1024`
-//! adds take-off rounds of those sizes. Medians (and p10–p90) over repeated runs after a warm-up; thread count as the
-//! environment sets it (`RAYON_NUM_THREADS`).
+//! Each with the bundled model and, as baselines in the same process, the optimizer alone
+//! and the model as rounds were planned before clusters and the broad phase: the whole
+//! fleet at once, every pair checked. Medians (and p10–p90) over repeated runs after a
+//! warm-up; thread count as the environment sets it (`RAYON_NUM_THREADS`).
+//! `NTM_BENCH_ONLY=steady` runs only the cases whose names start with it.
 //!
 //!     cargo bench -p ntm-coordinator --bench round
 
@@ -16,7 +21,7 @@ use std::time::Instant;
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene, TimedTrajectory};
-use ntm_coordinator::planner::{Decision, Planner, PlannerSettings, RoundAgent};
+use ntm_coordinator::planner::{Decision, Grouping, Planner, PlannerSettings, RoundAgent};
 
 const ENV: &str = "building_forest";
 const REPEATS: usize = 15;
@@ -79,6 +84,63 @@ fn after_start(planner: &Planner, agents: &[RoundAgent]) -> Vec<RoundAgent> {
     next
 }
 
+/// `flying` with every tenth drone given the goal of the next such drone (a cycle among
+/// them: the goals stay a separated set), and so replanned.
+fn replanning(flying: &[RoundAgent]) -> Vec<RoundAgent> {
+    let mut next = flying.to_vec();
+    let chosen: Vec<usize> = (0..flying.len()).step_by(10).collect();
+    for (k, &i) in chosen.iter().enumerate() {
+        next[i].goal = flying[chosen[(k + 1) % chosen.len()]].goal;
+        next[i].following = None;
+    }
+    next
+}
+
+/// The cases for a fleet of `n` drones (see the module doc).
+fn cases(scene: &Scene, sdf: &ExactSdf, planner: &Planner, n: usize) -> Vec<(String, Vec<RoundAgent>)> {
+    let start = grounded(scene, sdf, n, 1);
+    let flying: Vec<RoundAgent> = after_start(planner, &start).into_iter().filter(|a| a.following.is_some()).collect();
+    let mut cases = vec![
+        (format!("start-{n}"), start),
+        (format!("steady-{n}"), replanning(&flying)),
+        (format!("quiet-{n}"), flying),
+    ];
+    if n == 64 {
+        let mut join = after_start(planner, &grounded(scene, sdf, 56, 1));
+        join.extend(grounded(scene, sdf, 64, 2).into_iter().skip(56).map(|mut a| {
+            a.id = format!("late{}", a.id).try_into().expect("id");
+            a
+        }));
+        cases.push(("join-64".into(), join));
+    }
+    cases
+}
+
+/// The plan service on the `start` missions of `n` drones (one request, hovering starts):
+/// its latency, how many agents it cleared, and the latest departure among them.
+fn plan_service(planner: &Planner, agents: &[RoundAgent]) {
+    let point = |p: ntm_common::Point| [p.x, p.y, p.z].map(f64::from);
+    let request = ntm_wire::PlanRequest {
+        v: ntm_wire::WIRE_VERSION,
+        starts: agents.iter().map(|a| point(a.committed.trajectory.first().position)).collect(),
+        goals: agents.iter().map(|a| point(a.goal)).collect(),
+    };
+    let bytes = ntm_wire::encode(&request).expect("encode");
+    let limits = ntm_wire::Limits { bounds: planner.scene().bounds };
+    let reply = ntm_coordinator::plan_request(planner, &bytes, &limits).expect("a reply");
+    let cleared = reply.valid.iter().filter(|&&v| v).count();
+    let departure_s = |rows: &Vec<[f64; 4]>| if rows[1][1..] == rows[0][1..] { rows[1][0] } else { 0.0 };
+    let latest = reply.trajectories.iter().zip(&reply.valid).filter(|(_, v)| **v).map(|(r, _)| departure_s(r));
+    println!(
+        "plan service, {} agents: {:.0} ms, {cleared} valid ({:.1} %), latest departure {:.0} s, {:?}",
+        agents.len(),
+        reply.latency_ms,
+        100.0 * cleared as f64 / agents.len() as f64,
+        latest.fold(0.0, f64::max),
+        reply.planner
+    );
+}
+
 /// See the workspace's `mimalloc` note: large tensor buffers without page-fault churn.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -87,55 +149,43 @@ fn main() {
     let scene = Scene::load(ENV).expect("scene");
     let sdf = ExactSdf::new(&scene.mesh).expect("sdf");
     let weights = ntm_network::bundled_weights(ENV, 8).expect("bundled weights");
-    let ntm = ntm_network::Ntm::load(&weights, &scene).expect("model");
-    let all_pairs = PlannerSettings { pairs: PairSearch::AllPairs, ..settings(10) };
-    let with_model_all_pairs =
-        Planner::new(scene.clone(), Some(ntm_network::Ntm::load(&weights, &scene).expect("model")), all_pairs)
-            .expect("planner");
-    let with_model = Planner::new(scene.clone(), Some(ntm), settings(10)).expect("planner");
+    let model = || ntm_network::Ntm::load(&weights, &scene).expect("model");
+    let before = PlannerSettings { pairs: PairSearch::AllPairs, grouping: Grouping::WholeFleet, ..settings(10) };
+    let whole_fleet = Planner::new(scene.clone(), Some(model()), before).expect("planner");
+    let with_model = Planner::new(scene.clone(), Some(model()), settings(10)).expect("planner");
     let baseline = Planner::new(scene.clone(), None, settings(200)).expect("planner");
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
-    println!("coordinator rounds on {ENV}, {REPEATS} runs after a warm-up, rayon threads: {threads}");
     println!(
-        "{:<8} {:<15} {:>10} {:>16} {:>10} {:>8} {:>8}",
+        "coordinator rounds on {ENV}, {REPEATS} runs after a warm-up (3 above 64 drones), rayon threads: {threads}"
+    );
+    println!(
+        "{:<11} {:<18} {:>10} {:>16} {:>10} {:>8} {:>8}",
         "round", "planner", "p50 ms", "p10–p90 ms", "net ms", "planned", "valid"
     );
-    let start = grounded(&scene, &sdf, 64, 1);
-    let mut join = after_start(&with_model, &grounded(&scene, &sdf, 56, 1));
-    join.extend(grounded(&scene, &sdf, 64, 2).into_iter().skip(56).map(|mut a| {
-        a.id = format!("late{}", a.id).try_into().expect("id");
-        a
-    }));
-    let steady = after_start(&with_model, &start);
-    // Only the drones that took off: a periodic round that finds nothing to do.
-    let clear: Vec<RoundAgent> = steady.iter().filter(|a| a.following.is_some()).cloned().collect();
-    let mut cases = vec![("start", start.clone()), ("steady", steady), ("clear", clear), ("join", join)];
-    let big: Vec<usize> = std::env::var("NTM_BENCH_FLEETS")
-        .unwrap_or_default()
-        .split(',')
-        .filter_map(|n| n.trim().parse().ok())
-        .collect();
-    let names: Vec<String> = big.iter().map(|n| format!("start-{n}")).collect();
-    for (n, name) in big.iter().zip(&names) {
-        cases.push((name.as_str(), grounded(&scene, &sdf, *n, 1)));
-    }
-    for (name, agents) in &cases {
-        let mut p50 = [0.0; 3];
-        let planners = [("ntm", &with_model), ("optimizer-only", &baseline), ("ntm all-pairs", &with_model_all_pairs)];
-        for (k, (label, planner)) in planners.into_iter().enumerate() {
-            let (t, net, planned, valid) = time_round(planner, agents);
-            p50[k] = t.p50;
+    let more = std::env::var("NTM_BENCH_FLEETS").unwrap_or_default();
+    let only = std::env::var("NTM_BENCH_ONLY").unwrap_or_default();
+    let sizes = std::iter::once(64).chain(more.split(',').filter_map(|n| n.trim().parse().ok()));
+    for n in sizes {
+        let cases = cases(&scene, &sdf, &with_model, n);
+        plan_service(&with_model, &cases[0].1);
+        for (name, agents) in cases.into_iter().filter(|(name, _)| name.starts_with(&only)) {
+            let mut p50 = [0.0; 3];
+            let planners = [("ntm", &with_model), ("optimizer-only", &baseline), ("ntm whole all-pairs", &whole_fleet)];
+            for (k, (label, planner)) in planners.into_iter().enumerate() {
+                let (t, net, planned, valid) = time_round(planner, &agents);
+                p50[k] = t.p50;
+                println!(
+                    "{name:<11} {label:<18} {:>10.2} {:>16} {:>10.2} {planned:>8} {valid:>8}",
+                    t.p50,
+                    format!("{:.2}–{:.2}", t.p10, t.p90),
+                    net.p50
+                );
+            }
             println!(
-                "{name:<8} {label:<15} {:>10.2} {:>16} {:>10.2} {planned:>8} {valid:>8}",
-                t.p50,
-                format!("{:.2}–{:.2}", t.p10, t.p90),
-                net.p50
+                "{name:<11} ntm / optimizer-only = {:.2}; ntm / whole fleet, all pairs = {:.2}",
+                p50[0] / p50[1],
+                p50[0] / p50[2]
             );
         }
-        println!(
-            "{name:<8} ntm / optimizer-only = {:.2}; broad phase / all pairs = {:.2}",
-            p50[0] / p50[1],
-            p50[0] / p50[2]
-        );
     }
 }

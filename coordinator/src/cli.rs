@@ -200,6 +200,7 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
                 segments: 32,
                 tracking_margin_nu: a.tracking_margin_nu,
                 pairs: ntm_common::broad_phase::PairSearch::BroadPhase,
+                grouping: crate::planner::Grouping::default(),
             },
             lead_s: a.lead_s,
             round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),

@@ -46,7 +46,7 @@ use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::fleet::FleetState;
-use crate::planner::{Decision, Planner, PlannerError, PlannerSettings, RoundAgent, RoundOutcome};
+use crate::planner::{Decision, GateVerdict, Planner, PlannerError, PlannerSettings, RoundAgent, RoundOutcome};
 use crate::rejections::RejectionLog;
 
 /// What went wrong: in starting the coordinator (then [`run`] returns it), or in handling
@@ -161,8 +161,16 @@ const LAG_MARGIN_FACTOR: f64 = 1.5;
 /// Rounds whose wall time the plans' lead is sized for (the slowest of them).
 const LEAD_WINDOW: usize = 16;
 
-/// Wall time the optimizer may spend on one plan-service request (both attempts).
-const SERVICE_BUDGET: Duration = Duration::from_secs(2);
+/// Wall time the optimizer may spend on one plan-service request (all its departures; no
+/// departure starts after it).
+const SERVICE_BUDGET: Duration = Duration::from_secs(4);
+
+/// Most departures the plan service tries for one request.
+const SERVICE_DEPARTURES: usize = 16;
+
+/// Time between the plan service's later departures (s): what an agent that the earlier
+/// ones could not clear waits on its start for each.
+const SERVICE_DEPARTURE_S: f64 = 1.0;
 
 /// Wall time a whole plan-service request may take (its wait for the service's one slot,
 /// search, optimizer, gate): a request not answered by then is answered `internal` (work
@@ -821,46 +829,77 @@ async fn serve_query(query: Query, service: &PlanService) {
     }
 }
 
-/// The plan service's work: decode, check, plan every agent from hovering at its start.
-/// A refusal carries its reason: the request's fault, or [`RejectReason::Internal`] when
-/// the planner failed.
+/// The plan service's work: decode, check, then plan every agent from its start in
+/// departures ([`SERVICE_DEPARTURE_S`] apart): the first plans the whole request, the next
+/// (A* proposals, more optimizer steps: what a live fleet's held drones get) the agents it
+/// could not clear around the cleared ones, at the same time, and each later one what is
+/// left, departing one interval later; until every agent is cleared, the budget is spent
+/// or two departures in a row cleared nobody. An agent that departs later waits on its
+/// start until then (its trajectory's first row stays there). A refusal carries its
+/// reason: the request's fault, or [`RejectReason::Internal`] when the planner failed.
 pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<PlanReply, (RejectReason, String)> {
     let started = Instant::now();
+    let deadline = started + SERVICE_BUDGET;
     let req: PlanRequest = wire::decode(bytes, limits).map_err(|e| (e.reason(), e.to_string()))?;
     let mut agents = request_agents(planner, &req)?;
-    let plan = |agents: &[RoundAgent]| {
-        planner
-            .round(agents, 0.0, Some(started + SERVICE_BUDGET))
-            .map_err(|e| (RejectReason::Internal, format!("planning: {}", error_chain(&e))))
-    };
-    let valid_count =
-        |o: &RoundOutcome| o.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
-    let mut outcome = plan(&agents)?;
-    if valid_count(&outcome) < agents.len() {
-        // The fallback a live fleet gets on its next round: A* proposals, more steps.
-        agents.iter_mut().for_each(|a| a.failures = 1);
-        let second = plan(&agents)?;
-        if valid_count(&second) > valid_count(&outcome) {
-            outcome = second;
+    // Per agent: its plan once cleared, else its latest candidate and why it failed.
+    let mut cleared: Vec<Option<TimedTrajectory>> = vec![None; agents.len()];
+    let mut refused: Vec<Option<(TimedTrajectory, GateVerdict)>> = vec![None; agents.len()];
+    let (mut used_network, mut fruitless) = (false, 0);
+    for departure in 0..SERVICE_DEPARTURES {
+        if departure > 0 && (fruitless == 2 || Instant::now() >= deadline || !cleared.contains(&None)) {
+            break;
+        }
+        let t0_s = SERVICE_DEPARTURE_S * departure.saturating_sub(1) as f64;
+        let outcome = planner
+            .round(&agents, t0_s, Some(deadline))
+            .map_err(|e| (RejectReason::Internal, format!("planning: {}", error_chain(&e))))?;
+        used_network |= outcome.used_network;
+        fruitless += 1;
+        for d in outcome.decisions {
+            match d.decision {
+                Decision::Follow(plan) => {
+                    fruitless = 0;
+                    // Cleared: a constraint from now on, never replanned (as a live
+                    // fleet's agent whose plan is not answered yet).
+                    let a = &mut agents[d.index];
+                    (a.committed, a.grounded, a.unconfirmed, a.following) = (plan.clone(), false, true, Some(1));
+                    cleared[d.index] = Some(plan);
+                }
+                Decision::Hold(_) | Decision::KeepLast(_) => {
+                    agents[d.index].failures += 1;
+                    refused[d.index] = Some((d.candidate, d.verdict));
+                }
+            }
         }
     }
-    let mut trajectories = vec![Vec::new(); agents.len()];
-    let mut valid = vec![false; agents.len()];
-    for d in &outcome.decisions {
-        trajectories[d.index] = wire::to_rows(&d.candidate.trajectory);
-        valid[d.index] = matches!(d.decision, Decision::Follow(_));
-    }
-    Ok(PlanReply {
+    let mut reply = PlanReply {
         v: WIRE_VERSION,
-        planner: if outcome.used_network { planner.kind() } else { wire::PlannerKind::OptimizerOnly },
-        trajectories,
-        valid,
-        latency_ms: started.elapsed().as_secs_f64() * 1e3,
-    })
+        planner: if used_network { planner.kind() } else { wire::PlannerKind::OptimizerOnly },
+        trajectories: Vec::with_capacity(agents.len()),
+        valid: Vec::with_capacity(agents.len()),
+        latency_ms: 0.0,
+        reasons: Vec::with_capacity(agents.len()),
+    };
+    for (plan, refusal) in cleared.into_iter().zip(refused) {
+        let (motion, reason) = match (plan, refusal) {
+            (Some(plan), _) => (plan, None),
+            (None, Some((candidate, GateVerdict::Unsafe))) => (candidate, Some(wire::Uncleared::Unsafe)),
+            (None, Some((candidate, _))) => (candidate, Some(wire::Uncleared::Conflicts)),
+            (None, None) => return Err((RejectReason::Internal, "an agent was never planned".into())),
+        };
+        // From the request's time 0: waiting at the start until the departure.
+        reply.trajectories.push(wire::to_rows(&motion.remainder(0.0, motion.end_s())));
+        reply.valid.push(reason.is_none());
+        reply.reasons.push(reason);
+    }
+    reply.latency_ms = started.elapsed().as_secs_f64() * 1e3;
+    Ok(reply)
 }
 
-/// A request's agents, each hovering at its start: refused if a start or a goal is too
-/// close to an obstacle.
+/// A request's agents, each hovering at its start (in the air: an obstacle to the others
+/// for as long as it waits there): refused if a start or a goal is too close to an
+/// obstacle.
 fn request_agents(planner: &Planner, req: &PlanRequest) -> Result<Vec<RoundAgent>, (RejectReason, String)> {
     let mut agents = Vec::with_capacity(req.starts.len());
     for (i, (s, g)) in req.starts.iter().zip(&req.goals).enumerate() {
@@ -881,7 +920,7 @@ fn request_agents(planner: &Planner, req: &PlanRequest) -> Result<Vec<RoundAgent
             committed: TimedTrajectory::hover(start, 0.0, 1.0),
             following: None,
             failures: 0,
-            grounded: true,
+            grounded: false,
             unconfirmed: false,
             prior: None,
         });

@@ -10,9 +10,11 @@
 //!    `t0`): the replanned agents' declared paths (or lines to their goals; an A* path
 //!    for an agent that an earlier round could not plan), the fixed agents' truths
 //!    sampled on the grid.
-//! 4. NTM de-conflict (Alg. 1, the proposals in place of lines) on the whole fleet, then
-//!    the optimizer (Alg. 2) moving only the replanned agents (`refine_steps`, or
-//!    `fallback_steps` when an A* proposal is in the round).
+//! 4. Per cluster ([`Grouping`]: replanned agents whose proposals come within reach of
+//!    each other, with the fixed agents near them), the clusters in parallel: NTM
+//!    de-conflict (Alg. 1, the proposals in place of lines), then the optimizer (Alg. 2)
+//!    moving only the cluster's replanned agents (`refine_steps`, or `fallback_steps` when
+//!    an A* proposal is in the cluster). A quiet part of the fleet costs nothing here.
 //! 5. The safety gate ([`Planner::safety_gate`]): continuous environment check, speed limit, and continuous
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
@@ -41,6 +43,7 @@ use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 use ntm_planning::search::astar::{PathQuery, plan_path};
 use ntm_planning::{MapSpec, SceneMaps};
 use ntm_wire::{Id, PlannerKind};
+use rayon::prelude::*;
 
 /// Distance under which an agent's trajectory is taken to end at its goal (nu).
 const AT_GOAL_NU: f32 = 1e-3;
@@ -95,12 +98,43 @@ pub struct PlannerSettings {
     /// How the optimizer and the gate find the pairs of agents to check (the broad phase;
     /// all pairs as the benchmarks' baseline).
     pub pairs: PairSearch,
+    /// How a round groups the agents it replans for the network and the optimizer.
+    pub grouping: Grouping,
+}
+
+/// How a round groups the agents it replans for the network and the optimizer (step 4).
+/// The gate always checks the whole fleet: grouping changes what is planned together,
+/// never what is allowed.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub enum Grouping {
+    /// Independent clusters, planned in parallel: replanned agents whose proposals come
+    /// within the gate's inter-agent distance plus `slack_nu` of each other are one
+    /// cluster (and so, transitively, are their clusters), with every fixed agent that
+    /// comes within that reach of one of them as a constraint. `slack_nu` is how far the
+    /// network and the optimizer may move a proposal: agents of two clusters whose plans
+    /// still meet are caught by the gate, and planned together by the next round.
+    Clusters {
+        /// Added to the inter-agent distance (nu).
+        slack_nu: f32,
+    },
+    /// The whole fleet at once (the benchmarks' baseline).
+    WholeFleet,
+}
+
+impl Default for Grouping {
+    /// Clusters with 0.2 nu of slack: what the network and ten refinement steps move a
+    /// proposal by, as measured (the round bench's joining drones: with 0.1 nu, 5 of 17
+    /// were cleared where the whole fleet at once cleared 11; with 0.2, 0.3 and 0.5 nu as
+    /// many as the whole fleet).
+    fn default() -> Self {
+        Self::Clusters { slack_nu: 0.2 }
+    }
 }
 
 impl Default for PlannerSettings {
     /// The coordinator's defaults (its flags' defaults): 10 refinement steps, 150 fallback
     /// steps, cruise 0.1 nu/s, limit 0.25 nu/s, horizon at least 4 s, 32 segments, a
-    /// tracking margin of 0.0025 nu.
+    /// tracking margin of 0.0025 nu, the broad phase and clusters.
     fn default() -> Self {
         Self {
             thresholds: Thresholds::default(),
@@ -112,6 +146,7 @@ impl Default for PlannerSettings {
             segments: 32,
             tracking_margin_nu: 0.0025,
             pairs: PairSearch::default(),
+            grouping: Grouping::default(),
         }
     }
 }
@@ -161,6 +196,8 @@ pub struct AgentDecision {
     /// The trajectory the planner made for it (time base: the round's start), kept even
     /// when it failed the gate: the plan service returns it with `valid: false`.
     pub candidate: TimedTrajectory,
+    /// What the gate found of `candidate` ([`GateVerdict::Passed`] for a follow).
+    pub verdict: GateVerdict,
 }
 
 /// The outcome of a round.
@@ -437,10 +474,11 @@ impl Planner {
         Ok(Proposals { fleet: Fleet { trajectories }, escalated })
     }
 
-    /// Step 4: NTM de-conflict on the whole fleet (when a model is loaded and the fleet
-    /// is within its agent limit), then the optimizer moving only the replanned agents.
-    /// Records the network's time and the steps in `outcome`; returns every agent's
-    /// candidate (times relative to `t0`).
+    /// Step 4, per group of agents (clusters, see [`Grouping`]), the groups in parallel:
+    /// NTM de-conflict on the group, then the optimizer moving only its replanned agents.
+    /// Records in `outcome` the network's time (summed over the groups), whether it ran for
+    /// any, and the most steps a group took; returns every agent's candidate (times
+    /// relative to `t0`).
     fn refine(
         &self,
         proposals: &Proposals,
@@ -448,25 +486,62 @@ impl Planner {
         deadline: Option<Instant>,
         outcome: &mut RoundOutcome,
     ) -> Result<Vec<Trajectory>, PlannerError> {
-        let mut input = proposals.fleet.clone();
-        if let Some(ntm) = self.ntm.as_ref().filter(|m| replan.len() <= m.meta().n_max) {
-            let t = Instant::now();
-            let raw = ntm.coordinate(&proposals.fleet)?;
-            outcome.network_s = t.elapsed().as_secs_f64();
-            outcome.used_network = true;
-            for (i, traj) in raw.trajectories.into_iter().enumerate() {
-                if replan[i] && !proposals.escalated[i] {
-                    input.trajectories[i] = traj;
+        let groups = match self.settings.grouping {
+            Grouping::Clusters { slack_nu } => {
+                clusters(&proposals.fleet, replan, self.gate.inter_distance_nu + slack_nu, self.settings.pairs)
+            }
+            Grouping::WholeFleet => vec![(0..replan.len()).collect()],
+        };
+        let refined: Vec<Result<GroupRefined, PlannerError>> =
+            groups.par_iter().map(|members| self.refine_group(proposals, replan, members, deadline)).collect();
+        let mut candidates = proposals.fleet.trajectories.clone();
+        for (members, group) in groups.iter().zip(refined) {
+            let group = group?;
+            outcome.network_s += group.network_s;
+            outcome.used_network |= group.used_network;
+            outcome.steps = outcome.steps.max(group.steps);
+            for (&i, trajectory) in members.iter().zip(group.trajectories) {
+                if replan[i] {
+                    candidates[i] = trajectory;
                 }
             }
         }
-        let steps = match proposals.escalated.contains(&true) {
+        Ok(candidates)
+    }
+
+    /// Step 4 for the agents `members` (indices into the round, ascending): the network on
+    /// them (when a model is loaded and they are within its agent limit), its output in
+    /// place of the replanned agents' line proposals, then the optimizer moving only the
+    /// replanned ones (`refine_steps`, or `fallback_steps` when one has an A* proposal).
+    fn refine_group(
+        &self,
+        proposals: &Proposals,
+        replan: &[bool],
+        members: &[usize],
+        deadline: Option<Instant>,
+    ) -> Result<GroupRefined, PlannerError> {
+        let fleet = Fleet { trajectories: members.iter().map(|&i| proposals.fleet.trajectories[i].clone()).collect() };
+        let movable: Vec<bool> = members.iter().map(|&i| replan[i]).collect();
+        let escalated: Vec<bool> = members.iter().map(|&i| proposals.escalated[i]).collect();
+        let mut input = fleet.clone();
+        let (mut network_s, mut used_network) = (0.0, false);
+        if let Some(ntm) = self.ntm.as_ref().filter(|m| members.len() <= m.meta().n_max) {
+            let t = Instant::now();
+            let raw = ntm.coordinate(&fleet)?;
+            network_s = t.elapsed().as_secs_f64();
+            used_network = true;
+            for (k, trajectory) in raw.trajectories.into_iter().enumerate() {
+                if movable[k] && !escalated[k] {
+                    input.trajectories[k] = trajectory;
+                }
+            }
+        }
+        let steps = match escalated.contains(&true) {
             true => self.settings.fallback_steps,
             false => self.settings.refine_steps,
         };
-        let refined = self.optimizer().refine_until(&input, replan, steps, deadline)?;
-        outcome.steps = refined.steps;
-        Ok(refined.fleet.trajectories)
+        let refined = self.optimizer().refine_until(&input, &movable, steps, deadline)?;
+        Ok(GroupRefined { trajectories: refined.fleet.trajectories, network_s, used_network, steps: refined.steps })
     }
 
     /// Step 5, the safety gate: which candidates may be followed.
@@ -609,6 +684,67 @@ struct Proposals {
     escalated: Vec<bool>,
 }
 
+/// What step 4 made of one group of agents.
+#[derive(Debug)]
+struct GroupRefined {
+    /// Per member, in the group's order: its candidate (a fixed member's is unused).
+    trajectories: Vec<Trajectory>,
+    /// Time in the network (s).
+    network_s: f64,
+    /// Whether the network ran on the group.
+    used_network: bool,
+    /// Optimizer steps taken.
+    steps: usize,
+}
+
+/// The clusters of a round ([`Grouping::Clusters`]), each its members ascending, in the
+/// order of their lowest replanned agent: the replanned agents linked by their proposals
+/// (`fleet`, one per agent) coming within `reach_nu` of each other, directly or through
+/// other replanned agents, and every fixed agent within `reach_nu` of one of them (a fixed
+/// agent links nobody: it does not move). Every replanned agent is in exactly one cluster.
+/// The links are `pairs`' candidate pairs, a superset of the close ones (every pair, for
+/// [`PairSearch::AllPairs`]: one cluster): a link too many only plans more together.
+pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch) -> Vec<Vec<usize>> {
+    let n = replan.len();
+    let motions: Vec<[&Trajectory; 1]> = fleet.trajectories.iter().map(|t| [t]).collect();
+    let (mut linked, mut fixed_near) = (vec![Vec::new(); n], vec![Vec::new(); n]);
+    for (i, k) in pairs.agent_pairs(&motions, reach_nu, 0.0) {
+        match (replan[i], replan[k]) {
+            (true, true) => {
+                linked[i].push(k);
+                linked[k].push(i);
+            }
+            (true, false) => fixed_near[i].push(k),
+            (false, true) => fixed_near[k].push(i),
+            (false, false) => {}
+        }
+    }
+    let mut seen = vec![false; n];
+    let mut clusters = Vec::new();
+    for seed in 0..n {
+        if !replan[seed] || seen[seed] {
+            continue;
+        }
+        seen[seed] = true;
+        let mut replanned = vec![seed];
+        let mut next = 0;
+        while let Some(&i) = replanned.get(next) {
+            next += 1;
+            for &k in &linked[i] {
+                if !std::mem::replace(&mut seen[k], true) {
+                    replanned.push(k);
+                }
+            }
+        }
+        let mut members: Vec<usize> =
+            replanned.iter().flat_map(|&i| [i].into_iter().chain(fixed_near[i].iter().copied())).collect();
+        members.sort_unstable();
+        members.dedup();
+        clusters.push(members);
+    }
+    clusters
+}
+
 /// What a replanned agent is told, and flies, when the gate refuses its candidate.
 #[derive(Debug)]
 struct Fallback {
@@ -713,7 +849,7 @@ fn decisions(
                 GateVerdict::Passed => Decision::Follow(candidate.clone()),
                 GateVerdict::Fixed | GateVerdict::Unsafe | GateVerdict::Conflicts => fallback.decision,
             };
-            Some(AgentDecision { index, decision, candidate })
+            Some(AgentDecision { index, decision, candidate, verdict: verdicts[index] })
         })
         .collect()
 }

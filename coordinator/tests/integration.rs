@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
 use ntm_common::{Point, TimedTrajectory, Trajectory};
 use ntm_coordinator::fleet::{FleetState, LOST_GRACE_S, LOST_MAX};
-use ntm_coordinator::planner::{AgentDecision, Decision, GateAgent, GateVerdict, Planner, PlannerSettings, RoundAgent};
+use ntm_coordinator::planner::{
+    AgentDecision, Decision, GateAgent, GateVerdict, Grouping, Planner, PlannerSettings, RoundAgent,
+};
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
 use ntm_net::{self as net, ZenohArgs};
 use ntm_wire::{self as wire, AgentIntent, FleetKeys, Id, Limits, RejectReason, Rejection, WIRE_VERSION};
@@ -256,6 +258,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
                 index: 0,
                 decision: Decision::Follow(plan.clone()),
                 candidate: plan.clone(),
+                verdict: GateVerdict::Passed,
             }],
             ..round_outcome(2.0)
         };
@@ -295,7 +298,12 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let agents = fleet.round_agents();
     let outcome = ntm_coordinator::planner::RoundOutcome {
         t0_s: 4.0,
-        decisions: vec![AgentDecision { index: 0, decision: Decision::Follow(second.clone()), candidate: second }],
+        decisions: vec![AgentDecision {
+            index: 0,
+            decision: Decision::Follow(second.clone()),
+            candidate: second,
+            verdict: GateVerdict::Passed,
+        }],
         ..round_outcome(4.0)
     };
     assert_eq!(fleet.apply(2, &agents, &outcome).len(), 1);
@@ -728,10 +736,15 @@ fn rejections_are_logged_once_per_reason_and_interval_then_summed() {
 fn the_broad_phase_decides_as_every_pair_does() {
     use ntm_common::broad_phase::PairSearch;
     use rand::SeedableRng;
-    let p = planner();
-    let mut all = config("t");
-    all.settings.pairs = PairSearch::AllPairs;
-    let every_pair = ntm_coordinator::load_planner(&all).expect("planner");
+    // One group: every pair as the one cluster, or the broad phase's clusters, would plan
+    // different groups (see the clusters' own test).
+    let whole = |pairs| {
+        let mut c = config("t");
+        c.settings.pairs = pairs;
+        c.settings.grouping = Grouping::WholeFleet;
+        ntm_coordinator::load_planner(&c).expect("planner")
+    };
+    let (p, every_pair) = (&whole(PairSearch::BroadPhase), whole(PairSearch::AllPairs));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let spec = ntm_common::sampling::FreeSpaceSpec::default();
     let (starts, goals) = ntm_common::sampling::sample_start_goal_sets(p.sdf(), &p.scene().bounds, 64, &spec, &mut rng)
@@ -744,4 +757,96 @@ fn the_broad_phase_decides_as_every_pair_does() {
     assert_eq!((broad.conflicts_before, broad.conflicts_after), (every.conflicts_before, every.conflicts_after));
     let follows = broad.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
     assert!(follows > 0 && follows < agents.len(), "{follows} of {} follow: the gate refused some", agents.len());
+}
+
+/// Clusters link replanned agents whose proposals come within reach, directly or through
+/// each other, never through a fixed agent, and carry the fixed agents near them.
+#[test]
+fn clusters_link_replanned_agents_and_carry_the_fixed_ones_near_them() {
+    use ntm_common::Fleet;
+    use ntm_common::broad_phase::PairSearch;
+    use ntm_coordinator::planner::clusters;
+    // Agents hovering on a line 0.1 nu apart (reach 0.15 links neighbours only), and one
+    // far away; agent 3 is fixed.
+    let at = |x: f32| TimedTrajectory::hover(Point::new(x, 0.0, 0.9), 0.0, 4.0).trajectory;
+    let fleet = Fleet { trajectories: vec![at(-0.5), at(-0.4), at(-0.3), at(-0.2), at(-0.1), at(0.8)] };
+    let replan = [true, true, true, false, true, true];
+    let got = clusters(&fleet, &replan, 0.15, PairSearch::BroadPhase);
+    // 0-1-2 linked, 3 is fixed (near 2 and 4, linking neither), 4 alone with 3, 5 alone.
+    assert_eq!(got, vec![vec![0, 1, 2, 3], vec![3, 4], vec![5]]);
+    // Every pair as candidates: the same clusters (the broad phase misses nothing).
+    assert_eq!(clusters(&fleet, &replan, 0.15, PairSearch::AllPairs).len(), 1, "every pair links everything");
+}
+
+/// A cluster is planned as if the rest of the fleet were not there: two head-on pairs far
+/// apart give each pair the same plans, to the bit, as that pair alone.
+#[test]
+fn a_cluster_is_planned_as_if_it_were_alone() {
+    let p = planner();
+    let pair = |x: f32, tag: &str| {
+        let (a, b) = (Point::new(x, -0.6, 0.9), Point::new(x, 0.6, 0.9));
+        vec![agent(&format!("{tag}a"), a, b, true), agent(&format!("{tag}b"), b, a, true)]
+    };
+    let (west, east) = (pair(-0.7, "w"), pair(0.7, "e"));
+    let both: Vec<RoundAgent> = west.iter().chain(&east).cloned().collect();
+    let together = p.round(&both, 1.0, None).expect("round");
+    let alone = p.round(&west, 1.0, None).expect("round");
+    assert_eq!(together.decisions.len(), 4);
+    assert!(together.decisions.iter().all(|d| matches!(d.decision, Decision::Follow(_))), "{:?}", together.decisions);
+    assert_eq!(together.decisions[..2], alone.decisions[..], "the west pair's plans depend on the west pair alone");
+    assert_follows_are_safe(p, &both, 1.0, &together.decisions);
+}
+
+/// The plan service clears a request that cannot all fly at once in departures: 24 agents
+/// on a ring above the roofs, each bound for the point opposite (every straight line meets
+/// in the centre). Every agent comes back valid or with a reason; some depart later, and
+/// their trajectories wait at their starts first; and, recounted here over the whole
+/// reply (waits included, the agents left behind hovering at their starts), no two valid
+/// trajectories, nor a valid one and a waiting or left agent, come within the
+/// inter-agent distance.
+#[test]
+fn the_plan_service_clears_a_crowded_request_in_departures() {
+    use ntm_wire::{PlanRequest, Uncleared, from_rows};
+    let p = planner();
+    let n = 24;
+    let ring = |k: usize, r: f64| {
+        let a = std::f64::consts::TAU * k as f64 / n as f64;
+        [r * a.cos(), r * a.sin(), 0.9]
+    };
+    let request = PlanRequest {
+        v: WIRE_VERSION,
+        starts: (0..n).map(|k| ring(k, 0.7)).collect(),
+        goals: (0..n).map(|k| ring(k, -0.7)).collect(),
+    };
+    let limits = Limits { bounds: p.scene().bounds };
+    let reply = ntm_coordinator::plan_request(p, &wire::encode(&request).expect("encode"), &limits).expect("a reply");
+    assert_eq!((reply.trajectories.len(), reply.valid.len(), reply.reasons.len()), (n, n, n));
+    for (valid, reason) in reply.valid.iter().zip(&reply.reasons) {
+        assert_eq!(*valid, reason.is_none(), "a reason exactly where invalid: {:?}", reply.reasons);
+        assert_ne!(*reason, Some(Uncleared::Unsafe), "free space above the roofs");
+    }
+    let motions: Vec<Trajectory> = reply.trajectories.iter().map(|rows| from_rows(rows).expect("rows")).collect();
+    let waits = |t: &Trajectory| t.waypoints()[1].t_s > 0.0 && t.waypoints()[1].position == t.first().position;
+    let cleared = reply.valid.iter().filter(|&&v| v).count();
+    let later = motions.iter().zip(&reply.valid).filter(|(t, v)| **v && waits(t)).count();
+    assert!(cleared >= n - 1, "{cleared} of {n} cleared");
+    assert!(later > 0, "every line meets in the centre: not all can depart at once");
+    let th = p.gate_thresholds();
+    // Until the last arrival: agents left behind hover at their starts, the others at
+    // their goals once there.
+    let end_s = motions.iter().map(|t| t.last().t_s).fold(0.0, f32::max);
+    let flown: Vec<Trajectory> = motions
+        .iter()
+        .zip(&reply.valid)
+        .map(|(t, v)| match v {
+            true => TimedTrajectory { time_base_s: 0.0, trajectory: t.clone() }.remainder(0.0, f64::from(end_s)),
+            false => TimedTrajectory::hover(t.first().position, 0.0, end_s).trajectory,
+        })
+        .collect();
+    for i in 0..n {
+        for k in i + 1..n {
+            let d = ntm_common::metrics::closest_approach_nu(&flown[i], &flown[k]).expect("overlap");
+            assert!(d >= th.inter_distance_nu, "{i} and {k} come {d} nu close");
+        }
+    }
 }

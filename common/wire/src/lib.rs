@@ -35,10 +35,10 @@ pub const WIRE_VERSION: u16 = 1;
 pub const MAX_PAYLOAD_BYTES: usize = 1 << 20;
 /// Most waypoints a trajectory may have on the wire.
 pub const MAX_WAYPOINTS: usize = 1024;
-/// Most agents one planning request may ask for: the reply (33 rows per agent from the
-/// coordinator's planner, about 1.2 KB each) must fit [`MAX_PAYLOAD_BYTES`], and the
-/// request its deadline.
-pub const MAX_REQUEST_AGENTS: usize = 256;
+/// Most agents one planning request may ask for: the reply (at most 34 rows of float32
+/// values per agent from the coordinator's planner, 5 bytes a number in CBOR: about
+/// 0.7 KB an agent) must fit [`MAX_PAYLOAD_BYTES`], and the request its deadline.
+pub const MAX_REQUEST_AGENTS: usize = 1024;
 /// Longest agent, fleet or coordinator id (bytes).
 pub const MAX_ID_LEN: usize = 64;
 /// Deepest CBOR nesting accepted (the messages need 4).

@@ -489,6 +489,22 @@ pub struct PlanReply {
     /// Planning time (ms).
     #[serde(deserialize_with = "lenient::number")]
     pub latency_ms: f64,
+    /// Per agent, why it is not valid (`None` where it is). Optional: empty when absent
+    /// (a coordinator before this key).
+    #[serde(default)]
+    pub reasons: Vec<Option<Uncleared>>,
+}
+
+/// Why the plan service could not clear an agent: the [`PlanReply::reasons`] codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Uncleared {
+    /// Its trajectory comes within the safety distance of an obstacle, leaves the flyable
+    /// volume or is faster than the speed limit.
+    Unsafe,
+    /// Its trajectory comes within the inter-agent distance of another agent's, in every
+    /// departure tried within the service's budget.
+    Conflicts,
 }
 
 impl WireMessage for PlanReply {
@@ -496,6 +512,9 @@ impl WireMessage for PlanReply {
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_len("trajectories", self.trajectories.len(), 1, MAX_REQUEST_AGENTS)?;
         check_len("valid", self.valid.len(), self.trajectories.len(), self.trajectories.len())?;
+        if !self.reasons.is_empty() {
+            check_len("reasons", self.reasons.len(), self.trajectories.len(), self.trajectories.len())?;
+        }
         check_finite("latency_ms", &[self.latency_ms])?;
         for (i, rows) in self.trajectories.iter().enumerate() {
             check_rows(&format!("trajectories[{i}]"), rows, 2, &limits.bounds)?;

@@ -4,8 +4,8 @@
 use ntm_common::{Bounds, Point, Trajectory};
 use ntm_wire::{
     AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,
-    PlanReply, PlanRequest, PlannerKind, RejectReason, Rejection, WIRE_VERSION, WireError, WireMessage, decode, encode,
-    from_rows, to_rows,
+    PlanReply, PlanRequest, PlannerKind, RejectReason, Rejection, Uncleared, WIRE_VERSION, WireError, WireMessage,
+    decode, encode, from_rows, to_rows,
 };
 use proptest::prelude::*;
 
@@ -339,16 +339,47 @@ fn every_message_round_trips() {
     round(PlanReply {
         v: 1,
         planner: PlannerKind::Ntm,
+        trajectories: vec![intent().trajectory, intent().trajectory],
+        valid: vec![true, false],
+        latency_ms: 1.5,
+        reasons: vec![None, Some(Uncleared::Conflicts)],
+    });
+    // Reasons are optional (a reply without them decodes, with none), but when present
+    // there is one per agent.
+    let reply = PlanReply {
+        v: 1,
+        planner: PlannerKind::Ntm,
         trajectories: vec![intent().trajectory],
         valid: vec![true],
         latency_ms: 1.5,
-    });
+        reasons: Vec::new(),
+    };
+    let mut value: ciborium::Value =
+        ciborium::de::from_reader(encode(&reply).expect("encode").as_slice()).expect("value");
+    if let ciborium::Value::Map(entries) = &mut value {
+        entries.retain(|(k, _)| k.as_text() != Some("reasons"));
+    }
+    let mut without = Vec::new();
+    ciborium::ser::into_writer(&value, &mut without).expect("encode");
+    assert_eq!(decode::<PlanReply>(&without, &limits()).expect("a reply without reasons"), reply);
+    let short = PlanReply {
+        v: 1,
+        planner: PlannerKind::Ntm,
+        trajectories: vec![intent().trajectory; 2],
+        valid: vec![true, false],
+        latency_ms: 1.5,
+        reasons: vec![None],
+    };
+    assert_eq!(
+        decode::<PlanReply>(&encode(&short).expect("encode"), &limits()).map_err(|e| e.reason()),
+        Err(RejectReason::WrongLength)
+    );
     let bad = PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]; 2], goals: vec![[0.5, 0.5, 0.5]] };
     assert_eq!(
         decode::<PlanRequest>(&encode(&bad).expect("encode"), &limits()).map_err(|e| e.reason()),
         Err(RejectReason::WrongLength)
     );
-    // At most 256 agents: their reply must fit the payload limit.
+    // At most 1,024 agents: their reply must fit the payload limit.
     let n = ntm_wire::MAX_REQUEST_AGENTS;
     let most = PlanRequest { v: 1, starts: vec![[0.0, 0.0, 0.5]; n], goals: vec![[0.5, 0.5, 0.5]; n] };
     assert!(decode::<PlanRequest>(&encode(&most).expect("encode"), &limits()).is_ok());
@@ -357,7 +388,8 @@ fn every_message_round_trips() {
         decode::<PlanRequest>(&encode(&too_many).expect("encode"), &limits()).map_err(|e| e.reason()),
         Err(RejectReason::WrongLength)
     );
-    // The coordinator's trajectories: 33 rows of float32 values (5 bytes each in CBOR).
+    // The coordinator's trajectories: at most 34 rows (a wait, then 33) of float32 values
+    // (5 bytes each in CBOR), a reason for each.
     let row = |k: usize, j: usize| {
         let f = |x: f32| f64::from(x);
         [f(j as f32 * 0.303_030_3), f(0.123_456_7 * k as f32), f(-0.765_432_1), f(0.456_789_1 + j as f32 * 1e-3)]
@@ -365,9 +397,10 @@ fn every_message_round_trips() {
     let reply = PlanReply {
         v: 1,
         planner: PlannerKind::Ntm,
-        trajectories: (0..n).map(|k| (0..33).map(|j| row(k, j)).collect()).collect(),
-        valid: vec![true; n],
+        trajectories: (0..n).map(|k| (0..34).map(|j| row(k, j)).collect()).collect(),
+        valid: vec![false; n],
         latency_ms: 1.5,
+        reasons: vec![Some(Uncleared::Conflicts); n],
     };
     let bytes = encode(&reply).expect("encode");
     assert!(bytes.len() < ntm_wire::MAX_PAYLOAD_BYTES, "the largest reply fits: {} bytes", bytes.len());
