@@ -8,8 +8,8 @@
 //!    are constraints; every other agent is replanned.
 //! 3. Proposals on one time grid over a common horizon (`segments + 1` waypoints from
 //!    `t0`): the replanned agents' declared paths (or lines to their goals; an A* path
-//!    for an agent that an earlier round could not plan), the fixed agents' truths
-//!    sampled on the grid.
+//!    for an agent that an earlier round could not plan, the searches in parallel and none
+//!    after the deadline), the fixed agents' truths sampled on the grid.
 //! 4. Per cluster ([`Grouping`]: replanned agents whose proposals come within reach of
 //!    each other, with the fixed agents near them), the clusters in parallel: NTM
 //!    de-conflict (Alg. 1, the proposals in place of lines), then the optimizer (Alg. 2)
@@ -395,7 +395,7 @@ impl Planner {
         if !replan.contains(&true) {
             return Ok(outcome);
         }
-        let proposals = self.proposals(agents, &replan, &mut truths)?;
+        let proposals = self.proposals(agents, &replan, &mut truths, deadline)?;
         let candidates = self.refine(&proposals, &replan, deadline, &mut outcome)?;
         // Step 5: the gate, against the fixed agents' truths, the fallbacks and the priors.
         let span_s = (truths.until_s - t0_s) as f32;
@@ -438,20 +438,26 @@ impl Planner {
     }
 
     /// Step 3: proposals on one grid over a common horizon (the truths are extended to
-    /// cover it).
+    /// cover it); an agent that failed before searches for its path, unless `deadline`
+    /// has passed.
     fn proposals(
         &self,
         agents: &[RoundAgent],
         replan: &[bool],
         truths: &mut Truths,
+        deadline: Option<Instant>,
     ) -> Result<Proposals, PlannerError> {
         let segments = self.settings.segments;
         // Agents that failed before search for a path around obstacles instead of a line.
         let escalated: Vec<bool> = agents.iter().zip(replan).map(|(a, &r)| r && a.failures > 0).collect();
+        // The searches run in parallel, and none starts after the deadline (that agent's
+        // proposal is then its line, as in its first round).
+        let in_time = || deadline.is_none_or(|d| Instant::now() < d);
         let paths: Vec<Option<Vec<Point>>> = (0..agents.len())
+            .into_par_iter()
             .map(|i| {
                 replan[i].then(|| {
-                    match escalated[i] {
+                    match escalated[i] && in_time() {
                         true => self.search(truths.trajectories[i].first().position, agents[i].goal),
                         false => None,
                     }
@@ -583,31 +589,46 @@ impl Planner {
         // Agents still on the ground after this round (not sent up) are no obstacles.
         let down = |j: usize, verdicts: &[GateVerdict]| agents[j].grounded && verdicts[j] != GateVerdict::Passed;
         let near = gate_neighbours(agents, th.inter_distance_nu, self.settings.pairs);
-        let collides_with_others = |i: usize, committed: &[Trajectory], verdicts: &[GateVerdict]| {
-            near[i].iter().any(|&n| match n {
-                Near::Agent(j) => {
-                    !down(j, verdicts) && pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous)
-                }
-                Near::Prior(j) => {
-                    agents[j].prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
-                }
-            })
+        // Per agent and neighbour: whether their motions collide (the neighbour's committed
+        // motion, or its prior), whoever is down. Only a refusal changes a motion, and
+        // then only the refused agent's pairs are checked again.
+        let hit = |i: usize, n: Near, committed: &[Trajectory]| match n {
+            Near::Agent(j) => pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous),
+            Near::Prior(j) => {
+                agents[j].prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
+            }
         };
+        let mut hits: Vec<Vec<bool>> = (0..agents.len())
+            .map(|i| match verdicts[i] {
+                GateVerdict::Passed => near[i].iter().map(|&n| hit(i, n, &committed)).collect(),
+                _ => Vec::new(), // never looked at: only agents that passed can be refused
+            })
+            .collect();
+        let collides = |i: usize, hits: &[Vec<bool>], verdicts: &[GateVerdict]| {
+            verdicts[i] == GateVerdict::Passed
+                && near[i].iter().zip(&hits[i]).any(|(&n, &h)| h && !matches!(n, Near::Agent(j) if down(j, verdicts)))
+        };
+        let mut colliding: Vec<bool> = (0..agents.len()).map(|i| collides(i, &hits, &verdicts)).collect();
         // Agents on their pads give way first: they wait safely where they are, while an
         // airborne agent dropped for a take-off that then fails itself would hover in the
-        // way of that take-off, and the two would hold each other forever.
-        let conflicting = |on_pad: bool, committed: &[Trajectory], verdicts: &[GateVerdict]| {
-            (0..agents.len()).find(|&i| {
-                verdicts[i] == GateVerdict::Passed
-                    && agents[i].grounded == on_pad
-                    && collides_with_others(i, committed, verdicts)
-            })
+        // way of that take-off, and the two would hold each other forever. (As if every
+        // agent were checked again after every refusal.)
+        let first = |on_pad: bool, colliding: &[bool]| {
+            (0..agents.len()).find(|&i| colliding[i] && agents[i].grounded == on_pad)
         };
-        while let Some(i) =
-            conflicting(true, &committed, &verdicts).or_else(|| conflicting(false, &committed, &verdicts))
-        {
+        while let Some(i) = first(true, &colliding).or_else(|| first(false, &colliding)) {
             verdicts[i] = GateVerdict::Conflicts;
             committed[i] = agents[i].fallback.clone();
+            colliding[i] = false;
+            for &n in &near[i] {
+                let Near::Agent(j) = n else { continue };
+                if verdicts[j] == GateVerdict::Passed {
+                    if let Some(k) = near[j].iter().position(|&m| matches!(m, Near::Agent(a) if a == i)) {
+                        hits[j][k] = hit(j, Near::Agent(i), &committed);
+                    }
+                    colliding[j] = collides(j, &hits, &verdicts);
+                }
+            }
         }
         let stays_down = (0..agents.len()).map(|j| down(j, &verdicts)).collect();
         Gated { verdicts, committed, stays_down }
