@@ -830,7 +830,7 @@ async fn serve_query(query: Query, service: &PlanService) {
 }
 
 /// The plan service's work: decode, check, then plan every agent from its start in
-/// departures ([`SERVICE_DEPARTURE_S`] apart): the first plans the whole request, the next
+/// departures (1 s apart): the first plans the whole request, the next
 /// (A* proposals, more optimizer steps: what a live fleet's held drones get) the agents it
 /// could not clear around the cleared ones, at the same time, and each later one what is
 /// left, departing one interval later; until every agent is cleared, the budget is spent
