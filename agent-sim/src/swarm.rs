@@ -168,8 +168,9 @@ pub async fn run(
 enum Event {
     /// A plan on drone `.0`'s key, received at `.1` (wall).
     Plan(usize, Instant, Vec<u8>),
-    /// The coordinator's liveliness token appeared (`true`) or vanished.
-    Coordinator(bool),
+    /// An active coordinator's liveliness token (its key: one per region of a split sky)
+    /// appeared (`true`) or vanished.
+    Coordinator(String, bool),
     /// A coordinator status.
     Status(Vec<u8>),
 }
@@ -378,10 +379,10 @@ async fn watch_coordinator(
     let alive_tx = tx.clone();
     let alive = session
         .liveliness()
-        .declare_subscriber(keys.coordinator_alive())
+        .declare_subscriber(keys.coordinators_alive())
         .history(true)
         .callback(move |s| {
-            let _ = alive_tx.send(Event::Coordinator(s.kind() == SampleKind::Put));
+            let _ = alive_tx.send(Event::Coordinator(s.key_expr().to_string(), s.kind() == SampleKind::Put));
         })
         .await?;
     let status = session
@@ -422,6 +423,8 @@ struct Swarm<'a> {
     next_intent: Instant,
     /// Plans that failed to decode or named another drone.
     bad_plans: u64,
+    /// The active coordinators' tokens up (one per region of a split sky), by key.
+    coordinators: std::collections::BTreeSet<String>,
     /// Intent→plan latencies (wall ms).
     latencies_ms: Vec<f64>,
     /// First intent → first `follow` plan, per drone (wall ms).
@@ -454,6 +457,7 @@ impl<'a> Swarm<'a> {
             next_state: started,
             next_intent: started + config.intent_period,
             bad_plans: 0,
+            coordinators: std::collections::BTreeSet::new(),
             latencies_ms: Vec::new(),
             first_plan_ms: Vec::new(),
             round_ms: Vec::new(),
@@ -473,8 +477,13 @@ impl<'a> Swarm<'a> {
         let handled = match event {
             None => return ControlFlow::Break(Ending::Closed),
             Some(Event::Plan(i, at, bytes)) => self.on_plan(i, at, &bytes).await,
-            Some(Event::Coordinator(up)) => {
-                self.on_coordinator(up).await;
+            Some(Event::Coordinator(key, up)) => {
+                // Each new coordinator hears every intent again; the drones are without one
+                // only when the last token is gone.
+                let changed = if up { self.coordinators.insert(key) } else { self.coordinators.remove(&key) };
+                if changed && (up || self.coordinators.is_empty()) {
+                    self.on_coordinator(up).await;
+                }
                 Ok(())
             }
             Some(Event::Status(bytes)) => self.on_status(&bytes),

@@ -10,6 +10,7 @@ use ntm_net::credentials::{CredentialsSpec, FleetIdentities};
 use ntm_wire::{DEFAULT_FLEET, Id};
 
 use crate::planner::PlannerSettings;
+use crate::regions::RegionSplit;
 use crate::{CoordinatorConfig, ModelChoice};
 
 /// `coordinator --env NAME [...]`: plans a fleet over Zenoh until interrupted;
@@ -121,6 +122,13 @@ pub struct RunArgs {
     /// with the lowest (rank, id) takes over; the others stand by (WIRE.md, *Failover*).
     #[arg(long, default_value_t = 0)]
     pub rank: u32,
+    /// Regions the sky is split into along x, one coordinator (with its standbys) per
+    /// region (WIRE.md, *Regions*); 1: this coordinator serves the whole scene.
+    #[arg(long, default_value_t = 1)]
+    pub regions: u32,
+    /// The region this coordinator serves, 0 (lowest x) to `--regions` − 1.
+    #[arg(long, default_value_t = 0)]
+    pub region: u32,
     /// Optimizer steps after the network (default 10 with a model, 200 without).
     #[arg(long)]
     pub refine_steps: Option<usize>,
@@ -185,6 +193,16 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
             (None, false) => ModelChoice::Bundled,
         };
         let default_steps = if model == ModelChoice::None { 200 } else { 10 };
+        let regions = match (a.regions, a.region) {
+            (1, 0) => None,
+            (n, k) => Some(RegionSplit::new(n, k).ok_or_else(|| InvalidArg {
+                flag: "regions",
+                detail: format!(
+                    "--regions {n} --region {k}: the regions are 1 to {} and the region is below them",
+                    ntm_wire::MAX_REGIONS
+                ),
+            })?),
+        };
         Ok(CoordinatorConfig {
             env,
             fleet: id("fleet", &a.fleet)?,
@@ -206,6 +224,7 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
             round_budget: Duration::from_millis(positive("round-budget-ms", a.round_budget_ms as f64)? as u64),
             period: Duration::from_millis(a.period_ms),
             rank: a.rank,
+            regions,
         })
     }
 }

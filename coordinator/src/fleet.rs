@@ -12,6 +12,7 @@ use ntm_wire::{
 };
 
 use crate::planner::{AgentDecision, Decision, Planner, RoundAgent, RoundOutcome};
+use crate::regions::Regions;
 
 /// Refuses a payload on `key` unless the key is `<agent>` + `suffix` for the agent the
 /// payload names.
@@ -98,6 +99,25 @@ struct Member {
     /// When its first intent came (wall): an intent without a token is kept for
     /// [`NO_TOKEN_GRACE`] from then.
     since: Option<Instant>,
+    /// Which region's coordinator plans it, when the sky is split ([`crate::regions`]).
+    owner: Owner,
+    /// The highest term of any plan sent to it, ours or heard: our plans carry at least
+    /// this term, so that it follows them after a handover.
+    term_floor: u64,
+    /// When the latest plan of another coordinator for it was heard (wall).
+    heard_at: Option<Instant>,
+}
+
+/// Which coordinator plans an agent when the sky is split into regions.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+enum Owner {
+    /// Not told yet (no intent): nobody plans it.
+    #[default]
+    Unknown,
+    /// This coordinator's region (every agent, when the sky is not split).
+    Mine,
+    /// Another region's coordinator: a constraint here, never replanned.
+    Region(u32),
 }
 
 impl Member {
@@ -327,11 +347,28 @@ pub struct FleetState {
     pub lag: DeliveryLag,
     /// Intents and states rejected since start (the plan service counts its own).
     pub rejected_total: u64,
+    /// The regions, when the sky is split: an agent is this coordinator's only if its
+    /// mission starts in its region, or it was handed over.
+    regions: Option<Regions>,
+}
+
+/// An agent [`FleetState::hand_over_candidates`] found inside another region.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandoverCandidate {
+    /// The agent.
+    pub agent: Id,
+    /// The region it is in.
+    pub region: u32,
+    /// The `seq` of the last plan sent to it.
+    pub seq: u64,
+    /// That plan's term.
+    pub term: u64,
 }
 
 impl FleetState {
-    /// An empty fleet with `keys`, checking payloads against `limits`.
-    pub fn new(keys: FleetKeys, limits: Limits) -> Self {
+    /// An empty fleet with `keys`, checking payloads against `limits`; `regions` when this
+    /// coordinator owns one region of a split sky.
+    pub fn new(keys: FleetKeys, limits: Limits, regions: Option<Regions>) -> Self {
         Self {
             keys,
             limits,
@@ -340,6 +377,7 @@ impl FleetState {
             clock: MissionClock::default(),
             lag: DeliveryLag::default(),
             rejected_total: 0,
+            regions,
         }
     }
 
@@ -538,6 +576,13 @@ impl FleetState {
             self.lag.observe(wall, late_by_s);
         }
         member.intent = Some(AcceptedIntent { seq: msg.seq, start, goal, grounded: msg.grounded });
+        if member.owner == Owner::Unknown {
+            // Where its mission starts: every coordinator of the sky finds the same region.
+            member.owner = match self.regions {
+                Some(r) if r.of(&start) != r.mine() => Owner::Region(r.of(&start)),
+                _ => Owner::Mine,
+            };
+        }
         let rejoined = std::mem::take(&mut member.rejoined);
         if !rejoined && member.awaiting.as_ref().is_some_and(|a| msg.plan_seq.is_some_and(|seen| seen < a.seq)) {
             // Sent before our latest plan reached the agent: it says nothing of that plan.
@@ -574,21 +619,31 @@ impl FleetState {
                     // An agent we sent up is airborne whatever its last intent said.
                     grounded: m.grounded(),
                     failures: m.failures,
-                    unconfirmed: m.awaiting.is_some() || m.lost(),
+                    // Another region's agent is a constraint, never replanned here.
+                    unconfirmed: m.awaiting.is_some() || m.lost() || m.owner != Owner::Mine,
                     prior: m.awaiting.as_ref().and_then(|a| a.prior.clone()),
                 })
             })
             .collect()
     }
 
-    /// A plan another coordinator of the fleet published (this one stands by): recorded as
-    /// if this one had sent it, so that on taking over it treats it as a commitment.
+    /// A plan another coordinator of the fleet published at `wall` (the active one of this
+    /// region while this one stands by, or another region's): recorded as if this one had
+    /// sent it, so that on taking over it treats it as a commitment, and another region's
+    /// agent is a constraint of every round. The plan's region owns the agent from now on.
     /// Plans for unknown agents, and plans not newer than the last recorded, change nothing.
-    pub fn on_heard_plan(&mut self, plan: &Plan) {
+    pub fn on_heard_plan(&mut self, plan: &Plan, wall: Instant) {
+        let mine = self.regions.map(|r| r.mine());
         let Some(member) = self.members.get_mut(&plan.agent) else { return };
         if plan.seq <= member.plan_seq || member.committed.is_none() {
             return;
         }
+        member.owner = match plan.region {
+            Some(k) if mine.is_some_and(|m| m != k) => Owner::Region(k),
+            _ => Owner::Mine,
+        };
+        member.term_floor = member.term_floor.max(plan.term.unwrap_or(0));
+        member.heard_at = Some(wall);
         let decision = match plan.action {
             PlanAction::Follow => match wire::from_rows(&plan.trajectory) {
                 Ok(trajectory) => Decision::Follow(TimedTrajectory { time_base_s: plan.time_base_s, trajectory }),
@@ -616,6 +671,84 @@ impl FleetState {
             member.rejoined = true;
         }
         self.dirty = true;
+    }
+
+    /// The term our next plan to `agent` carries at least: the highest it has been sent.
+    pub fn term_floor(&self, agent: &Id) -> u64 {
+        self.members.get(agent).map_or(0, |m| m.term_floor)
+    }
+
+    /// Records that plans to `agent` carry `term` (at least) from now on.
+    pub fn raise_term_floor(&mut self, agent: &Id, term: u64) {
+        if let Some(m) = self.members.get_mut(agent) {
+            m.term_floor = m.term_floor.max(term);
+        }
+    }
+
+    /// Whether a motion approved for `agent` at `granted_at` (wall) is superseded: the agent
+    /// is gone, or its owner's plan heard since has been answered (what it flies is then
+    /// committed here, [`FleetState::on_heard_plan`]).
+    pub fn supersedes(&self, agent: &Id, granted_at: Instant) -> bool {
+        self.members.get(agent).is_none_or(|m| m.heard_at.is_some_and(|h| h > granted_at) && m.awaiting.is_none())
+    }
+
+    /// What this coordinator's airborne agents other than `except` may fly: each one's
+    /// committed motion, and the motion before an unanswered plan.
+    pub fn own_motions<'a>(&'a self, except: &'a Id) -> impl Iterator<Item = &'a TimedTrajectory> + 'a {
+        self.members
+            .iter()
+            .filter(move |(id, m)| *id != except && m.owner == Owner::Mine && m.airborne())
+            .flat_map(|(_, m)| m.committed.iter().chain(m.awaiting.as_ref().and_then(|a| a.prior.as_ref())))
+    }
+
+    /// Whether `agent` is this coordinator's to plan.
+    pub fn owns(&self, agent: &Id) -> bool {
+        self.members.get(agent).is_some_and(|m| m.owner == Owner::Mine)
+    }
+
+    /// This coordinator's agents that fly our plan, answered, and whose position at
+    /// mission time `now_s` lies at least the regions' reach inside another region: to be
+    /// handed to that region's coordinator. Empty when the sky is not split.
+    pub fn hand_over_candidates(&self, now_s: f64) -> Vec<HandoverCandidate> {
+        let Some(regions) = self.regions else { return Vec::new() };
+        self.members
+            .iter()
+            .filter(|(_, m)| m.owner == Owner::Mine && m.alive && m.awaiting.is_none() && m.following.is_some())
+            .filter_map(|(id, m)| {
+                let at = m.committed.as_ref()?.position_at(now_s);
+                let region = regions.of(&at);
+                (region != regions.mine() && regions.depth_in(&at, region) >= regions.reach_nu)
+                    .then(|| HandoverCandidate { agent: id.clone(), region, seq: m.plan_seq, term: m.term_floor })
+            })
+            .collect()
+    }
+
+    /// `agent` was handed to `region`'s coordinator: a constraint here from now on.
+    pub fn handed_over(&mut self, agent: &Id, region: u32) {
+        if let Some(m) = self.members.get_mut(agent) {
+            m.owner = Owner::Region(region);
+            self.dirty = true;
+        }
+    }
+
+    /// Region `from` hands `agent` over, its last plan `seq` of `term`: taken when this
+    /// coordinator has heard that plan (and its answer) from that region, else why not.
+    pub fn take_handover(&mut self, from: u32, agent: &Id, seq: u64, term: u64) -> Result<(), String> {
+        let Some(m) = self.members.get_mut(agent) else { return Err(format!("agent {agent} is not known here")) };
+        if m.owner == Owner::Mine && m.plan_seq == seq {
+            // Taken already (the answer was lost): the same answer again.
+            return Ok(());
+        }
+        if m.owner != Owner::Region(from) {
+            return Err(format!("agent {agent} is not region {from}'s here ({:?})", m.owner));
+        }
+        if m.plan_seq != seq || m.awaiting.is_some() {
+            return Err(format!("plan {seq} for {agent} has not been heard and answered here (last {})", m.plan_seq));
+        }
+        m.owner = Owner::Mine;
+        m.term_floor = m.term_floor.max(term);
+        self.dirty = true;
+        Ok(())
     }
 
     /// Records a round's decisions and returns the plans to publish, in agent order.
@@ -652,6 +785,7 @@ impl FleetState {
                 trajectory,
                 term: None,
                 coordinator: None,
+                region: None,
             });
         }
         plans

@@ -12,6 +12,9 @@
 //!   publishes their plans and status. The loop's state is a private `Coordinator` with
 //!   one handler per event; an event whose handling fails is logged, never the end of the
 //!   loop.
+//! - [`regions`]: a sky split among several coordinators: the regions' slabs, the motions
+//!   approved for other regions; the loop's side (asking, answering, handing agents
+//!   over) is a private `borders` module of handlers like the others.
 //! - [`rejections`]: rejections in the log, one summary line per interval.
 //! - [`cli`]: the binary's flags and their validation into a [`CoordinatorConfig`].
 //!
@@ -20,7 +23,10 @@
 pub mod cli;
 pub mod fleet;
 pub mod planner;
+pub mod regions;
 pub mod rejections;
+
+mod borders;
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque, btree_map};
 use std::path::PathBuf;
@@ -45,8 +51,10 @@ use zenoh::pubsub::Publisher;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 
+use crate::borders::Border;
 use crate::fleet::FleetState;
 use crate::planner::{Decision, GateVerdict, Planner, PlannerError, PlannerSettings, RoundAgent, RoundOutcome};
+use crate::regions::{RegionSplit, Regions};
 use crate::rejections::RejectionLog;
 
 /// What went wrong: in starting the coordinator (then [`run`] returns it), or in handling
@@ -115,6 +123,9 @@ pub struct CoordinatorConfig {
     /// Its place in the election among the fleet's coordinators: when none is active, the
     /// live one with the lowest `(rank, id)` takes over (WIRE.md, *Failover*).
     pub rank: u32,
+    /// The region of a split sky this coordinator serves (its election is the region's);
+    /// `None`: the whole scene (WIRE.md, *Regions*).
+    pub regions: Option<RegionSplit>,
 }
 
 /// What the coordinator did, returned when it shuts down.
@@ -135,6 +146,13 @@ pub struct RunSummary {
     pub failed_rounds: u64,
     /// Latency of each planning round (ms), in order.
     pub latencies_ms: Vec<f64>,
+    /// Agents handed to another region's coordinator.
+    pub handovers_out: u64,
+    /// Agents taken over from another region's coordinator.
+    pub handovers_in: u64,
+    /// Plans not sent because a region they came near refused them (or did not answer),
+    /// or because they came near a motion approved for another region during their round.
+    pub refused_at_borders: u64,
 }
 
 /// Loads the scene and the model of `config` (blocking; seconds for a large scene).
@@ -200,7 +218,10 @@ pub async fn run(
     planner: Arc<Planner>,
     shutdown: CancellationToken,
 ) -> Result<RunSummary, CoordinatorError> {
-    let keys = FleetKeys::new(&config.fleet);
+    let keys = match config.regions {
+        Some(split) => FleetKeys::new(&config.fleet).in_region(split.index),
+        None => FleetKeys::new(&config.fleet),
+    };
     // Listen first, then announce: agents republish their intents when the token appears.
     let alive_sub =
         session.liveliness().declare_subscriber(keys.agents_alive()).history(true).with(net::queue()).await?;
@@ -219,11 +240,21 @@ pub async fn run(
     // standby elects again when the token goes, an active one stands by when isolated.
     let active_sub = session.liveliness().declare_subscriber(keys.coordinator_alive()).with(net::queue()).await?;
     let links = session.info().transport_events_listener().with(net::queue()).await?;
+    // A split sky: the questions of the other regions' coordinators.
+    let (approval_q, handover_q) = match config.regions {
+        Some(split) => (
+            Some(session.declare_queryable(keys.region_approval(split.index)).with(net::queue()).await?),
+            Some(session.declare_queryable(keys.region_handover(split.index)).with(net::queue()).await?),
+        ),
+        None => (None, None),
+    };
     let mut tick = tokio::time::interval(config.period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let me = (config.rank, config.id.clone());
     let candidate = session.liveliness().declare_token(keys.candidate(me.0, &me.1)).await?;
-    let mut coordinator = Coordinator::new(session.clone(), keys.clone(), config, planner).await?;
+    // The answers of the other regions, from the tasks that ask them.
+    let (border_tx, mut border_rx) = tokio::sync::mpsc::unbounded_channel();
+    let mut coordinator = Coordinator::new(session.clone(), keys.clone(), config, planner, border_tx).await?;
     coordinator.announce();
     // The candidates already up, before the first election: a standby that started last
     // must not take over for the moment its history takes to arrive.
@@ -247,6 +278,9 @@ pub async fn run(
             s = status_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_heard_status(&s).await; Ok(()) }
             s = active_sub.recv_async() => { let Ok(s) = s else { break }; coordinator.on_active_token(&s).await; Ok(()) }
             e = links.recv_async() => { let Ok(_) = e else { break }; coordinator.on_link_change().await; Ok(()) }
+            q = next_query(approval_q.as_ref()) => { let Ok(q) = q else { break }; coordinator.on_approval_query(q); Ok(()) }
+            q = next_query(handover_q.as_ref()) => { let Ok(q) = q else { break }; coordinator.on_handover_query(q); Ok(()) }
+            Some(e) = border_rx.recv() => { coordinator.on_border_event(e).await; Ok(()) }
             _ = tick.tick() => { coordinator.on_tick().await; Ok(()) }
             done = coordinator.round_finished() => coordinator.on_round_finished(done).await,
         };
@@ -258,6 +292,16 @@ pub async fn run(
     let summary = coordinator.shutdown().await;
     drop(candidate);
     Ok(summary)
+}
+
+/// The next query of `queryable`; never resolves without one.
+async fn next_query(
+    queryable: Option<&zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<Query>>>,
+) -> Result<Query, zenoh::Error> {
+    match queryable {
+        Some(q) => q.recv_async().await,
+        None => std::future::pending().await,
+    }
 }
 
 /// The `(rank, id)` of the candidate tokens up now (a liveliness query, at most 1 s).
@@ -335,6 +379,8 @@ struct Coordinator {
     service: Arc<PlanService>,
     /// Whether this coordinator is the active one, and its term.
     election: Election,
+    /// The split sky's state, when this coordinator serves one region of it.
+    border: Option<Border>,
 }
 
 impl Coordinator {
@@ -344,8 +390,12 @@ impl Coordinator {
         keys: FleetKeys,
         config: CoordinatorConfig,
         planner: Arc<Planner>,
+        border_tx: tokio::sync::mpsc::UnboundedSender<borders::BorderEvent>,
     ) -> Result<Self, CoordinatorError> {
         let limits = Limits { bounds: planner.scene().bounds };
+        let regions = config
+            .regions
+            .map(|split| Regions::new(split, &planner.scene().bounds, planner.gate_thresholds().inter_distance_nu));
         let status_pub = net::publisher(&session, keys.status(), net::Urgency::Data).await?;
         let rejection_pub = Arc::new(net::publisher(&session, keys.rejections(), net::Urgency::Interactive).await?);
         let service = Arc::new(PlanService {
@@ -357,7 +407,7 @@ impl Coordinator {
         });
         Ok(Self {
             session,
-            fleet: FleetState::new(keys.clone(), limits),
+            fleet: FleetState::new(keys.clone(), limits, regions),
             keys,
             config,
             planner,
@@ -372,6 +422,7 @@ impl Coordinator {
             tasks: TaskTracker::new(),
             service,
             election: Election::default(),
+            border: regions.map(|r| Border::new(r, border_tx)),
         })
     }
 
@@ -541,16 +592,26 @@ impl Coordinator {
         }
     }
 
-    /// A plan published on the fleet: another coordinator's is mirrored while standing by.
+    /// A plan published on the fleet: another coordinator's of this region is mirrored
+    /// while standing by; another region's always (its agent is a constraint here).
     async fn on_heard_plan(&mut self, sample: &Sample) {
         let Ok(plan) = wire::decode::<wire::Plan>(&sample.payload().to_bytes(), &self.service.limits) else { return };
         if plan.coordinator.as_ref() == Some(&self.config.id) {
             return;
         }
+        if plan.region != self.region() {
+            self.fleet.on_heard_plan(&plan, Instant::now());
+            return;
+        }
         self.on_term(plan.term.unwrap_or(0));
         if self.election.active.is_none() {
-            self.fleet.on_heard_plan(&plan);
+            self.fleet.on_heard_plan(&plan, Instant::now());
         }
+    }
+
+    /// The region this coordinator serves, if the sky is split.
+    fn region(&self) -> Option<u32> {
+        self.config.regions.map(|s| s.index)
     }
 
     /// A status published on the fleet: another coordinator's term.
@@ -558,7 +619,7 @@ impl Coordinator {
         let Ok(status) = wire::decode::<CoordinatorStatus>(&sample.payload().to_bytes(), &self.service.limits) else {
             return;
         };
-        if status.coordinator != self.config.id {
+        if status.coordinator != self.config.id && status.region == self.region() {
             self.on_term(status.term.unwrap_or(0));
         }
     }
@@ -574,6 +635,7 @@ impl Coordinator {
         }
         self.rejection_log.flush_if_due(now);
         self.elect().await;
+        self.on_border_tick();
     }
 
     /// Resolves when the running round finishes; never while none runs.
@@ -611,7 +673,7 @@ impl Coordinator {
             self.summary.late_rounds += 1;
             self.fleet.dirty = true;
         } else {
-            self.publish(&round).await;
+            self.finish_round(round).await;
         }
         // Held agents are tried again by the periodic rounds, not at once: what
         // blocks them (another agent passing) needs time to move on.
@@ -630,8 +692,11 @@ impl Coordinator {
         self.round_id += 1;
         let mut plans = self.fleet.apply(self.round_id, &round.agents, &round.outcome);
         for plan in &mut plans {
-            plan.term = self.term();
+            // At least the term of any plan it was sent (by the region it came from).
+            plan.term = self.term().map(|t| t.max(self.fleet.term_floor(&plan.agent)));
             plan.coordinator = Some(self.config.id.clone());
+            plan.region = self.region();
+            self.fleet.raise_term_floor(&plan.agent, plan.term.unwrap_or(0));
         }
         for plan in &plans {
             if let Some(p) = self.plan_pubs.get(&plan.agent) {
@@ -649,7 +714,7 @@ impl Coordinator {
             latency_ms,
             rejected_total,
         );
-        let status = CoordinatorStatus { term: self.term(), ..status };
+        let status = CoordinatorStatus { term: self.term(), region: self.region(), ..status };
         net::put(&self.status_pub, &status).await;
         self.summary.rounds += 1;
         if !plans.is_empty() {
@@ -669,12 +734,20 @@ impl Coordinator {
         else {
             return;
         };
-        if self.election.active.is_none() {
+        if self.election.active.is_none() || self.border.as_ref().is_some_and(|b| !b.idle()) {
             return;
         }
         self.fleet.dirty = false;
         self.fleet.expire_lost(now_s, wall);
-        let agents = self.fleet.round_agents();
+        let mut agents = self.fleet.round_agents();
+        if let Some(border) = &self.border {
+            // Agents changing hands are not planned; what other regions' agents were
+            // approved to fly is a constraint, like ours.
+            for a in agents.iter_mut().filter(|a| border.handing.contains(&a.id)) {
+                a.unconfirmed = true;
+            }
+            agents.extend(border.fixed_agents().filter(|a| !self.fleet.owns(&a.id)));
+        }
         if agents.is_empty() {
             return;
         }
@@ -762,6 +835,7 @@ fn status_of(
         kept_last: ids(|d| matches!(d, Decision::KeepLast(_))),
         term: None,
         rejected_total,
+        region: None,
     }
 }
 

@@ -30,6 +30,7 @@ fn config(fleet: &str) -> CoordinatorConfig {
         round_budget: Duration::from_millis(150),
         period: Duration::from_millis(500),
         rank: 0,
+        regions: None,
     }
 }
 
@@ -166,7 +167,7 @@ fn intent(agent: &str, seq: u64, start: Point, goal: Point) -> Vec<u8> {
 fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
     let p = planner();
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
     let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let now = Instant::now();
@@ -249,7 +250,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let now = Instant::now();
     // Sends the plan to an airborne agent; returns the fleet and the round's view of it.
     let sent = || {
-        let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+        let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
         fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
         fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
         let agents = fleet.round_agents();
@@ -472,7 +473,7 @@ async fn a_bad_plan_request_is_rejected_published_and_counted() {
 fn a_lost_airborne_agent_stays_committed_until_its_motion_has_ended() {
     let p = planner();
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds });
+    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
     let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let flying = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 8, 10.0).expect("line") };
@@ -595,7 +596,7 @@ fn declared_clock_rates_count_at_once_and_one_liar_among_them_moves_nothing() {
 /// A fleet state on fleet `t`, its keys and the scene's free start and goal.
 fn empty_fleet() -> (FleetState, FleetKeys, Point, Point) {
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let fleet = FleetState::new(keys.clone(), Limits { bounds: planner().scene().bounds });
+    let fleet = FleetState::new(keys.clone(), Limits { bounds: planner().scene().bounds }, None);
     (fleet, keys, Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9))
 }
 

@@ -171,7 +171,10 @@ impl RunningCoordinator {
         planner: Arc<Planner>,
         expect: Expect,
     ) -> anyhow::Result<Self> {
-        let keys = FleetKeys::new(&config.fleet);
+        let keys = match config.regions {
+            Some(split) => FleetKeys::new(&config.fleet).in_region(split.index),
+            None => FleetKeys::new(&config.fleet),
+        };
         let (token, what) = match expect {
             Expect::Active => (keys.coordinator_alive(), "the coordinator's liveliness token"),
             Expect::Standby => (keys.candidate(config.rank, &config.id), "the coordinator's candidate token"),

@@ -27,6 +27,7 @@ fn follow(seq: u64, time_base_s: f64, from: Point) -> Plan {
         trajectory: to_rows(&line),
         term: None,
         coordinator: None,
+        region: None,
     }
 }
 

@@ -365,9 +365,12 @@ fn coordinator_grants(keys: &FleetKeys) -> Grants {
     use Message::*;
     let mut g = Grants::new("coordinators".into(), keys);
     g.send(&[Put], &[keys.plans(), keys.status(), keys.rejections()])
-        .send(&[LivelinessToken], &[keys.coordinator_alive(), keys.candidates()])
+        .send(&[LivelinessToken], &[keys.coordinators_alive(), keys.all_candidates()])
         .send(&[DeclareQueryable, Reply], &[keys.plan_service()])
         .receive(&[Query], &[keys.plan_service()])
+        // A split sky: the coordinators ask and answer each other.
+        .send(&[DeclareQueryable, Reply, Query], &[keys.regions()])
+        .receive(&[Query, Reply], &[keys.regions()])
         .send(&[DeclareSubscriber], &[keys.intents(), keys.states(), keys.plans(), keys.status()])
         .receive(&[Put], &[keys.intents(), keys.states(), keys.plans(), keys.status()])
         .send(&[DeclareLivelinessSubscriber, LivelinessQuery], &[keys.alive()])
@@ -382,8 +385,8 @@ fn agent_grants(keys: &FleetKeys, id: &Id) -> Grants {
         .send(&[LivelinessToken], &[keys.agent_alive(id)])
         .send(&[DeclareSubscriber], &[keys.plan(id), keys.status()])
         .receive(&[Put], &[keys.plan(id), keys.status()])
-        .send(&[DeclareLivelinessSubscriber, LivelinessQuery], &[keys.coordinator_alive()])
-        .receive(&[LivelinessToken], &[keys.coordinator_alive()]);
+        .send(&[DeclareLivelinessSubscriber, LivelinessQuery], &[keys.coordinators_alive()])
+        .receive(&[LivelinessToken], &[keys.coordinators_alive()]);
     g
 }
 

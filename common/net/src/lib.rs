@@ -17,7 +17,7 @@
 //!
 //! # Layout
 //! - this module: [`ZenohArgs`] (flags and json5 files), publishers, subscribers'
-//!   queues, [`put`], the shutdown signal, [`is_isolated`], [`close_all`];
+//!   queues, [`put`], [`ask`], the shutdown signal, [`is_isolated`], [`close_all`];
 //! - [`credentials`]: the secured profile (a CA, a certificate per identity, the router's
 //!   access control and every participant's config).
 
@@ -187,6 +187,29 @@ pub async fn put<M: ntm_wire::WireMessage>(publisher: &zenoh::pubsub::Publisher<
         }
         Err(e) => tracing::error!("{e}"),
     }
+}
+
+/// Sends `request` as a query on `key` to every queryable there and returns the first
+/// reply that decodes as `R` (checked against `limits`), or `None`: no reply within
+/// `timeout`, only error replies, or none that decodes. A query to several queryables
+/// (a region's active coordinator and its standbys) is answered by the one that serves.
+pub async fn ask<Q: ntm_wire::WireMessage, R: ntm_wire::WireMessage>(
+    session: &zenoh::Session,
+    key: String,
+    request: &Q,
+    limits: &ntm_wire::Limits,
+    timeout: std::time::Duration,
+) -> Option<R> {
+    let bytes = ntm_wire::encode(request).ok()?;
+    let replies = session.get(key).payload(bytes).target(zenoh::query::QueryTarget::All).timeout(timeout).await.ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            if let Ok(r) = ntm_wire::decode::<R>(&sample.payload().to_bytes(), limits) {
+                return Some(r);
+            }
+        }
+    }
+    None
 }
 
 /// Resolves on Ctrl-C or (on Unix) SIGTERM, the signals a terminal and Docker send.

@@ -11,6 +11,16 @@
 //! | `ntm/v1/<fleet>/alive/agent/<agent>` | liveliness token | agent |
 //! | `ntm/v1/<fleet>/alive/coordinator` | liveliness token | the active coordinator |
 //! | `ntm/v1/<fleet>/alive/candidate/<rank>/<id>` | liveliness token | every coordinator (`rank` zero-padded to 10 digits) |
+//!
+//! A sky split into regions (WIRE.md, *Regions*) has an election per region, and the
+//! coordinators ask each other on keys of their own:
+//!
+//! | key | payload | publisher |
+//! |---|---|---|
+//! | `ntm/v1/<fleet>/alive/coordinator/region/<k>` | liveliness token | region `k`'s active coordinator |
+//! | `ntm/v1/<fleet>/alive/candidate/region/<k>/<rank>/<id>` | liveliness token | every coordinator of region `k` |
+//! | `ntm/v1/<fleet>/region/<k>/approval` | query: [`crate::ApprovalRequest`] → [`crate::ApprovalReply`] | region `k`'s active coordinator |
+//! | `ntm/v1/<fleet>/region/<k>/handover` | query: [`crate::Handover`] → [`crate::HandoverReply`] | region `k`'s active coordinator |
 
 use crate::Id;
 
@@ -24,12 +34,27 @@ pub const DEFAULT_FLEET: &str = "default";
 pub struct FleetKeys {
     /// `ntm/v1/<fleet>`.
     root: String,
+    /// The region whose election the coordinator keys name, when the sky is split:
+    /// `alive/coordinator/region/<k>`, `alive/candidate/region/<k>/…`.
+    region: Option<u32>,
 }
 
 impl FleetKeys {
     /// The keys of `fleet`.
     pub fn new(fleet: &Id) -> Self {
-        Self { root: format!("{KEY_PREFIX}/{fleet}") }
+        Self { root: format!("{KEY_PREFIX}/{fleet}"), region: None }
+    }
+
+    /// The same keys, with the election keys ([`FleetKeys::coordinator_alive`],
+    /// [`FleetKeys::candidate`], [`FleetKeys::candidates`]) of region `region`.
+    pub fn in_region(self, region: u32) -> Self {
+        Self { region: Some(region), ..self }
+    }
+
+    /// The election keys' part after `alive/coordinator` / `alive/candidate`: empty for the
+    /// whole sky, `/region/<k>` for a region.
+    fn scope(&self) -> String {
+        self.region.map(|k| format!("/region/{k}")).unwrap_or_default()
     }
 
     /// `ntm/v1/<fleet>/agent/<agent>/intent`
@@ -76,27 +101,52 @@ impl FleetKeys {
     pub fn agents_alive(&self) -> String {
         format!("{}/alive/agent/*", self.root)
     }
-    /// `ntm/v1/<fleet>/alive/coordinator`
+    /// `ntm/v1/<fleet>/alive/coordinator` (in a region:
+    /// `ntm/v1/<fleet>/alive/coordinator/region/<k>`)
     pub fn coordinator_alive(&self) -> String {
-        format!("{}/alive/coordinator", self.root)
+        format!("{}/alive/coordinator{}", self.root, self.scope())
     }
-    /// `ntm/v1/<fleet>/alive/candidate/<rank>/<id>`, the rank zero-padded to ten digits so
-    /// that the keys sort by rank.
+    /// Every active coordinator's token, of the whole sky or of any region:
+    /// `ntm/v1/<fleet>/alive/coordinator/**` (which matches `…/alive/coordinator` too).
+    pub fn coordinators_alive(&self) -> String {
+        format!("{}/alive/coordinator/**", self.root)
+    }
+    /// `ntm/v1/<fleet>/alive/candidate/<rank>/<id>` (in a region:
+    /// `ntm/v1/<fleet>/alive/candidate/region/<k>/<rank>/<id>`), the rank zero-padded to
+    /// ten digits so that the keys sort by rank.
     pub fn candidate(&self, rank: u32, id: &Id) -> String {
-        format!("{}/alive/candidate/{rank:010}/{id}", self.root)
+        format!("{}/alive/candidate{}/{rank:010}/{id}", self.root, self.scope())
     }
-    /// Every coordinator's candidate token: `ntm/v1/<fleet>/alive/candidate/*/*`
+    /// Every coordinator's candidate token of the same election:
+    /// `ntm/v1/<fleet>/alive/candidate/*/*` (in a region: `…/candidate/region/<k>/*/*`)
     pub fn candidates(&self) -> String {
-        format!("{}/alive/candidate/*/*", self.root)
+        format!("{}/alive/candidate{}/*/*", self.root, self.scope())
     }
-    /// The `(rank, id)` a candidate key of this fleet names, if it is one.
+    /// Every candidate token of every election of the fleet: `ntm/v1/<fleet>/alive/candidate/**`
+    pub fn all_candidates(&self) -> String {
+        format!("{}/alive/candidate/**", self.root)
+    }
+    /// The `(rank, id)` a candidate key of this fleet and election names, if it is one.
     pub fn candidate_of(&self, key: &str) -> Option<(u32, Id)> {
-        let rest = key.strip_prefix(&self.root)?.strip_prefix("/alive/candidate/")?;
+        let prefix = format!("/alive/candidate{}/", self.scope());
+        let rest = key.strip_prefix(&self.root)?.strip_prefix(prefix.as_str())?;
         let (rank, id) = rest.split_once('/')?;
         if rank.len() != 10 || !rank.bytes().all(|b| b.is_ascii_digit()) {
             return None;
         }
         Some((rank.parse().ok()?, Id::try_from(id).ok()?))
+    }
+    /// `ntm/v1/<fleet>/region/<region>/approval`
+    pub fn region_approval(&self, region: u32) -> String {
+        format!("{}/region/{region}/approval", self.root)
+    }
+    /// `ntm/v1/<fleet>/region/<region>/handover`
+    pub fn region_handover(&self, region: u32) -> String {
+        format!("{}/region/{region}/handover", self.root)
+    }
+    /// Every region's keys: `ntm/v1/<fleet>/region/**`
+    pub fn regions(&self) -> String {
+        format!("{}/region/**", self.root)
     }
     /// Every liveliness token of this fleet: `ntm/v1/<fleet>/alive/**`
     pub fn alive(&self) -> String {

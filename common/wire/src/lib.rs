@@ -23,9 +23,11 @@
 mod keys;
 mod lenient;
 mod messages;
+mod regions;
 
 pub use keys::{DEFAULT_FLEET, FleetKeys, KEY_PREFIX};
 pub use messages::*;
+pub use regions::*;
 
 use ntm_common::Bounds;
 

@@ -89,11 +89,11 @@ pub fn from_point(p: &Point) -> [f64; 3] {
     [p.x, p.y, p.z].map(f64::from)
 }
 
-fn check_finite(field: &str, values: &[f64]) -> Result<(), WireError> {
+pub(crate) fn check_finite(field: &str, values: &[f64]) -> Result<(), WireError> {
     if values.iter().all(|v| v.is_finite()) { Ok(()) } else { Err(WireError::NonFinite { field: field.to_owned() }) }
 }
 
-fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireError> {
+pub(crate) fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireError> {
     check_finite(field, p)?;
     if bounds.contains(&to_point(p)) {
         return Ok(());
@@ -102,7 +102,7 @@ fn check_point(field: &str, p: &[f64; 3], bounds: &Bounds) -> Result<(), WireErr
     Err(WireError::OutOfBounds { field: field.to_owned(), detail })
 }
 
-fn check_len(field: &str, len: usize, min: usize, max: usize) -> Result<(), WireError> {
+pub(crate) fn check_len(field: &str, len: usize, min: usize, max: usize) -> Result<(), WireError> {
     if (min..=max).contains(&len) {
         return Ok(());
     }
@@ -110,7 +110,7 @@ fn check_len(field: &str, len: usize, min: usize, max: usize) -> Result<(), Wire
 }
 
 /// Rows: `min_rows..=MAX_WAYPOINTS` of them, finite, in bounds, strictly increasing times.
-fn check_rows(field: &str, rows: &[[f64; 4]], min_rows: usize, bounds: &Bounds) -> Result<(), WireError> {
+pub(crate) fn check_rows(field: &str, rows: &[[f64; 4]], min_rows: usize, bounds: &Bounds) -> Result<(), WireError> {
     check_len(field, rows.len(), min_rows, MAX_WAYPOINTS)?;
     for (i, r) in rows.iter().enumerate() {
         check_finite(&format!("{field}[{i}]"), r)?;
@@ -233,6 +233,11 @@ pub struct Plan {
     /// The coordinator that sent it. Absent for a coordinator without standbys.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub coordinator: Option<Id>,
+    /// The region of the sky its coordinator owns, when the sky is split among several
+    /// (WIRE.md, *Regions*). Absent: one coordinator (or one elected set) serves the whole
+    /// scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub region: Option<u32>,
 }
 
 impl WireMessage for Plan {
@@ -371,6 +376,9 @@ pub struct CoordinatorStatus {
     /// The coordinator's term (see [`Plan::term`]); absent: 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub term: Option<u64>,
+    /// The region its coordinator owns (see [`Plan::region`]); absent: the whole scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub region: Option<u32>,
 }
 
 impl WireMessage for CoordinatorStatus {

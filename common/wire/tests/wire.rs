@@ -3,9 +3,9 @@
 
 use ntm_common::{Bounds, Point, Trajectory};
 use ntm_wire::{
-    AgentIntent, AgentMode, AgentState, CoordinatorStatus, DEFAULT_FLEET, FleetKeys, Id, Limits, Plan, PlanAction,
-    PlanReply, PlanRequest, PlannerKind, RejectReason, Rejection, Uncleared, WIRE_VERSION, WireError, WireMessage,
-    decode, encode, from_rows, to_rows,
+    AgentIntent, AgentMode, AgentMotion, AgentState, ApprovalReply, ApprovalRequest, CoordinatorStatus, DEFAULT_FLEET,
+    FleetKeys, Handover, HandoverReply, Id, Limits, Plan, PlanAction, PlanReply, PlanRequest, PlannerKind,
+    RejectReason, Rejection, Uncleared, WIRE_VERSION, WireError, WireMessage, decode, encode, from_rows, to_rows,
 };
 use proptest::prelude::*;
 
@@ -46,6 +46,7 @@ fn plan() -> Plan {
         trajectory: vec![[0.0, -0.5, 0.25, 0.5], [1.0, 0.0, 0.0, 0.5], [2.0, 0.75, -0.5, 0.25]],
         term: None,
         coordinator: None,
+        region: None,
     }
 }
 
@@ -327,7 +328,14 @@ fn every_message_round_trips() {
         kept_last: vec![],
         rejected_total: 2,
         term: Some(1_700_000_000_123),
+        region: Some(1),
     });
+    let motion =
+        AgentMotion { agent: id("a3"), time_base_s: 4.5, trajectory: vec![[0.0, 0.1, 0.2, 0.5], [1.0, 0.2, 0.2, 0.5]] };
+    round(ApprovalRequest { v: 1, region: 2, motions: vec![motion] });
+    round(ApprovalReply { v: 1, approved: vec![true, false] });
+    round(Handover { v: 1, region: 0, agent: id("a3"), seq: 7, term: 1_700_000_000_123 });
+    round(HandoverReply { v: 1, accepted: false, detail: "not heard yet".into() });
     round(Rejection {
         v: 1,
         agent: Some(id("a3")),
@@ -429,6 +437,20 @@ fn key_expressions() {
     assert_eq!(keys.agent_alive(&a), "ntm/v1/default/alive/agent/drone-7");
     assert_eq!(keys.coordinator_alive(), "ntm/v1/default/alive/coordinator");
     assert_eq!(keys.everything(), "ntm/v1/default/**");
+    assert_eq!(keys.region_approval(3), "ntm/v1/default/region/3/approval");
+    assert_eq!(keys.region_handover(3), "ntm/v1/default/region/3/handover");
+    assert_eq!(keys.coordinators_alive(), "ntm/v1/default/alive/coordinator/**");
+    // A region's election has keys of its own, and neither election reads the other's.
+    let c = id("c-1");
+    let region = keys.clone().in_region(2);
+    assert_eq!(region.coordinator_alive(), "ntm/v1/default/alive/coordinator/region/2");
+    assert_eq!(region.candidate(5, &c), "ntm/v1/default/alive/candidate/region/2/0000000005/c-1");
+    assert_eq!(region.candidates(), "ntm/v1/default/alive/candidate/region/2/*/*");
+    assert_eq!(region.candidate_of(&region.candidate(5, &c)), Some((5, c.clone())));
+    assert_eq!(keys.candidate_of(&keys.candidate(5, &c)), Some((5, c.clone())));
+    assert_eq!(keys.candidate_of(&region.candidate(5, &c)), None);
+    assert_eq!(region.candidate_of(&keys.candidate(5, &c)), None);
+    assert_eq!(keys.clone().in_region(1).candidate_of(&region.candidate(5, &c)), None);
     for key in [keys.intent(&a), keys.state(&a), keys.plan(&a), keys.agent_alive(&a)] {
         assert_eq!(keys.agent_of(&key), Some(a.clone()), "{key}");
     }
@@ -449,6 +471,10 @@ fn decode_all(bytes: &[u8]) {
     let _ = decode::<Rejection>(bytes, &l);
     let _ = decode::<PlanRequest>(bytes, &l);
     let _ = decode::<PlanReply>(bytes, &l);
+    let _ = decode::<ApprovalRequest>(bytes, &l);
+    let _ = decode::<ApprovalReply>(bytes, &l);
+    let _ = decode::<Handover>(bytes, &l);
+    let _ = decode::<HandoverReply>(bytes, &l);
 }
 
 proptest! {

@@ -18,6 +18,9 @@ mod proxy;
 /// Slow, jittery and cut links between the drones and the router.
 mod faults;
 
+/// A sky split among several coordinators: approvals across borders, handovers.
+mod regions;
+
 /// The secured profile: mTLS and per-identity access control at the router.
 mod secure;
 

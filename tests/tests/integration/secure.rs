@@ -72,6 +72,7 @@ impl Forgeries {
             trajectory: vec![[0.0, 0.0, 0.0, 0.1], [1.0, 0.0, 0.0, 0.9]],
             term: Some(u64::MAX / 2),
             coordinator: Some(Id::try_from("forger")?),
+            region: None,
         };
         let intent = ntm_wire::AgentIntent {
             v: WIRE_VERSION,

@@ -30,6 +30,7 @@ pub fn coordinator_config(fleet: &str) -> CoordinatorConfig {
         round_budget: Duration::from_millis(150),
         period: Duration::from_millis(200),
         rank: 0,
+        regions: None,
     }
 }
 
