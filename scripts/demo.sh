@@ -8,6 +8,8 @@
 #   scripts/demo.sh                 # OUT=demo-out PORT=7447 AGENTS=64 SPEEDUP=10 SEED=1
 #   SECURE=1 scripts/demo.sh        # the same over the secured profile (WIRE.md, *Security*):
 #                                   # credentials in $OUT/credentials, mTLS, per-drone rules
+#   REGIONS=3 scripts/demo.sh       # the sky split among 3 coordinators (WIRE.md, *Regions*):
+#                                   # region 0's is the router, the others connect to it
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-demo-out}
@@ -16,6 +18,13 @@ AGENTS=${AGENTS:-64}
 SPEEDUP=${SPEEDUP:-10}
 SEED=${SEED:-1}
 ENV=${ENV_NAME:-building_forest}
+REGIONS=${REGIONS:-1}
+if [ "$REGIONS" -gt 1 ] && [ "${SECURE:-0}" = 1 ]; then
+    echo "demo.sh: REGIONS > 1 runs on the plain profile only" >&2
+    exit 2
+fi
+REGION_FLAGS=()
+[ "$REGIONS" -gt 1 ] && REGION_FLAGS=(--regions "$REGIONS" --region 0 --id region-0)
 
 # Every target of the workspace, so that the README's test command (release profile, the
 # same features) finds everything built and compiles nothing more.
@@ -38,15 +47,22 @@ else
     SWARM_ZENOH=(--connect "$ENDPOINT" --no-multicast-scouting)
 fi
 
-"$BIN/coordinator" --env "$ENV" "${COORDINATOR_ZENOH[@]}" > "$OUT/coordinator.log" 2>&1 &
+"$BIN/coordinator" --env "$ENV" "${REGION_FLAGS[@]}" "${COORDINATOR_ZENOH[@]}" > "$OUT/coordinator.log" 2>&1 &
 COORDINATOR=$!
-trap 'kill -INT $COORDINATOR 2>/dev/null || true; wait $COORDINATOR 2>/dev/null || true' EXIT
+COORDINATORS=("$COORDINATOR")
+trap 'kill -INT "${COORDINATORS[@]}" 2>/dev/null || true; wait "${COORDINATORS[@]}" 2>/dev/null || true' EXIT
 
 # Readiness, not a sleep: wait (at most 60 s) until the coordinator's router accepts TCP.
 for _ in $(seq 600); do
     if (exec 3<>"/dev/tcp/127.0.0.1/$PORT") 2>/dev/null; then break; fi
     kill -0 $COORDINATOR 2>/dev/null || { cat "$OUT/coordinator.log"; exit 1; }
     sleep 0.1
+done
+# The other regions' coordinators, clients of the first one's router.
+for k in $(seq 1 $((REGIONS - 1))); do
+    "$BIN/coordinator" --env "$ENV" --regions "$REGIONS" --region "$k" --id "region-$k" --mode client \
+        --connect "$ENDPOINT" --no-multicast-scouting > "$OUT/coordinator-$k.log" 2>&1 &
+    COORDINATORS+=($!)
 done
 
 "$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" "${SWARM_ZENOH[@]}" \

@@ -203,10 +203,10 @@ pub async fn ask<Q: ntm_wire::WireMessage, R: ntm_wire::WireMessage>(
     let bytes = ntm_wire::encode(request).ok()?;
     let replies = session.get(key).payload(bytes).target(zenoh::query::QueryTarget::All).timeout(timeout).await.ok()?;
     while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            if let Ok(r) = ntm_wire::decode::<R>(&sample.payload().to_bytes(), limits) {
-                return Some(r);
-            }
+        if let Ok(sample) = reply.result()
+            && let Ok(r) = ntm_wire::decode::<R>(&sample.payload().to_bytes(), limits)
+        {
+            return Some(r);
         }
     }
     None

@@ -114,10 +114,10 @@ async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<
     let plan: Plan = within(Duration::from_secs(60), "the drone's first plan", async {
         loop {
             let sample = plans.recv_async().await.z()?;
-            if let Ok(p) = wire::decode::<Plan>(&sample.payload().to_bytes(), &limits) {
-                if p.action == PlanAction::Follow {
-                    return anyhow::Ok(p);
-                }
+            if let Ok(p) = wire::decode::<Plan>(&sample.payload().to_bytes(), &limits)
+                && p.action == PlanAction::Follow
+            {
+                return anyhow::Ok(p);
             }
         }
     })
