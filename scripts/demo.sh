@@ -44,6 +44,12 @@ if [ "${SECURE:-0}" = 1 ]; then
 else
     ENDPOINT="tcp/127.0.0.1:$PORT"
     COORDINATOR_ZENOH=(--mode router --listen "$ENDPOINT" --no-multicast-scouting)
+    # Zenoh's router admits 1,000 sessions by default: room for every drone, and the other
+    # coordinators and a monitor beside them.
+    if [ "$AGENTS" -ge 960 ]; then
+        echo "{ transport: { unicast: { max_sessions: $((AGENTS + 64)) } } }" > "$OUT/router.json5"
+        COORDINATOR_ZENOH+=(--zenoh-config "$OUT/router.json5")
+    fi
     SWARM_ZENOH=(--connect "$ENDPOINT" --no-multicast-scouting)
 fi
 
