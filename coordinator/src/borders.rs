@@ -362,7 +362,8 @@ impl Coordinator {
         let (Some(border), true) = (self.border.as_mut(), self.election.active.is_some()) else { return };
         let fleet = &self.fleet;
         // A grant for an agent now ours is what our own records hold of it.
-        border.grants.expire(|agent, at| fleet.owns(agent) || fleet.supersedes(agent, at));
+        let wall = Instant::now();
+        border.grants.expire(|agent, at| fleet.owns(agent) || fleet.supersedes(agent, at, wall));
         // An unanswered handover is settled once the agent is no longer ours (the new
         // owner's plan was heard).
         border.handing.retain(|agent| fleet.owns(agent) || border.asking.contains(agent));

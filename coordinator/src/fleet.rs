@@ -685,11 +685,16 @@ impl FleetState {
         }
     }
 
-    /// Whether a motion approved for `agent` at `granted_at` (wall) is superseded: the agent
-    /// is gone, or its owner's plan heard since has been answered (what it flies is then
-    /// committed here, [`FleetState::on_heard_plan`]).
-    pub fn supersedes(&self, agent: &Id, granted_at: Instant) -> bool {
-        self.members.get(agent).is_none_or(|m| m.heard_at.is_some_and(|h| h > granted_at) && m.awaiting.is_none())
+    /// Whether a motion approved for `agent` at `granted_at` (wall) is superseded at `wall`:
+    /// its owner's plan heard since has been answered (what it flies is then committed
+    /// here, [`FleetState::on_heard_plan`]), or the agent is not known here [`NO_TOKEN_GRACE`]
+    /// after the grant (gone, or never heard of: its intent may come later than the
+    /// question about it, so the grant waits for it as an intent waits for its token).
+    pub fn supersedes(&self, agent: &Id, granted_at: Instant, wall: Instant) -> bool {
+        match self.members.get(agent) {
+            Some(m) => m.heard_at.is_some_and(|h| h > granted_at) && m.awaiting.is_none(),
+            None => wall.saturating_duration_since(granted_at) >= NO_TOKEN_GRACE,
+        }
     }
 
     /// What this coordinator's airborne agents other than `except` may fly: each one's
