@@ -518,7 +518,12 @@ impl<'a> Swarm<'a> {
                 self.first_plan_ms.push(at.duration_since(first).as_secs_f64() * 1e3);
             }
         }
-        if d.in_fleet() && d.drone.on_plan(&plan, self.clock.at(at)) == Reaction::IntentChanged {
+        // The drone's present is where the simulation has flown it, not only when the plan
+        // arrived: a plan that came in time but waited in the queue while the simulation
+        // stepped past its time base is late for this drone (taken in, it would jump to the
+        // plan along an ungated straight line).
+        let now_s = self.clock.at(at).max(self.sim_t_s);
+        if d.in_fleet() && d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
         }
         Ok(())
