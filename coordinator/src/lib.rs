@@ -170,6 +170,23 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
     Ok(Planner::new(scene, ntm, config.settings)?)
 }
 
+/// Agents a round budget is for: a round with more agents to plan from scratch gets the
+/// budget once per this many ([`budget_for`]).
+const AGENTS_PER_BUDGET: usize = 64;
+
+/// The wall time a round of `agents` may take: `budget` once per [`AGENTS_PER_BUDGET`]
+/// agents it must plan from scratch (not flying a plan of ours, or failed before), at least
+/// once. A take-off burst of 1,024 drones cut at a 64-drone budget gets almost no optimizer
+/// steps and most of its plans are refused, round after round; given the time its size
+/// needs, most of it is cleared at once (its plans start that much later, as the lead
+/// follows the budget). A fleet in steady flight plans few from scratch and keeps the
+/// short budget.
+fn budget_for(budget: Duration, agents: &[RoundAgent]) -> Duration {
+    let fresh = agents.iter().filter(|a| !a.unconfirmed && (a.following.is_none() || a.failures > 0)).count();
+    let times = fresh.div_ceil(AGENTS_PER_BUDGET).max(1);
+    budget.saturating_mul(u32::try_from(times).unwrap_or(u32::MAX))
+}
+
 /// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
@@ -751,16 +768,18 @@ impl Coordinator {
         if agents.is_empty() {
             return;
         }
-        // The round finishes within its budget; its plans take effect after that
-        // and their delivery, on the mission clock.
-        let slowest = self.recent_rounds.iter().copied().fold(self.config.round_budget, Duration::max);
+        // The round finishes within its budget (longer for a burst of agents to plan: see
+        // `budget_for`); its plans take effect after that and their delivery, on the mission
+        // clock.
+        let budget = budget_for(self.config.round_budget, &agents);
+        let slowest = self.recent_rounds.iter().copied().fold(budget, Duration::max);
         // Agents that refused plans as late said by how much: start that much further ahead
         // (with half again as margin) until the reports fade.
         let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
             + LAG_MARGIN_FACTOR * self.fleet.lag.at(wall);
         let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
         let t0_s = latest + lead_s;
-        let deadline = wall + self.config.round_budget;
+        let deadline = wall + budget;
         tracing::debug!(agents = agents.len(), now_s, t0_s, rate, "round starts");
         let planner = Arc::clone(&self.planner);
         self.running = Some(tokio::task::spawn_blocking(move || {
@@ -1000,4 +1019,44 @@ fn request_agents(planner: &Planner, req: &PlanRequest) -> Result<Vec<RoundAgent
         });
     }
     Ok(agents)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ntm_common::Point;
+
+    fn agent(i: usize, following: Option<u64>, failures: u32) -> RoundAgent {
+        RoundAgent {
+            id: Id::numbered("a", i).expect("id"),
+            goal: Point::new(0.5, 0.5, 0.5),
+            committed: TimedTrajectory::hover(Point::new(0.0, 0.0, 0.0), 0.0, 1.0),
+            following,
+            failures,
+            grounded: following.is_none(),
+            unconfirmed: false,
+            prior: None,
+        }
+    }
+
+    #[test]
+    fn a_burst_of_fresh_agents_gets_the_budget_once_per_64() {
+        let b = Duration::from_millis(150);
+        let fleet = |fresh: usize, flying: usize| -> Vec<RoundAgent> {
+            (0..fresh).map(|i| agent(i, None, 0)).chain((0..flying).map(|i| agent(fresh + i, Some(1), 0))).collect()
+        };
+        assert_eq!(budget_for(b, &[]), b);
+        assert_eq!(budget_for(b, &fleet(64, 900)), b, "flying agents do not count");
+        assert_eq!(budget_for(b, &fleet(65, 0)), 2 * b);
+        assert_eq!(budget_for(b, &fleet(1024, 0)), 16 * b);
+        let mut failed = fleet(0, 65);
+        for a in &mut failed {
+            a.failures = 1;
+        }
+        assert_eq!(budget_for(b, &failed), 2 * b, "agents that failed before are planned afresh");
+        for a in &mut failed {
+            a.unconfirmed = true;
+        }
+        assert_eq!(budget_for(b, &failed), b, "agents not replanned do not count");
+    }
 }
