@@ -10,12 +10,14 @@ use ntm_agent_sim::swarm;
 use ntm_common::metrics::Thresholds;
 use ntm_coordinator::regions::{RegionSplit, Regions};
 use ntm_coordinator::{CoordinatorConfig, RunSummary};
-use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
-use ntm_wire::{self as wire, AgentMotion, ApprovalReply, ApprovalRequest, FleetKeys, Id, Limits, Plan, PlanAction};
+use ntm_tests::{Expect, Fabric, RunningCoordinator, Z, close_all, within};
+use ntm_wire::{
+    self as wire, AgentMode, AgentMotion, ApprovalReply, ApprovalRequest, FleetKeys, Id, Limits, Plan, PlanAction,
+};
 use tokio_util::sync::CancellationToken;
 
 use crate::fabric::{assert_clean, fly};
-use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config};
+use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// Region `index` of `count` for `fleet`.
 fn regional(fleet: &str, count: u32, index: u32) -> CoordinatorConfig {
@@ -139,5 +141,41 @@ async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<
     coordinator.stop().await?;
     close_all(sessions).await?;
     client.close().await.z()?;
+    fabric.close().await
+}
+
+/// Two regions, region 1 with a standby of its own: region 1's active coordinator is killed
+/// mid-mission. Its standby takes over region 1 (each region's election is its own: region
+/// 0's coordinator goes on serving region 0, and the standby does not take region 0's
+/// token as its own), and every drone arrives without a collision.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_region_s_standby_takes_over_that_region_alone() -> anyhow::Result<()> {
+    let _serial = SERIAL.lock().await;
+    let (scene, sdf) = scene();
+    let fabric = Fabric::start().await?;
+    let first = RunningCoordinator::start(&fabric, regional("fsby", 2, 0), planner()).await?;
+    let second = RunningCoordinator::start(&fabric, regional("fsby", 2, 1), planner()).await?;
+    let standby_config = CoordinatorConfig { id: Id::try_from("region-1-standby")?, rank: 1, ..regional("fsby", 2, 1) };
+    let session = fabric.session().await?;
+    let standby = RunningCoordinator::start_on(&fabric, session, standby_config, planner(), Expect::Standby).await?;
+    let sessions = fabric.sessions(16).await?;
+    let config = swarm_config("fsby", crossing(2, 16, 14));
+    let flight = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    let watcher = fabric.session().await?;
+    wait_for_mode(&watcher, "fsby", AgentMode::Flying).await?;
+    second.kill().await?;
+    let (report, sessions) = within(Duration::from_secs(300), "the swarm", flight).await??;
+    let report = report?;
+    assert_clean(&report);
+    assert_eq!(report.arrived, 16);
+    let (kept, took_over) = (first.stop().await?, standby.stop().await?);
+    assert!(kept.planning_rounds > 0, "region 0 planned: {kept:?}");
+    // Only an active coordinator runs rounds and hands drones over.
+    assert!(took_over.rounds > 0 && took_over.handovers_in > 0, "the standby took region 1 over: {took_over:?}");
+    close_all(sessions).await?;
+    watcher.close().await.z()?;
     fabric.close().await
 }
