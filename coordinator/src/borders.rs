@@ -114,21 +114,28 @@ impl Coordinator {
             return;
         };
         let t0_s = round.outcome.t0_s;
-        let asked: Vec<Option<TimedTrajectory>> = round
+        // Per decision: the motion it commits to and the regions that motion asks.
+        let (asked, regions): (Vec<Option<TimedTrajectory>>, Vec<Vec<u32>>) = round
             .outcome
             .decisions
             .iter()
-            .map(|d| committed_by(&d.decision, t0_s).filter(|m| !border.regions.asked_by(&m.trajectory).is_empty()))
-            .collect();
+            .map(|d| match committed_by(&d.decision, t0_s) {
+                Some(m) => match border.regions.asked_by(&m.trajectory) {
+                    ks if ks.is_empty() => (None, ks),
+                    ks => (Some(m), ks),
+                },
+                None => (None, Vec::new()),
+            })
+            .unzip();
         if asked.iter().all(Option::is_none) {
             self.publish_gated(round).await;
             return;
         }
         let mut per_region: Vec<Vec<(usize, AgentMotion)>> = vec![Vec::new(); border.regions.split.count as usize];
-        for (i, motion) in asked.iter().enumerate() {
+        for (i, (motion, ks)) in asked.iter().zip(&regions).enumerate() {
             let Some(motion) = motion else { continue };
             let agent = round.agents[round.outcome.decisions[i].index].id.clone();
-            for k in border.regions.asked_by(&motion.trajectory) {
+            for &k in ks {
                 let m = AgentMotion {
                     agent: agent.clone(),
                     time_base_s: motion.time_base_s,

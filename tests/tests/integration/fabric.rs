@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use ntm_agent_sim::SimError;
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
@@ -34,6 +35,19 @@ pub(crate) async fn fly(sessions: &[zenoh::Session], config: &swarm::SwarmConfig
     .await??;
     assert_clean(&report);
     Ok(report)
+}
+
+/// A swarm flying in the background: its report, and its sessions back, when it ends.
+pub(crate) type Flight = tokio::task::JoinHandle<(Result<SwarmReport, SimError>, Vec<zenoh::Session>)>;
+
+/// Flies `config` on `sessions` in a task of its own, so that the test can act meanwhile
+/// (kill a coordinator, cut a link, ask a question).
+pub(crate) fn spawn_flight(sessions: Vec<zenoh::Session>, config: swarm::SwarmConfig) -> Flight {
+    tokio::spawn(async move {
+        let (scene, sdf) = scene();
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    })
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -96,11 +110,7 @@ async fn coordinator_restart_mid_mission() -> anyhow::Result<()> {
     let first = RunningCoordinator::start(&fabric, coordinator_config("frs"), planner()).await?;
     let sessions = fabric.sessions(16).await?;
     let config = swarm_config("frs", missions(16, 3, "r"));
-    let (scene, sdf) = scene();
-    let swarm = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let swarm = spawn_flight(sessions, config);
     let watcher = fabric.session().await?;
     wait_for_mode(&watcher, "frs", AgentMode::Flying).await?;
     first.stop().await?;

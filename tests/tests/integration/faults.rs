@@ -15,6 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tokio_util::sync::CancellationToken;
 
+use crate::fabric::spawn_flight;
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// The faults of drone `i`'s link.
@@ -272,11 +273,7 @@ async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow:
     let mut config = swarm_config("ffo", missions(16, 3, "r"));
     // Four join late (mission s), after the kill: only the standby can plan them.
     config.joins = (12..16).map(|i| (i, 10.0 + (i - 12) as f64)).collect();
-    let (scene, sdf) = scene();
-    let swarm = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let swarm = spawn_flight(sessions, config);
     wait_for_mode(&watcher, "ffo", AgentMode::Flying).await?;
     let killed_at = std::time::Instant::now();
     first.kill().await?;
@@ -358,11 +355,7 @@ async fn coordinators_cut_off_from_each_other_never_serve_the_fleet_at_once() ->
     // 7 s to 13 s (wall) on, so that each coordinator has drones to take off.
     config.speedup = 2.0;
     config.joins = (10..16).map(|i| (i, 14.0 + 2.4 * (i - 10) as f64)).collect();
-    let (scene, sdf) = scene();
-    let swarm = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let swarm = spawn_flight(sessions, config);
     wait_for_mode(&watcher, fleet, AgentMode::Flying).await?;
     let b_back = gone_and_back(&watcher, keys.candidate(1, &Id::try_from("c1")?)).await?;
     link_b.cut_all_for(Duration::from_secs(3)).await;
@@ -462,11 +455,7 @@ async fn the_active_coordinator_process_is_killed_three_times() -> anyhow::Resul
     // A quarter join during the mission, so that every new active coordinator has drones
     // to take off.
     config.joins = (48..64).map(|i| (i, 4.0 + 2.0 * (i - 48) as f64)).collect();
-    let (scene, sdf) = scene();
-    let swarm = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let swarm = spawn_flight(sessions, config);
     wait_for_mode(&watcher, "fkill", AgentMode::Flying).await?;
     let mut kills = Vec::new();
     for (k, child) in children.iter_mut().take(3).enumerate() {

@@ -6,7 +6,6 @@ use std::time::Duration;
 
 use anyhow::Context;
 use ntm_agent_sim::scenario::Mission;
-use ntm_agent_sim::swarm;
 use ntm_common::metrics::Thresholds;
 use ntm_coordinator::regions::{RegionSplit, Regions};
 use ntm_coordinator::{CoordinatorConfig, RunSummary};
@@ -14,9 +13,8 @@ use ntm_tests::{Expect, Fabric, RunningCoordinator, Z, close_all, within};
 use ntm_wire::{
     self as wire, AgentMode, AgentMotion, ApprovalReply, ApprovalRequest, FleetKeys, Id, Limits, Plan, PlanAction,
 };
-use tokio_util::sync::CancellationToken;
 
-use crate::fabric::{assert_clean, fly};
+use crate::fabric::{assert_clean, fly, spawn_flight};
 use crate::support::{SERIAL, coordinator_config, missions, planner, scene, swarm_config, wait_for_mode};
 
 /// Region `index` of `count` for `fleet`.
@@ -96,7 +94,7 @@ async fn two_regions_keep_a_dense_crossing_clear() -> anyhow::Result<()> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<()> {
     let _serial = SERIAL.lock().await;
-    let (scene, sdf) = scene();
+    let (scene, _) = scene();
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, regional("fask", 2, 1), planner()).await?;
     let regions = Regions::new(RegionSplit::new(2, 1).context("split")?, &scene.bounds, 0.045);
@@ -109,10 +107,7 @@ async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<
     let plans = client.declare_subscriber(keys.plan(&drone)).await.z()?;
     let sessions = fabric.sessions(1).await?;
     let config = swarm_config("fask", vec![mission]);
-    let flight = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let flight = spawn_flight(sessions, config);
     let plan: Plan = within(Duration::from_secs(60), "the drone's first plan", async {
         loop {
             let sample = plans.recv_async().await.z()?;
@@ -151,7 +146,6 @@ async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_region_s_standby_takes_over_that_region_alone() -> anyhow::Result<()> {
     let _serial = SERIAL.lock().await;
-    let (scene, sdf) = scene();
     let fabric = Fabric::start().await?;
     let first = RunningCoordinator::start(&fabric, regional("fsby", 2, 0), planner()).await?;
     let second = RunningCoordinator::start(&fabric, regional("fsby", 2, 1), planner()).await?;
@@ -160,10 +154,7 @@ async fn a_region_s_standby_takes_over_that_region_alone() -> anyhow::Result<()>
     let standby = RunningCoordinator::start_on(&fabric, session, standby_config, planner(), Expect::Standby).await?;
     let sessions = fabric.sessions(16).await?;
     let config = swarm_config("fsby", crossing(2, 16, 14));
-    let flight = tokio::spawn(async move {
-        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
-        (report, sessions)
-    });
+    let flight = spawn_flight(sessions, config);
     let watcher = fabric.session().await?;
     wait_for_mode(&watcher, "fsby", AgentMode::Flying).await?;
     second.kill().await?;
@@ -171,6 +162,17 @@ async fn a_region_s_standby_takes_over_that_region_alone() -> anyhow::Result<()>
     let report = report?;
     assert_clean(&report);
     assert_eq!(report.arrived, 16);
+    // One active coordinator per region: region 0's still, region 1's the standby now.
+    let keys = FleetKeys::new(&Id::try_from("fsby")?);
+    for k in 0..2 {
+        let token = keys.clone().in_region(k).coordinator_alive();
+        let replies = watcher.liveliness().get(&token).timeout(Duration::from_secs(2)).await.z()?;
+        let mut up = 0;
+        while let Ok(reply) = replies.recv_async().await {
+            up += usize::from(reply.result().is_ok());
+        }
+        assert_eq!(up, 1, "one active coordinator for region {k} ({token})");
+    }
     let (kept, took_over) = (first.stop().await?, standby.stop().await?);
     assert!(kept.planning_rounds > 0, "region 0 planned: {kept:?}");
     // Only an active coordinator runs rounds and hands drones over.
