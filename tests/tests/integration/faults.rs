@@ -304,19 +304,30 @@ async fn a_standby_takes_over_when_the_active_coordinator_is_killed() -> anyhow:
 }
 
 /// Waits until the liveliness token `key` goes and comes back (a link cut and repaired).
+/// The token is first seen present (the subscriber's history): only then does the router
+/// surely hold the subscription, so that a cut right after this returns is heard going.
 async fn gone_and_back(
     watcher: &zenoh::Session,
     key: String,
 ) -> anyhow::Result<impl std::future::Future<Output = anyhow::Result<()>>> {
-    let sub = watcher.liveliness().declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    use zenoh::sample::SampleKind;
+    let sub = watcher.liveliness().declare_subscriber(&key).history(true).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    within(Duration::from_secs(30), "the token to be seen present", async {
+        while let Ok(s) = sub.recv_async().await {
+            if s.kind() == SampleKind::Put {
+                return;
+            }
+        }
+    })
+    .await?;
     Ok(async move {
         within(Duration::from_secs(60), "a token to go and come back", async {
             let mut gone = false;
             while let Ok(s) = sub.recv_async().await {
                 match s.kind() {
-                    zenoh::sample::SampleKind::Delete => gone = true,
-                    zenoh::sample::SampleKind::Put if gone => return,
-                    zenoh::sample::SampleKind::Put => {}
+                    SampleKind::Delete => gone = true,
+                    SampleKind::Put if gone => return,
+                    SampleKind::Put => {}
                 }
             }
         })
