@@ -7,6 +7,8 @@
 //! - [`scene`]: the three built-in procedural scenes, mesh import with normalization,
 //!   OBJ export and the scene fingerprint.
 //! - [`sdf`]: the exact signed distance of a scene mesh (parry3d) and batch queries.
+//! - [`winding`]: the hierarchical generalized winding number, the sign of meshes that
+//!   are not watertight.
 //! - [`grid_sdf`]: a precomputed grid SDF with trilinear interpolation and its gradient;
 //!   [`grid_sdf::GridSdf::for_scene`], the one grid every tool builds of a scene.
 //! - [`sampling`]: seeded free-space sampling of start/goal sets with clearance.
@@ -33,6 +35,7 @@ pub mod scene;
 pub mod sdf;
 pub mod stats;
 pub mod trajectory;
+pub mod winding;
 
 pub use frame::{Bounds, Point, Vector};
 pub use scene::Scene;

@@ -1,19 +1,26 @@
 //! Import of triangle-mesh files (OBJ, STL, PLY) and their normalization into the scene frame.
 //!
-//! The mesh is scaled uniformly so that its larger horizontal extent spans 1.8 nu,
-//! centred on the `z` axis, and translated so that its lowest point is on the ground
-//! (`z = 0`); the ceiling is set at 1.25 × its top (at least 0.1 nu above it). The file's
-//! `z` axis is taken as up. The transform is recorded in [`super::SceneSource::Imported`].
+//! The file is first rotated so that its up axis (`--up-axis`, default `+z`) is the
+//! scene's `z`. Then it is scaled uniformly so that its larger horizontal extent spans
+//! 1.8 nu, centred on the `z` axis, and translated so that its lowest point is on the
+//! ground (`z = 0`): a mesh with a ground plane of its own stands on it, one without
+//! stands on its lowest vertex. The ceiling is set at 1.25 × its top (at least 0.1 nu
+//! above it). The file's units (`--units`) give the metres one nu stands for; `--units
+//! nu` takes a file already in the scene frame as it is. The rotation, the transform and
+//! the units are recorded in [`super::SceneSource::Imported`] and the fingerprint.
+//!
+//! No watertightness is needed: the surfaces may be open, overlapping or wound
+//! inconsistently (the signed distance takes its sign from the winding number). The
+//! obstacles are the mesh's connected components (triangles sharing a vertex).
 
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use parry3d::shape::TriMeshFlags;
-
 use super::mesh::TriangleMesh;
+use super::options::{ImportOptions, Units};
 use super::{Normalization, Scene, SceneSource};
 use crate::frame::{Bounds, Point};
-use crate::sdf::{TopologyError, checked_parry_mesh};
+use crate::sdf::TopologyError;
 
 /// Files larger than this are refused before reading (bytes).
 pub const MAX_MESH_FILE_BYTES: u64 = 512 * 1024 * 1024;
@@ -42,7 +49,9 @@ pub enum ImportError {
         path: String,
     },
     /// The file is larger than [`MAX_MESH_FILE_BYTES`] or has more than [`MAX_MESH_TRIANGLES`] triangles.
-    #[error("{path}: too large ({what})")]
+    #[error(
+        "{path}: too large ({what}): decimate the mesh first (e.g. Blender's Decimate modifier or MeshLab's quadric edge collapse)"
+    )]
     TooLarge {
         /// The file.
         path: String,
@@ -83,7 +92,7 @@ pub enum ImportError {
         /// What is degenerate.
         reason: String,
     },
-    /// The surface cannot carry a signed distance.
+    /// A triangle refers to a vertex that is not in the file.
     #[error("{path}: {source}")]
     Topology {
         /// The file.
@@ -91,10 +100,23 @@ pub enum ImportError {
         /// What is wrong with the surface.
         source: TopologyError,
     },
+    /// Taken as it is (`--units nu`), the mesh lies outside the flyable volume.
+    #[error(
+        "{path}: no triangle lies in the flyable volume x, y in [-1, 1], z >= 0 (the mesh spans {lo:?} to {hi:?}): with --units nu the file must already be in the scene frame; give its real units (m, cm, mm) to have it normalized"
+    )]
+    OutsideFlyable {
+        /// The file.
+        path: String,
+        /// The mesh's smallest corner (nu).
+        lo: [f32; 3],
+        /// The mesh's largest corner (nu).
+        hi: [f32; 3],
+    },
 }
 
-/// Reads a mesh file (format by extension), validates it and normalizes it into the scene frame.
-pub fn import_mesh_file(path: &Path) -> Result<Scene, ImportError> {
+/// Reads a mesh file (format by extension), validates it and maps it into the scene frame
+/// as `options` say.
+pub fn import_mesh_file(path: &Path, options: &ImportOptions) -> Result<Scene, ImportError> {
     let name = path.display().to_string();
     let io = |source| ImportError::Io { path: name.clone(), source };
     let size = std::fs::metadata(path).map_err(io)?.len();
@@ -132,19 +154,28 @@ pub fn import_mesh_file(path: &Path) -> Result<Scene, ImportError> {
     if raw.triangles.is_empty() {
         return Err(ImportError::Degenerate { path: name, reason: "every triangle repeats a vertex".into() });
     }
-    let normalization = normalize(&mut raw, &name)?;
-    finish(raw, path, name, normalization)
+    for v in &mut raw.vertices {
+        *v = options.up_axis.to_z_up(*v);
+    }
+    let normalization = match options.units {
+        Units::Normalized => Normalization { scale: 1.0, translation: [0.0; 3] },
+        Units::Metres(_) => normalize(&mut raw, &name)?,
+    };
+    finish(raw, path, name, normalization, options)
 }
 
 /// Maps the mesh into the scene frame in place and returns the transform.
 fn normalize(mesh: &mut TriangleMesh, name: &str) -> Result<Normalization, ImportError> {
     let (lo, hi) = mesh.vertex_bounds().ok_or_else(|| ImportError::Empty { path: name.to_owned() })?;
     let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    if let Some(axis) = (0..3).find(|&i| extent[i] <= 0.0 || !extent[i].is_finite()) {
-        let reason = format!("zero extent along {}", ["x", "y", "z"][axis]);
+    // A flat mesh (a ground plate: no height) or a single wall (no depth) is a scene; a
+    // mesh with no horizontal extent at all (a vertical line) gives no scale.
+    let horizontal = extent[0].max(extent[1]);
+    if !(horizontal > 0.0 && horizontal.is_finite() && extent[2].is_finite()) {
+        let reason = "no horizontal extent (after turning the up axis to z): check --up-axis".to_owned();
         return Err(ImportError::Degenerate { path: name.to_owned(), reason });
     }
-    let scale = NORMALIZED_EXTENT_NU / extent[0].max(extent[1]);
+    let scale = NORMALIZED_EXTENT_NU / horizontal;
     let translation = [-scale * (lo[0] + hi[0]) / 2.0, -scale * (lo[1] + hi[1]) / 2.0, -scale * lo[2]];
     for v in &mut mesh.vertices {
         for i in 0..3 {
@@ -159,35 +190,46 @@ fn finish(
     path: &Path,
     name: String,
     normalization: Normalization,
+    options: &ImportOptions,
 ) -> Result<Scene, ImportError> {
-    let topology = |source| ImportError::Topology { path: name.clone(), source };
-    let (_, components) = checked_parry_mesh(&mesh, TriMeshFlags::empty()).map_err(topology)?;
     // A whole mesh wound inside-out (common in exporters) is turned outward; nested shells
-    // (a hollow solid's inner wall, with negative volume of its own) are left as they are.
+    // (a hollow solid's inner wall, with negative volume of its own) are left as they are,
+    // and so are single parts wound the other way (the winding number's `|w|` takes them).
     let all = 0..mesh.triangles.len() as u32;
     if mesh.signed_volume(all) < 0.0 {
         for t in &mut mesh.triangles {
             t.swap(1, 2);
         }
     }
-    let mut triangles = Vec::with_capacity(mesh.triangles.len());
-    let mut obstacles = Vec::with_capacity(components.len());
-    for faces in &components {
-        let start = triangles.len() as u32;
-        triangles.extend(faces.iter().map(|&f| mesh.triangles[f as usize]));
-        obstacles.push(start..triangles.len() as u32);
+    let components = mesh.connected_components();
+    mesh.triangles = components.iter().flatten().map(|&f| mesh.triangles[f as usize]).collect();
+    let mut start = 0u32;
+    mesh.obstacles = components
+        .iter()
+        .map(|faces| {
+            let range = start..start + faces.len() as u32;
+            start = range.end;
+            range
+        })
+        .collect();
+    let (lo, hi) = mesh.vertex_bounds().ok_or_else(|| ImportError::Empty { path: name.clone() })?;
+    let flyable_xy = |i: usize| lo[i] <= 1.0 && hi[i] >= -1.0;
+    if !(flyable_xy(0) && flyable_xy(1) && hi[2] >= 0.0) {
+        return Err(ImportError::OutsideFlyable { path: name, lo, hi });
     }
-    mesh.triangles = triangles;
-    mesh.obstacles = obstacles;
-    let top = mesh.vertex_bounds().map_or(0.0, |(_, hi)| hi[2]);
+    let top = hi[2];
     let ceiling = (1.25 * top).max(top + 0.1);
     let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh").to_owned();
+    let metres_per_file_unit = match options.units {
+        Units::Metres(m) => m as f32,
+        Units::Normalized => 1.0,
+    };
     Ok(Scene {
         name: stem,
         mesh,
         bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, ceiling)),
-        metres_per_unit: 1.0 / normalization.scale,
-        source: SceneSource::Imported { path: name, normalization },
+        metres_per_unit: metres_per_file_unit / normalization.scale,
+        source: SceneSource::Imported { path: name, normalization, options: *options },
     })
 }
 

@@ -23,15 +23,51 @@ impl TriangleMesh {
     /// Signed volume enclosed by the triangles in `range` (nu³): positive for a closed,
     /// outward-oriented surface.
     pub fn signed_volume(&self, range: Range<u32>) -> f64 {
+        self.triangles[range.start as usize..range.end as usize].iter().map(|t| self.signed_volume_of(t)).sum()
+    }
+
+    /// Signed volume of the tetrahedron from the origin to triangle `t` (nu³); indices
+    /// must be in range.
+    pub fn signed_volume_of(&self, t: &[u32; 3]) -> f64 {
         let v = |i: u32| self.vertices[i as usize].map(f64::from);
-        self.triangles[range.start as usize..range.end as usize]
-            .iter()
-            .map(|t| {
-                let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
-                let cross = [b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]];
-                (a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]) / 6.0
-            })
-            .sum()
+        let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
+        let cross = [b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]];
+        (a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]) / 6.0
+    }
+
+    /// The triangles of each connected component (triangles that share a vertex are
+    /// connected), components in order of their first triangle, triangles in order.
+    /// Indices must be in range.
+    pub fn connected_components(&self) -> Vec<Vec<u32>> {
+        // Union-find over vertices, with path halving.
+        let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
+        fn root(parent: &mut [u32], mut v: u32) -> u32 {
+            while parent[v as usize] != v {
+                parent[v as usize] = parent[parent[v as usize] as usize];
+                v = parent[v as usize];
+            }
+            v
+        }
+        for t in &self.triangles {
+            let a = root(&mut parent, t[0]);
+            for &i in &t[1..] {
+                let b = root(&mut parent, i);
+                if a != b {
+                    parent[b as usize] = a;
+                }
+            }
+        }
+        let mut index_of_root = std::collections::HashMap::new();
+        let mut components: Vec<Vec<u32>> = Vec::new();
+        for (f, t) in self.triangles.iter().enumerate() {
+            let r = root(&mut parent, t[0]);
+            let k = *index_of_root.entry(r).or_insert_with(|| {
+                components.push(Vec::new());
+                components.len() - 1
+            });
+            components[k].push(f as u32);
+        }
+        components
     }
 
     /// Axis-aligned bounds `(min, max)` of the vertices; `None` without vertices.

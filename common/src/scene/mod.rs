@@ -1,13 +1,16 @@
 //! Scenes: a static obstacle mesh in the scene frame plus its flyable volume.
 //!
 //! A [`Scene`] is either one of the three built-in procedural scenes (modelled on the
-//! paper's Table 1) or a triangle-mesh file normalized into the scene frame. Obstacles
-//! are closed, outward-oriented, pairwise disjoint triangle meshes, so the signed
-//! distance of the whole mesh is the union's and any third-party mesh library computes
-//! the same value from the exported OBJ.
+//! paper's Table 1) or a triangle-mesh file normalized into the scene frame, given
+//! directly (with [`ImportOptions`]) or through a scene manifest (a `.json` naming the
+//! mesh, its up axis and units: FORMATS.md). The built-in obstacles are closed,
+//! outward-oriented, pairwise disjoint triangle meshes; an imported mesh may be open,
+//! overlapping or inconsistently wound (the signed distance's sign is then the winding
+//! number's, as libigl's `fast_winding_number` computes it from the exported OBJ).
 
 mod import;
 mod mesh;
+mod options;
 mod procedural;
 
 use std::io::Write;
@@ -18,6 +21,7 @@ use sha2::{Digest, Sha256};
 
 pub use import::{ImportError, MAX_MESH_FILE_BYTES, MAX_MESH_TRIANGLES};
 pub use mesh::{MeshBuilder, Placement, TriangleMesh};
+pub use options::{ImportOptions, OptionError, Units, UpAxis};
 
 use crate::frame::Bounds;
 
@@ -33,6 +37,14 @@ pub enum SceneError {
     /// The mesh file could not be imported.
     #[error(transparent)]
     Import(#[from] ImportError),
+    /// A scene manifest cannot be read or names no usable mesh.
+    #[error("scene manifest {path}: {reason}")]
+    Manifest {
+        /// The manifest file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// Writing an export failed.
     #[error("cannot write {path}: {source}")]
     Write {
@@ -64,6 +76,9 @@ pub enum SceneSource {
         path: String,
         /// File frame → scene frame.
         normalization: Normalization,
+        /// The up axis and units the file was read with.
+        #[serde(default)]
+        options: ImportOptions,
     },
 }
 
@@ -93,8 +108,15 @@ impl Scene {
         }
     }
 
-    /// What `--env` means everywhere: a built-in scene name, else a mesh file path.
+    /// What `--env` means everywhere: a built-in scene name, a scene manifest (`.json`),
+    /// else a mesh file path read with the default [`ImportOptions`] (`+z` up, metres).
     pub fn load(env: &str) -> Result<Self, SceneError> {
+        Self::load_with(env, &ImportOptions::default())
+    }
+
+    /// [`Self::load`], reading a mesh file given directly with `options` (a manifest
+    /// carries its own).
+    pub fn load_with(env: &str, options: &ImportOptions) -> Result<Self, SceneError> {
         if let Some(scene) = Self::builtin(env) {
             return Ok(scene);
         }
@@ -102,7 +124,22 @@ impl Scene {
         if !path.exists() {
             return Err(SceneError::Unknown(env.to_owned()));
         }
-        Ok(import::import_mesh_file(path)?)
+        if path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+            let (mesh, options) = Manifest::read(path)?;
+            return Ok(import::import_mesh_file(&mesh, &options)?);
+        }
+        Ok(import::import_mesh_file(path, options)?)
+    }
+
+    /// Writes a scene manifest at `path` naming `mesh` (stored relative to the manifest's
+    /// folder when it lies under it) and `options`.
+    pub fn write_manifest(path: &Path, mesh: &Path, options: &ImportOptions) -> Result<(), SceneError> {
+        let write = |reason: String| SceneError::Manifest { path: path.display().to_string(), reason };
+        let folder = path.parent().unwrap_or(Path::new(""));
+        let mesh = mesh.strip_prefix(folder).unwrap_or(mesh);
+        let manifest = Manifest { mesh: mesh.display().to_string(), up_axis: options.up_axis, units: options.units };
+        let text = serde_json::to_string_pretty(&manifest).map_err(|e| write(e.to_string()))?;
+        crate::file::write_atomic(path, text.as_bytes()).map_err(|e| write(e.to_string()))
     }
 
     /// Number of obstacles (the mesh's closed components).
@@ -131,6 +168,10 @@ impl Scene {
             for i in t {
                 h.update(i.to_le_bytes());
             }
+        }
+        // The frame and units an imported file was read with (built-in scenes hash as before).
+        if let SceneSource::Imported { options, .. } = &self.source {
+            h.update(format!("up {} units {}\0", options.up_axis, options.units).as_bytes());
         }
         hex::encode(h.finalize())
     }
@@ -161,5 +202,40 @@ impl Scene {
             f.flush()
         };
         write().map_err(|source| SceneError::Write { path: path.display().to_string(), source })
+    }
+}
+
+/// A scene manifest: a mesh file and how to read it (FORMATS.md, *Scene manifest*).
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Manifest {
+    /// The mesh file, relative to the manifest's folder (or absolute).
+    mesh: String,
+    /// The file's up axis (default `+z`).
+    #[serde(default)]
+    up_axis: UpAxis,
+    /// The file's units (default metres).
+    #[serde(default)]
+    units: Units,
+}
+
+/// Files larger than this are no manifest (bytes).
+const MAX_MANIFEST_BYTES: u64 = 64 * 1024;
+
+impl Manifest {
+    /// The mesh path (resolved against the manifest's folder) and the options.
+    fn read(path: &Path) -> Result<(std::path::PathBuf, ImportOptions), SceneError> {
+        let bad = |reason: String| SceneError::Manifest { path: path.display().to_string(), reason };
+        let size = std::fs::metadata(path).map_err(|e| bad(e.to_string()))?.len();
+        if size > MAX_MANIFEST_BYTES {
+            return Err(bad(format!("{size} bytes: a manifest is at most {MAX_MANIFEST_BYTES}")));
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let mesh = path.parent().unwrap_or(Path::new("")).join(&manifest.mesh);
+        if mesh.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+            return Err(bad("the mesh is another manifest".into()));
+        }
+        Ok((mesh, ImportOptions { up_axis: manifest.up_axis, units: manifest.units }))
     }
 }

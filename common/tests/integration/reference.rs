@@ -66,14 +66,22 @@ fn solid_angle(p: P, a: P, b: P, c: P) -> f64 {
 
 /// Signed distance of `p` to the closed mesh: negative inside.
 pub fn signed_distance(p: P, vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> f64 {
+    let d = unsigned_distance(p, vertices, triangles);
+    if winding_number(p, vertices, triangles) > 0.5 { -d } else { d }
+}
+
+/// The distance from `p` to the nearest triangle, by visiting every triangle.
+pub fn unsigned_distance(p: P, vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> f64 {
     let v = |i: u32| vertices[i as usize].map(f64::from);
-    let mut best = f64::INFINITY;
-    let mut winding = 0.0;
-    for t in triangles {
-        let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
-        best = best.min(norm(sub(p, closest_on_triangle(p, a, b, c))));
-        winding += solid_angle(p, a, b, c);
-    }
-    let inside = winding / (4.0 * std::f64::consts::PI) > 0.5;
-    if inside { -best } else { best }
+    triangles
+        .iter()
+        .map(|t| norm(sub(p, closest_on_triangle(p, v(t[0]), v(t[1]), v(t[2])))))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The generalized winding number at `p`: the sum of every triangle's solid angle over 4π.
+pub fn winding_number(p: P, vertices: &[[f32; 3]], triangles: &[[u32; 3]]) -> f64 {
+    let v = |i: u32| vertices[i as usize].map(f64::from);
+    let total: f64 = triangles.iter().map(|t| solid_angle(p, v(t[0]), v(t[1]), v(t[2]))).sum();
+    total / (4.0 * std::f64::consts::PI)
 }

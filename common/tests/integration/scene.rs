@@ -1,7 +1,7 @@
 use std::io::Write;
 
-use ntm_common::scene::{BUILTIN_SCENES, ImportError, SceneError, SceneSource};
-use ntm_common::sdf::TopologyError;
+use ntm_common::scene::{BUILTIN_SCENES, ImportError, ImportOptions, Placement, SceneError, SceneSource, TriangleMesh};
+use ntm_common::sdf::{SignSource, TopologyError};
 use ntm_common::{ExactSdf, Point, Scene};
 
 use crate::fixtures::{cube, obj_text};
@@ -205,7 +205,6 @@ fn bad_mesh_files_give_clear_errors() {
     };
     let nan = obj_text(&c).replacen("v -1 -1 -1", "v NaN -1 -1", 1);
     assert_ne!(nan, obj_text(&c), "the fixture has the vertex to poison");
-    let flat = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 3 2\n";
     let mut truncated_stl = vec![0u8; 80];
     truncated_stl.extend(1000u32.to_le_bytes());
     truncated_stl.extend([0u8; 30]);
@@ -215,8 +214,6 @@ fn bad_mesh_files_give_clear_errors() {
         (write(&dir, "garbage.obj", b"v 1 2 three\nf 1 2 3\n"), "not a valid OBJ"),
         (write(&dir, "nan.obj", nan.as_bytes()), "non-finite"),
         (write(&dir, "huge.obj", b"v 1e30 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n"), "non-finite or absurd"),
-        (write(&dir, "flat.obj", flat.as_bytes()), "degenerate"),
-        (write(&dir, "open.obj", open_cube.as_bytes()), "not closed"),
         (write(&dir, "index.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"), "not a valid OBJ"),
         (write(&dir, "truncated.stl", &truncated_stl), "not a valid STL"),
         (
@@ -248,6 +245,97 @@ fn bad_mesh_files_give_clear_errors() {
     let e = import_err(dir_as_file.to_str().expect("utf-8"));
     assert!(e.to_string().contains("cannot read") || e.to_string().contains("not a valid"), "{e}");
     // The topology error is typed.
-    let e = import_err(&write(&dir, "open2.obj", open_cube.as_bytes()));
-    assert!(matches!(e, ImportError::Topology { source: TopologyError::NotClosed { .. }, .. }), "{e:?}");
+    let ply_bad_index = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n";
+    let e = import_err(&write(&dir, "index.ply", ply_bad_index.as_bytes()));
+    assert!(
+        matches!(e, ImportError::Topology { source: TopologyError::IndexOutOfRange { index: 9, .. }, .. }),
+        "{e:?}"
+    );
+    // Open surfaces are no error: they import, and get a sign from the winding number.
+    let open = Scene::load(&write(&dir, "open.obj", open_cube.as_bytes())).expect("an open mesh imports");
+    assert_eq!(ExactSdf::new(&open.mesh).expect("sdf").sign_source(), SignSource::WindingNumber);
+    // A degenerate extent names what to check.
+    let pole = "v 0 0 0\nv 0 0 1\nv 0 0 2\nf 1 2 3\n";
+    let e = import_err(&write(&dir, "pole.obj", pole.as_bytes()));
+    assert!(e.to_string().contains("degenerate"), "{e}");
+    let e = Scene::load_with(&write(&dir, "sideways.obj", pole.as_bytes()), &options("+x", "m"));
+    assert!(e.is_ok(), "the same pole lying along x with x up stands: {e:?}");
+}
+
+fn options(up: &str, units: &str) -> ImportOptions {
+    ImportOptions { up_axis: up.parse().expect("axis"), units: units.parse().expect("units") }
+}
+
+/// A Y-up mesh in centimetres: turned to z up, normalized, 1 nu standing for the right
+/// number of metres; recorded in the fingerprint; the same through a manifest.
+#[test]
+fn up_axis_and_units_map_a_file_into_the_scene_frame() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // A 200 × 100 × 50 cm box, 100 cm tall along the file's y axis.
+    let mut b = ntm_common::scene::MeshBuilder::default();
+    b.lattice_box(Placement { x: 0.0, y: 0.0, base_z: 0.0, yaw_rad: 0.0 }, [100.0, 50.0, 25.0], [1, 1, 1]);
+    let mut m = b.finish();
+    // z up → y up: (x, y, z) ↦ (x, z, -y), the inverse of the +y rotation.
+    for v in &mut m.vertices {
+        *v = [v[0], v[2], -v[1]];
+    }
+    let path = write(&dir, "yup.obj", obj_text(&m).as_bytes());
+    let s = Scene::load_with(&path, &options("y", "cm")).expect("import");
+    let (lo, hi) = s.mesh.vertex_bounds().expect("vertices");
+    let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    // 200 cm → 1.8 nu along x, 100 → 0.9 along y, 50 cm high → 0.45 nu along z.
+    for (got, want) in extent.iter().zip([1.8, 0.9, 0.45]) {
+        assert!((got - want).abs() < 1e-5, "extent {extent:?}");
+    }
+    assert!((s.metres_per_unit - 2.0 / 1.8).abs() < 1e-6, "2 m span 1.8 nu: {}", s.metres_per_unit);
+    let z_up = Scene::load(&path).expect("import as z up");
+    assert_ne!(z_up.fingerprint(), s.fingerprint());
+    let metres = Scene::load_with(&path, &options("y", "m")).expect("import in metres");
+    assert_eq!(metres.mesh, s.mesh, "units scale metres, not the normalized mesh");
+    assert_ne!(metres.fingerprint(), s.fingerprint(), "units are in the fingerprint");
+    // A manifest carries the options: every --env reads it the same way.
+    let manifest = dir.path().join("site.json");
+    Scene::write_manifest(&manifest, std::path::Path::new(&path), &options("y", "cm")).expect("manifest");
+    let via = Scene::load(manifest.to_str().expect("utf-8")).expect("load the manifest");
+    assert_eq!(via.fingerprint(), s.fingerprint());
+    for (text, expected) in [
+        ("{\"mesh\": \"yup.obj\", \"up_axis\": \"w\"}", "no up axis"),
+        ("{\"mesh\": \"yup.obj\", \"units\": \"feet\"}", "no unit"),
+        ("{\"mesh\": \"yup.obj\", \"colour\": 1}", "unknown field"),
+        ("not json", "manifest"),
+        ("{\"mesh\": \"missing.obj\"}", "cannot read"),
+    ] {
+        let bad = write(&dir, "bad.json", text.as_bytes());
+        let e = Scene::load(&bad).expect_err(text).to_string();
+        assert!(e.contains(expected), "{text}: {e}");
+    }
+    // Taken as it is (--units nu), a mesh outside the flyable volume is refused.
+    let mut far = m.clone();
+    for v in &mut far.vertices {
+        v[0] += 500.0;
+    }
+    let e =
+        Scene::load_with(&write(&dir, "far.obj", obj_text(&far).as_bytes()), &options("y", "nu")).expect_err("outside");
+    assert!(e.to_string().contains("no triangle lies in the flyable volume"), "{e}");
+}
+
+/// Duplicated and unreferenced vertices (a triangle soup, as STL exports are) merge into one
+/// obstacle per connected part.
+#[test]
+fn a_triangle_soup_with_unused_vertices_imports_as_its_parts() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut soup = TriangleMesh::default();
+    for c in [cube(-0.5, 0.0, 0.0, 0.3, 1), cube(0.5, 0.0, 0.0, 0.3, 1)] {
+        for t in &c.triangles {
+            let base = soup.vertices.len() as u32;
+            soup.vertices.extend(t.map(|i| c.vertices[i as usize]));
+            soup.vertices.push([9.0, 9.0, 9.0]);
+            soup.triangles.push([base, base + 1, base + 2]);
+        }
+    }
+    let s = Scene::load(&write(&dir, "soup.obj", obj_text(&soup).as_bytes())).expect("import");
+    assert_eq!(s.obstacle_count(), 2);
+    assert_eq!(s.mesh.vertices.len(), 16, "8 corners per cube, unused ones dropped");
+    let sdf = ExactSdf::new(&s.mesh).expect("sdf");
+    assert_eq!(sdf.sign_source(), SignSource::PseudoNormal, "merged, the soup is two closed cubes");
 }

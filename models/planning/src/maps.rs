@@ -18,7 +18,7 @@ pub const SEARCH_CELL_NU: f32 = 1.0 / 32.0;
 /// Why a scene's maps cannot be built.
 #[derive(Debug, thiserror::Error)]
 pub enum MapsError {
-    /// The mesh has no inside and outside (open, or inconsistently oriented).
+    /// The mesh has no triangles, or a triangle names a vertex it lacks.
     #[error("the scene has no signed distance")]
     Topology(#[source] TopologyError),
     /// The grid SDF's spacing or extent is invalid.

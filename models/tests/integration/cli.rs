@@ -20,6 +20,157 @@ fn path(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
 
+/// Corners (z up, cm) and 0-based triangles of one part of a mesh.
+type Part = (Vec<[f64; 3]>, Vec<[usize; 3]>);
+
+/// `parts` as one OBJ the way CAD and game exports come: Y up, in centimetres, every part
+/// with vertices of its own. `(x, y, z)` is written as `(x, z, -y)`, a rotation.
+fn y_up_obj_cm(parts: &[Part]) -> String {
+    let mut text = String::new();
+    let mut base = 1;
+    for (corners, triangles) in parts {
+        for [x, y, z] in corners {
+            text += &format!("v {x} {z} {}\n", -y);
+        }
+        for [a, b, c] in triangles {
+            text += &format!("f {} {} {}\n", a + base, b + base, c + base);
+        }
+        base += corners.len();
+    }
+    text
+}
+
+/// Four walls and a roof, no floor (open at the bottom), outward, `width` square and
+/// `height` high on z = 0, centred at `centre` (cm).
+fn floorless_box_cm(centre: [f64; 2], width: f64, height: f64) -> Part {
+    let [cx, cy] = centre;
+    let h = width / 2.0;
+    let mut corners = Vec::new();
+    for z in [0.0, height] {
+        for y in [cy - h, cy + h] {
+            for x in [cx - h, cx + h] {
+                corners.push([x, y, z]);
+            }
+        }
+    }
+    let triangles = vec![
+        [4, 5, 7],
+        [4, 7, 6],
+        [0, 1, 5],
+        [0, 5, 4],
+        [2, 6, 7],
+        [2, 7, 3],
+        [0, 4, 6],
+        [0, 6, 2],
+        [1, 3, 7],
+        [1, 7, 5],
+    ];
+    (corners, triangles)
+}
+
+/// `ntm scene prepare`: a site's mesh to a model, end to end at a small size.
+mod prepare {
+    use super::*;
+
+    /// A 60 m square site with a ground plate of its own (one open sheet), four floorless
+    /// buildings and a fence (a single sheet), Y up, in centimetres.
+    fn site() -> String {
+        let ground = (
+            vec![[-3000.0, -3000.0, 0.0], [3000.0, -3000.0, 0.0], [3000.0, 3000.0, 0.0], [-3000.0, 3000.0, 0.0]],
+            vec![[0, 1, 2], [0, 2, 3]],
+        );
+        let fence = (
+            vec![[-1000.0, 0.0, 0.0], [1000.0, 0.0, 0.0], [1000.0, 0.0, 300.0], [-1000.0, 0.0, 300.0]],
+            vec![[0, 1, 2], [0, 2, 3]],
+        );
+        let mut parts = vec![ground, fence];
+        for centre in [[-1500.0, -1500.0], [1500.0, -1500.0], [-1500.0, 1500.0], [1500.0, 1500.0]] {
+            parts.push(floorless_box_cm(centre, 800.0, 1500.0));
+        }
+        y_up_obj_cm(&parts)
+    }
+
+    #[test]
+    fn an_open_y_up_site_becomes_a_model_the_planner_loads() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let obj = dir.path().join("site.obj");
+        std::fs::write(&obj, site()).expect("write");
+        let out = dir.path().join("prepared");
+        let args = ["--fleets", "24", "--agents", "4", "--epochs", "1", "--minutes", "0.2", "--seed", "3"];
+        let o = ntm(&[
+            &["scene", "prepare", "--env", path(&obj), "--up-axis", "+y", "--units", "cm"][..],
+            &args,
+            &["--out", path(&out)],
+        ]
+        .concat());
+        assert!(o.status.success(), "{}", stderr(&o));
+        let summary = stdout(&o);
+        for row in ["| ground truth |", "| training |", "| raw network |", "valid after refinement"] {
+            assert!(summary.contains(row), "the summary has {row:?}: {summary}");
+        }
+        // The layout of models/weights/, beside the manifest.
+        let manifest = out.join("scene.json");
+        for file in ["site-agents4.safetensors", "site-agents4.json", "site-agents4.eval.json", "scene.json"] {
+            assert!(out.join(file).is_file(), "{file} is written");
+        }
+        let record: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("site-agents4.json")).expect("record")).expect("json");
+        let o = ntm(&["scene", "info", "--env", path(&manifest), "--json"]);
+        let info: serde_json::Value = serde_json::from_slice(&o.stdout).expect("info");
+        let fingerprint = info["fingerprint"].as_str().expect("fingerprint");
+        assert_eq!(record["fingerprint"], fingerprint, "the checkpoint records the site's fingerprint");
+        let eval: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("site-agents4.eval.json")).expect("eval")).expect("json");
+        assert_eq!(eval["fingerprint"], fingerprint);
+        let valid = eval["refined"]["valid_fraction"].as_f64().expect("valid fraction");
+        assert!((0.0..=1.0).contains(&valid), "{eval}");
+        // The model plans on the site read through its manifest.
+        let plan = dir.path().join("plan.safetensors");
+        let weights = out.join("site-agents4.safetensors");
+        let o = ntm(&[
+            "plan",
+            "--env",
+            path(&manifest),
+            "--model",
+            path(&weights),
+            "--agents",
+            "4",
+            "--seed",
+            "1",
+            "--out",
+            path(&plan),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(plan.is_file());
+    }
+
+    #[test]
+    fn a_site_without_room_for_the_fleet_is_refused_before_any_work() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        // A closed box around the flyable volume up to z = 0.3 nu (the file already in the
+        // scene frame): the ceiling comes 0.1 nu above it, too close for the clearance.
+        let mut enclosure = floorless_box_cm([0.0, 0.0], 3.0, 1.3);
+        for c in &mut enclosure.0 {
+            c[2] -= 1.0;
+        }
+        enclosure.1.extend([[0, 2, 3], [0, 3, 1]]);
+        let obj = dir.path().join("enclosure.obj");
+        std::fs::write(&obj, y_up_obj_cm(&[enclosure])).expect("write");
+        let out = dir.path().join("prepared");
+        let o =
+            ntm(&["scene", "prepare", "--env", path(&obj), "--up-axis", "+y", "--units", "nu", "--out", path(&out)]);
+        assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+        let e = stderr(&o);
+        assert!(
+            e.contains("no room for 8 agents")
+                && e.contains("% of the flyable volume")
+                && e.contains("Try fewer --agents"),
+            "{e}"
+        );
+        assert!(!out.join("data").exists(), "nothing was generated");
+    }
+}
+
 /// `ntm scene …`
 mod scene {
     use ntm_common::{ExactSdf, Point, Scene};
@@ -104,6 +255,50 @@ mod scene {
     }
 
     #[test]
+    fn an_open_y_up_mesh_in_centimetres_reads_the_same_through_its_manifest() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let obj = dir.path().join("site.obj");
+        std::fs::write(&obj, y_up_obj_cm(&[floorless_box_cm([0.0, 0.0], 400.0, 300.0)])).expect("write");
+        let info = |args: &[&str]| -> serde_json::Value {
+            let o = ntm(&[&["scene", "info", "--json"], args].concat());
+            assert!(o.status.success(), "{}", stderr(&o));
+            serde_json::from_slice(&o.stdout).expect("json")
+        };
+        let flagged = info(&["--env", path(&obj), "--up-axis", "+y", "--units", "cm", "--maps"]);
+        assert_eq!(flagged["sign"], "generalized winding number");
+        assert_eq!(flagged["source"]["options"]["up_axis"], "+y");
+        assert_eq!(flagged["source"]["options"]["units"], "cm");
+        // 4 m across → 1.8 nu; 3 m high → 1.35 nu, the ceiling 1.25 × that.
+        let m_per_nu = flagged["metres_per_unit"].as_f64().expect("scale");
+        assert!((m_per_nu - 4.0 / 1.8).abs() < 1e-4, "{m_per_nu}");
+        let top = flagged["flyable_volume_nu"]["max"][2].as_f64().expect("ceiling");
+        assert!((top - 1.25 * 1.35).abs() < 1e-4, "{top}");
+        let free = flagged["maps"]["free_fraction"].as_f64().expect("maps");
+        assert!(free > 0.1 && free < 0.9, "the box's inside is no free space: {free}");
+        // Read z-up in metres, the same file is another scene: another fingerprint.
+        let plain = info(&["--env", path(&obj)]);
+        assert_ne!(plain["fingerprint"], flagged["fingerprint"]);
+        let manifest = dir.path().join("scene.json");
+        let o = ntm(&[
+            "scene",
+            "manifest",
+            "--env",
+            path(&obj),
+            "--up-axis",
+            "y",
+            "--units",
+            "cm",
+            "--out",
+            path(&manifest),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let text = std::fs::read_to_string(&manifest).expect("manifest");
+        assert!(text.contains("\"mesh\": \"site.obj\""), "the mesh is named relative to the manifest: {text}");
+        let through = info(&["--env", path(&manifest)]);
+        assert_eq!(through["fingerprint"], flagged["fingerprint"]);
+    }
+
+    #[test]
     fn render_writes_a_png() {
         let dir = tempfile::tempdir().expect("tempdir");
         let png = dir.path().join("scene.png");
@@ -120,13 +315,19 @@ mod scene {
         assert_eq!(o.status.code(), Some(1));
         assert!(stderr(&o).contains("unknown scene 'atlantis'"), "{}", stderr(&o));
         let dir = tempfile::tempdir().expect("tempdir");
-        let bad = dir.path().join("open.obj");
-        std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\n").expect("write");
+        // A pole: every triangle on one vertical line, no horizontal extent.
+        let bad = dir.path().join("pole.obj");
+        std::fs::write(&bad, "v 0 0 0\nv 0 0 1\nv 0 0 2\nf 1 2 3\n").expect("write");
         let o = ntm(&["scene", "render", "--env", path(&bad), "--out", path(&dir.path().join("x.png"))]);
         assert_eq!(o.status.code(), Some(1));
-        assert!(stderr(&o).contains("not closed"), "{}", stderr(&o));
+        assert!(stderr(&o).contains("no horizontal extent") && stderr(&o).contains("--up-axis"), "{}", stderr(&o));
         let o = ntm(&["scene", "info"]);
         assert_eq!(o.status.code(), Some(2), "usage errors exit 2");
+        for (flag, value) in [("--up-axis", "w"), ("--units", "furlongs"), ("--units", "-3")] {
+            let o = ntm(&["scene", "info", "--env", path(&bad), flag, value]);
+            assert_eq!(o.status.code(), Some(2), "{flag} {value}: {}", stderr(&o));
+            assert!(stderr(&o).contains(value), "the error names the value: {}", stderr(&o));
+        }
     }
 }
 

@@ -80,18 +80,8 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
         if agents == 0 || agents > 1024 {
             bail!("--agents must be between 1 and 1024, got {agents}");
         }
-        let cfg = GenerationConfig::new(&args.env, &scene, agents, counts, args.seed);
         let started = Instant::now();
-        let world = GenerationWorld::new(scene.clone(), &cfg)?;
-        eprintln!("{}: maps ready in {:.1} s", args.env, started.elapsed().as_secs_f64());
-        let bar = ProgressBar::new(counts.total() as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} fleets, {per_sec}, ETA {eta}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar.set_message(format!("{agents}-agent {}", args.env));
-        let meta = generate(&world, &cfg, &out, &|n| bar.set_position(n as u64))?;
-        bar.finish();
+        let meta = generate_with_progress(&args.env, &scene, agents, counts, args.seed, &out)?;
         let secs = started.elapsed().as_secs_f64();
         println!(
             "{}: {} fleets of {agents} agents ({}/{}/{}) in {secs:.1} s ({:.1} fleets/s), {} attempts, rejections {:?} -> {}",
@@ -107,4 +97,29 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Generates (or resumes) the dataset of `agents`-agent fleets of `scene` in `out`, with a
+/// progress bar on stderr.
+pub fn generate_with_progress(
+    env: &str,
+    scene: &Scene,
+    agents: usize,
+    counts: SplitCounts,
+    seed: u64,
+    out: &std::path::Path,
+) -> anyhow::Result<ntm_models::dataset::DatasetMeta> {
+    let cfg = GenerationConfig::new(env, scene, agents, counts, seed);
+    let started = Instant::now();
+    let world = GenerationWorld::new(scene.clone(), &cfg)?;
+    eprintln!("{env}: maps ready in {:.1} s", started.elapsed().as_secs_f64());
+    let bar = ProgressBar::new(counts.total() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} fleets, {per_sec}, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("{agents}-agent {}", scene.name));
+    let meta = generate(&world, &cfg, out, &|n| bar.set_position(n as u64))?;
+    bar.finish();
+    Ok(meta)
 }

@@ -5,6 +5,7 @@
 mod bench;
 mod generate;
 mod model;
+mod prepare;
 mod scene;
 
 use std::process::ExitCode;
@@ -22,7 +23,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Scenes: list the built-ins, describe, export, query the signed distance, render.
+    /// Scenes: list the built-ins, describe, export, query the signed distance, render,
+    /// write a manifest, prepare a model for a mesh.
     #[command(subcommand)]
     Scene(scene::SceneCommand),
     /// Generate a ground-truth dataset (Alg. 3): search proposals refined by the optimizer;

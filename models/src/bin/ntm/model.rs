@@ -70,6 +70,43 @@ fn scene_for(env: &str, fingerprint: &str) -> anyhow::Result<Scene> {
 }
 
 pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
+    let done = train_run(&args, &mut |e: &EpochLog| {
+        let val = e
+            .val
+            .as_ref()
+            .map_or(String::new(), |q| format!("  val ECR {:.4} ICR {:.4} TD {:.3}x", q.ecr, q.icr, q.td_ratio));
+        eprintln!("epoch {:>4}  loss {:.5}  {:>7.1} s{val}", e.epoch, e.loss, e.elapsed_s);
+    })?;
+    println!(
+        "trained {} epochs ({} steps) -> {}",
+        done.epochs_done,
+        done.steps,
+        args.out.join("model.safetensors").display()
+    );
+    Ok(())
+}
+
+impl TrainArgs {
+    /// The arguments of `ntm train --data DATA --out OUT --epochs E --seed S [--max-minutes M]`,
+    /// every other one at its default.
+    pub fn new(data: &Path, out: &Path, epochs: usize, seed: u64, max_minutes: Option<f64>) -> anyhow::Result<Self> {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            args: TrainArgs,
+        }
+        let mut argv = vec!["train".into(), "--data".into(), data.as_os_str().to_owned(), "--out".into()];
+        argv.extend([out.as_os_str().to_owned(), "--epochs".into(), epochs.to_string().into()]);
+        argv.extend(["--seed".into(), seed.to_string().into()]);
+        if let Some(m) = max_minutes {
+            argv.extend(["--max-minutes".into(), m.to_string().into()]);
+        }
+        Ok(<Only as clap::Parser>::try_parse_from(argv)?.args)
+    }
+}
+
+/// Trains as `args` say; `on_epoch` hears every epoch's log. Returns the final record.
+pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyhow::Result<CheckpointMeta> {
     let dm = load_meta(&args.data)?;
     let scene = scene_for(&dm.config.env, &dm.config.fingerprint)?;
     let exact = exact_sdf(&scene)?;
@@ -119,21 +156,10 @@ pub fn train_cmd(args: TrainArgs) -> anyhow::Result<()> {
     let world =
         TrainWorld { exact: &exact, grid: &grid, sdf: &sdf, bounds: scene.bounds, thresholds: dm.config.thresholds };
     let mut log = |e: &EpochLog| {
-        let val = e
-            .val
-            .as_ref()
-            .map_or(String::new(), |q| format!("  val ECR {:.4} ICR {:.4} TD {:.3}x", q.ecr, q.icr, q.td_ratio));
-        eprintln!("epoch {:>4}  loss {:.5}  {:>7.1} s{val}", e.epoch, e.loss, e.elapsed_s);
+        on_epoch(e);
         args.max_minutes.is_none_or(|m| e.elapsed_s < 60.0 * m)
     };
-    let done = train(&model, &cfg, meta, &world, &train_split, &val_split, &args.out, &mut log)?;
-    println!(
-        "trained {} epochs ({} steps) -> {}",
-        done.epochs_done,
-        done.steps,
-        args.out.join("model.safetensors").display()
-    );
-    Ok(())
+    Ok(train(&model, &cfg, meta, &world, &train_split, &val_split, &args.out, &mut log)?)
 }
 
 /// The model of `--model`, else the bundled one for the scene.
@@ -244,6 +270,43 @@ pub struct EvalArgs {
 }
 
 pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
+    let eval = eval_run(&args)?;
+    let r = &eval.report;
+    let (gt_td, ok, total) =
+        (r.ground_truth.continuous.td_nu, eval.valid.iter().filter(|&&v| v).count(), eval.valid.len());
+    println!(
+        "{}: raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
+        args.env,
+        r.raw.metrics.continuous.ecr,
+        r.raw.metrics.continuous.icr,
+        r.raw.metrics.continuous.td_nu / gt_td,
+        args.refine,
+        r.refined.metrics.continuous.ecr,
+        r.refined.metrics.continuous.icr,
+        r.refined.metrics.continuous.td_nu / gt_td,
+        r.refined.collisions_among_valid,
+        1e3 * r.ct_s_median.network.unwrap_or(0.0),
+        args.out.display()
+    );
+    Ok(())
+}
+
+impl EvalArgs {
+    /// The arguments of `ntm eval` for `model` on `data`'s test split, report to `out`.
+    pub fn new(env: &str, model: &Path, data: &Path, refine: usize, out: &Path) -> Self {
+        Self {
+            env: env.to_owned(),
+            model: Some(model.to_owned()),
+            data: data.to_owned(),
+            refine,
+            out: out.to_owned(),
+            write_trajectories: None,
+        }
+    }
+}
+
+/// Evaluates as `args` say and writes the JSON report.
+pub fn eval_run(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let dm = load_meta(&args.data)?;
     let scene = Scene::load(&args.env).with_context(|| format!("cannot load scene '{}'", args.env))?;
     if scene.fingerprint() != dm.config.fingerprint {
@@ -266,23 +329,7 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.write_trajectories {
         write_trajectories(dir, &args.env, &scene, &test, &eval, ntm.meta().model.waypoints)?;
     }
-    let (gt_td, ok, total) =
-        (r.ground_truth.continuous.td_nu, eval.valid.iter().filter(|&&v| v).count(), eval.valid.len());
-    println!(
-        "{}: raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
-        args.env,
-        r.raw.metrics.continuous.ecr,
-        r.raw.metrics.continuous.icr,
-        r.raw.metrics.continuous.td_nu / gt_td,
-        args.refine,
-        r.refined.metrics.continuous.ecr,
-        r.refined.metrics.continuous.icr,
-        r.refined.metrics.continuous.td_nu / gt_td,
-        r.refined.collisions_among_valid,
-        1e3 * r.ct_s_median.network.unwrap_or(0.0),
-        args.out.display()
-    );
-    Ok(())
+    Ok(eval)
 }
 
 /// `--write-trajectories`: the raw and refined fleets in the dataset format (refined with

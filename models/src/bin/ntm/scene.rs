@@ -1,13 +1,42 @@
-//! `ntm scene …`: list, info, export, sdf, render. `--env` takes a built-in scene name
-//! or a mesh file path (OBJ, STL, PLY) everywhere.
+//! `ntm scene …`: list, info, export, sdf, render, manifest. `--env` takes a built-in
+//! scene name, a scene manifest (`.json`) or a mesh file path (OBJ, STL, PLY) everywhere;
+//! here a mesh file is read with `--up-axis` and `--units`.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use clap::Subcommand;
-use ntm_common::scene::{BUILTIN_SCENES, SceneSource};
+use clap::{Args, Subcommand};
+use ntm_common::scene::{BUILTIN_SCENES, ImportOptions, SceneSource, Units, UpAxis};
 use ntm_common::{ExactSdf, Point, Scene};
+
+/// A scene and, for a mesh file, how to read it.
+#[derive(Debug, Args)]
+pub struct EnvArgs {
+    /// A built-in scene name, a scene manifest (.json) or a mesh file (OBJ, STL, PLY).
+    #[arg(long)]
+    pub env: String,
+    /// The mesh file's up axis: x, y or z, optionally signed (+y for most CAD and game
+    /// exports). Ignored for built-in scenes and manifests (a manifest has its own).
+    #[arg(long, default_value = "+z")]
+    pub up_axis: UpAxis,
+    /// The mesh file's units: m, cm, mm, a number of metres per file unit, or nu (the
+    /// file is already in the scene frame and is taken as it is).
+    #[arg(long, default_value = "m")]
+    pub units: Units,
+}
+
+impl EnvArgs {
+    /// The options a mesh file is read with.
+    pub fn options(&self) -> ImportOptions {
+        ImportOptions { up_axis: self.up_axis, units: self.units }
+    }
+
+    /// Loads the scene.
+    pub fn load(&self) -> anyhow::Result<Scene> {
+        Scene::load_with(&self.env, &self.options()).with_context(|| format!("cannot load scene '{}'", self.env))
+    }
+}
 
 #[derive(Debug, Subcommand)]
 pub enum SceneCommand {
@@ -15,27 +44,28 @@ pub enum SceneCommand {
     List,
     /// Describe a scene: obstacles, vertices, flyable volume, fingerprint.
     Info {
-        /// A built-in scene name or a mesh file.
-        #[arg(long)]
-        env: String,
+        #[command(flatten)]
+        env: EnvArgs,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
+        /// Also build the maps planning uses (the grid SDF and the occupancy grid) and
+        /// state their size, build times and the process's peak memory.
+        #[arg(long)]
+        maps: bool,
     },
     /// Write a scene's obstacles as a Wavefront OBJ (scene frame, normalized units).
     Export {
-        /// A built-in scene name or a mesh file.
-        #[arg(long)]
-        env: String,
+        #[command(flatten)]
+        env: EnvArgs,
         /// The OBJ file to write.
         #[arg(long)]
         out: PathBuf,
     },
     /// Exact signed distance (nu, negative inside) of the points of a CSV file.
     Sdf {
-        /// A built-in scene name or a mesh file.
-        #[arg(long)]
-        env: String,
+        #[command(flatten)]
+        env: EnvArgs,
         /// Input: one `x,y,z` per line (scene frame, nu); an `x,y,z` header line is allowed.
         #[arg(long)]
         points: PathBuf,
@@ -45,9 +75,8 @@ pub enum SceneCommand {
     },
     /// Draw a scene (top and perspective views) to a PNG, optionally with a fleet from a dataset.
     Render {
-        /// A built-in scene name or a mesh file.
-        #[arg(long)]
-        env: String,
+        #[command(flatten)]
+        env: EnvArgs,
         /// The PNG file to write.
         #[arg(long)]
         out: PathBuf,
@@ -57,6 +86,19 @@ pub enum SceneCommand {
         /// Which fleet of `--trajectories` to draw.
         #[arg(long, default_value_t = 0, requires = "trajectories")]
         index: usize,
+    },
+    /// From a mesh to a model in one command: import, ground truth (Alg. 3), training,
+    /// evaluation on a held-out split; the checkpoint, its record and its report in the
+    /// layout of models/weights/, beside a scene manifest.
+    Prepare(crate::prepare::PrepareArgs),
+    /// Write a scene manifest: a .json naming a mesh file with its up axis and units, which
+    /// every `--env` (ntm, coordinator, agent-sim) then reads the same way.
+    Manifest {
+        #[command(flatten)]
+        env: EnvArgs,
+        /// The manifest to write (.json).
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -69,23 +111,40 @@ pub fn run(cmd: SceneCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        SceneCommand::Info { env, json } => info(&load(&env)?, json),
+        SceneCommand::Info { env, json, maps } => info(&env, json, maps),
         SceneCommand::Export { env, out } => {
-            load(&env)?.export_obj(&out)?;
+            env.load()?.export_obj(&out)?;
             eprintln!("wrote {}", out.display());
             Ok(())
         }
-        SceneCommand::Sdf { env, points, out } => sdf(&load(&env)?, &points, &out),
+        SceneCommand::Sdf { env, points, out } => sdf(&env.load()?, &points, &out),
         SceneCommand::Render { env, out, trajectories, index } => {
             let fleet = match trajectories {
                 None => Vec::new(),
                 Some(path) => fleet_from_split(&path, index)?,
             };
-            ntm_render::render_png(&load(&env)?, &fleet, &out)?;
+            ntm_render::render_png(&env.load()?, &fleet, &out)?;
             eprintln!("wrote {}", out.display());
             Ok(())
         }
+        SceneCommand::Manifest { env, out } => manifest(&env, &out),
+        SceneCommand::Prepare(args) => crate::prepare::run(args),
     }
+}
+
+fn manifest(env: &EnvArgs, out: &Path) -> anyhow::Result<()> {
+    if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        bail!("--out {}: a scene manifest is a .json file", out.display());
+    }
+    let scene = env.load()?;
+    let SceneSource::Imported { path, options, .. } = &scene.source else {
+        bail!("--env {}: a built-in scene needs no manifest", env.env);
+    };
+    let mesh = std::path::absolute(path).with_context(|| format!("cannot resolve {path}"))?;
+    let out_abs = std::path::absolute(out).with_context(|| format!("cannot resolve {}", out.display()))?;
+    Scene::write_manifest(&out_abs, &mesh, options)?;
+    eprintln!("wrote {} (fingerprint {})", out.display(), scene.fingerprint());
+    Ok(())
 }
 
 /// Fleet `index` of a dataset split file.
@@ -105,11 +164,18 @@ fn load(env: &str) -> anyhow::Result<Scene> {
     Scene::load(env).with_context(|| format!("cannot load scene '{env}'"))
 }
 
-fn info(scene: &Scene, json: bool) -> anyhow::Result<()> {
+fn info(env: &EnvArgs, json: bool, maps: bool) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let scene = &env.load()?;
+    let load_s = started.elapsed().as_secs_f64();
+    let started = std::time::Instant::now();
+    let sdf = ExactSdf::new(&scene.mesh).with_context(|| format!("scene '{}' has no signed distance", scene.name))?;
+    let sdf_s = started.elapsed().as_secs_f64();
+    let maps = if maps { Some(MapsInfo::build(scene, &sdf)?) } else { None };
     let b = &scene.bounds;
-    let normalization = match &scene.source {
-        SceneSource::Builtin => None,
-        SceneSource::Imported { normalization, .. } => Some(*normalization),
+    let (normalization, options) = match &scene.source {
+        SceneSource::Builtin => (None, None),
+        SceneSource::Imported { normalization, options, .. } => (Some(*normalization), Some(*options)),
     };
     if json {
         let report = serde_json::json!({
@@ -120,6 +186,10 @@ fn info(scene: &Scene, json: bool) -> anyhow::Result<()> {
             "triangles": scene.mesh.triangles.len(),
             "flyable_volume_nu": { "min": [b.min.x, b.min.y, b.min.z], "max": [b.max.x, b.max.y, b.max.z] },
             "metres_per_unit": scene.metres_per_unit,
+            "sign": sdf.sign_source().to_string(),
+            "load_s": load_s,
+            "sdf_build_s": sdf_s,
+            "maps": maps,
             "fingerprint": scene.fingerprint(),
         });
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -135,11 +205,93 @@ fn info(scene: &Scene, json: bool) -> anyhow::Result<()> {
         b.min.x, b.max.x, b.min.y, b.max.y, b.min.z, b.max.z
     );
     println!("scale        {} m per nu", scene.metres_per_unit);
-    if let Some(n) = normalization {
+    if let (Some(n), Some(o)) = (normalization, options) {
+        println!("file frame   {} up, units {} (turned to z up, then normalized)", o.up_axis, o.units);
         println!("normalized   p_scene = {} * p_file + {:?}", n.scale, n.translation);
+        println!("ground       the mesh's lowest point (its own ground plane, if it has one)");
+        println!("ceiling      1.25 x the mesh's top, at least 0.1 nu above it");
+    }
+    println!("sign         {}", sdf.sign_source());
+    println!("timing       loaded in {load_s:.2} s, exact SDF built in {sdf_s:.2} s");
+    if let Some(m) = &maps {
+        let [x, y, z] = m.grid_sdf_samples;
+        println!(
+            "grid SDF     {x} x {y} x {z} samples at {} nu ({:.3} m) in {:.2} s",
+            m.grid_sdf_nu,
+            m.grid_sdf_nu * scene.metres_per_unit,
+            m.grid_sdf_s
+        );
+        let [x, y, z] = m.occupancy_cells;
+        println!(
+            "occupancy    {x} x {y} x {z} cells of {} nu, {:.1} % free, in {:.2} s",
+            m.search_cell_nu,
+            100.0 * m.free_fraction,
+            m.occupancy_s
+        );
+        if let Some(mib) = m.peak_memory_mib {
+            println!("memory       {mib:.0} MiB peak (resident)");
+        }
     }
     println!("fingerprint  {}", scene.fingerprint());
     Ok(())
+}
+
+/// The maps planning builds for a scene (the grid SDF and occupancy grid every tool uses,
+/// at the default safety distance), their sizes and build times.
+#[derive(Debug, serde::Serialize)]
+struct MapsInfo {
+    /// Spacing of the grid SDF (nu).
+    grid_sdf_nu: f32,
+    /// Grid SDF samples along x, y, z.
+    grid_sdf_samples: [usize; 3],
+    /// Seconds to sample the grid SDF.
+    grid_sdf_s: f64,
+    /// Edge of an occupancy cell (nu).
+    search_cell_nu: f32,
+    /// Occupancy cells along x, y, z.
+    occupancy_cells: [u32; 3],
+    /// Fraction of the occupancy cells that are free.
+    free_fraction: f64,
+    /// Seconds to build the occupancy grid.
+    occupancy_s: f64,
+    /// The process's peak resident memory so far (MiB), where the OS reports it.
+    peak_memory_mib: Option<f64>,
+}
+
+impl MapsInfo {
+    fn build(scene: &Scene, sdf: &ExactSdf) -> anyhow::Result<Self> {
+        use ntm_planning::grid::OccupancyGrid;
+        use ntm_planning::maps::MapSpec;
+        let spec = MapSpec::with_safety(ntm_common::metrics::Thresholds::default().safety_distance_nu);
+        let started = std::time::Instant::now();
+        let grid = ntm_common::grid_sdf::GridSdf::for_scene(sdf, &scene.bounds, spec.grid_sdf_nu)
+            .context("the grid SDF cannot be built")?;
+        let grid_sdf_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
+        let margin_nu = OccupancyGrid::margin_for(spec.safety_distance_nu, spec.search_cell_nu);
+        let occupancy = OccupancyGrid::from_sdf(sdf, &scene.bounds, spec.search_cell_nu, margin_nu)
+            .context("the occupancy grid cannot be built")?;
+        let occupancy_s = started.elapsed().as_secs_f64();
+        Ok(Self {
+            grid_sdf_nu: spec.grid_sdf_nu,
+            grid_sdf_samples: grid.dims(),
+            grid_sdf_s,
+            search_cell_nu: spec.search_cell_nu,
+            occupancy_cells: occupancy.dims(),
+            free_fraction: (0..occupancy.len() as u32).filter(|&c| occupancy.is_free(c)).count() as f64
+                / occupancy.len().max(1) as f64,
+            occupancy_s,
+            peak_memory_mib: peak_memory_mib(),
+        })
+    }
+}
+
+/// The process's peak resident set (MiB): `VmHWM` of `/proc/self/status` (Linux).
+fn peak_memory_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// Reads `x,y,z` rows; returns the points and whether the file had a header line.
