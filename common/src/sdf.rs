@@ -34,26 +34,11 @@ pub enum TopologyError {
         /// How many vertices there are.
         vertices: usize,
     },
-    /// An edge is shared by more than two triangles, or two neighbours disagree on orientation.
-    #[error("the surface is not a consistently oriented manifold: {0}")]
-    NotManifold(String),
-    /// Some edges border only one triangle: the surface has holes.
-    #[error(
-        "the surface is not closed: {boundary_edges} edges border a single triangle (a signed distance needs closed surfaces)"
-    )]
-    NotClosed {
-        /// Number of half-edges without a twin.
-        boundary_edges: usize,
-    },
 }
 
-/// Builds parry's mesh with half-edge topology, checking that it is a closed,
-/// consistently oriented manifold; also returns the triangles of each connected
-/// component, in parry's order.
-pub(crate) fn checked_parry_mesh(
-    mesh: &TriangleMesh,
-    flags: TriMeshFlags,
-) -> Result<(TriMesh, Vec<Vec<u32>>), TopologyError> {
+/// Builds parry's mesh (its BVH) after checking that `mesh` has triangles and that every
+/// index is in range.
+fn parry_mesh(mesh: &TriangleMesh) -> Result<TriMesh, TopologyError> {
     if mesh.triangles.is_empty() {
         return Err(TopologyError::Empty);
     }
@@ -64,20 +49,22 @@ pub(crate) fn checked_parry_mesh(
         }
     }
     let points = mesh.vertices.iter().map(|v| PVector::new(v[0], v[1], v[2])).collect();
-    let mut trimesh = TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)?;
-    trimesh
-        .set_flags(flags | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::CONNECTED_COMPONENTS)
-        .map_err(|e| TopologyError::NotManifold(format!("{e:?}")))?;
-    let topology = trimesh.topology().ok_or_else(|| TopologyError::NotManifold("no topology".into()))?;
-    let boundary_edges = topology.half_edges.iter().filter(|e| e.twin == u32::MAX).count();
-    if boundary_edges > 0 {
-        return Err(TopologyError::NotClosed { boundary_edges });
+    TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)
+}
+
+/// `trimesh` with half-edge topology and pseudo-normals, and the triangles of each
+/// connected component (parry's order), if it is a closed, consistently oriented
+/// manifold; `None` otherwise (holes, an edge shared by more than two triangles, or
+/// neighbours that disagree on orientation).
+fn closed_and_oriented(mut trimesh: TriMesh) -> Option<(TriMesh, Vec<Vec<u32>>)> {
+    let flags = TriMeshFlags::ORIENTED | TriMeshFlags::HALF_EDGE_TOPOLOGY | TriMeshFlags::CONNECTED_COMPONENTS;
+    trimesh.set_flags(flags).ok()?;
+    if trimesh.topology()?.half_edges.iter().any(|e| e.twin == u32::MAX) {
+        return None;
     }
-    let components = trimesh
-        .connected_components()
-        .map(|cc| cc.ranges.windows(2).map(|w| cc.grouped_faces[w[0]..w[1]].to_vec()).collect())
-        .unwrap_or_default();
-    Ok((trimesh, components))
+    let cc = trimesh.connected_components()?;
+    let components = cc.ranges.windows(2).map(|w| cc.grouped_faces[w[0]..w[1]].to_vec()).collect();
+    Some((trimesh, components))
 }
 
 /// How an [`ExactSdf`] decides inside from outside.
@@ -119,17 +106,15 @@ impl ExactSdf {
     ///
     /// Performance: O(n log n) in the triangle count; ~20k triangles take milliseconds.
     pub fn new(mesh: &TriangleMesh) -> Result<Self, TopologyError> {
-        match checked_parry_mesh(mesh, TriMeshFlags::ORIENTED) {
-            Ok((trimesh, components)) if outward_and_disjoint(mesh, &components) => {
-                Ok(Self { mesh: trimesh, winding: None, bound_grid: None })
+        let plain = parry_mesh(mesh)?;
+        match closed_and_oriented(plain.clone()) {
+            Some((oriented, components)) if outward_and_disjoint(mesh, &components) => {
+                Ok(Self { mesh: oriented, winding: None, bound_grid: None })
             }
-            Ok(_) | Err(TopologyError::NotClosed { .. } | TopologyError::NotManifold(_)) => {
-                let points = mesh.vertices.iter().map(|v| PVector::new(v[0], v[1], v[2])).collect();
-                let trimesh = TriMesh::new(points, mesh.triangles.clone()).map_err(|_| TopologyError::Empty)?;
+            _ => {
                 let winding = WindingNumber::new(&mesh.vertices, &mesh.triangles);
-                Ok(Self { mesh: trimesh, winding: Some(winding), bound_grid: None })
+                Ok(Self { mesh: plain, winding: Some(winding), bound_grid: None })
             }
-            Err(e) => Err(e),
         }
     }
 

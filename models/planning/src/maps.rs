@@ -72,7 +72,7 @@ impl SceneMaps {
     /// Builds the three maps of `scene` (the grid and the occupancy in parallel passes).
     pub fn build(scene: &Scene, spec: &MapSpec) -> Result<Self, MapsError> {
         let exact = exact_sdf(scene)?;
-        let grid_sdf = GridSdf::for_scene(&exact, &scene.bounds, spec.grid_sdf_nu).map_err(MapsError::GridSdf)?;
+        let grid_sdf = grid_sdf(scene, spec, &exact)?;
         Self::assemble(scene, spec, exact, grid_sdf)
     }
 
@@ -86,11 +86,20 @@ impl SceneMaps {
     }
 
     fn assemble(scene: &Scene, spec: &MapSpec, exact: ExactSdf, grid_sdf: GridSdf) -> Result<Self, MapsError> {
-        let margin_nu = OccupancyGrid::margin_for(spec.safety_distance_nu, spec.search_cell_nu);
-        let occupancy = OccupancyGrid::from_sdf(&exact, &scene.bounds, spec.search_cell_nu, margin_nu)
-            .map_err(MapsError::Occupancy)?;
+        let occupancy = occupancy_grid(scene, spec, &exact)?;
         Ok(Self { exact, grid_sdf, occupancy })
     }
+}
+
+/// The grid SDF of `scene` at `spec`'s spacing, from its exact SDF.
+pub fn grid_sdf(scene: &Scene, spec: &MapSpec, exact: &ExactSdf) -> Result<GridSdf, MapsError> {
+    GridSdf::for_scene(exact, &scene.bounds, spec.grid_sdf_nu).map_err(MapsError::GridSdf)
+}
+
+/// The occupancy grid of `scene` at `spec`'s cell size and margin, from its exact SDF.
+pub fn occupancy_grid(scene: &Scene, spec: &MapSpec, exact: &ExactSdf) -> Result<OccupancyGrid, MapsError> {
+    let margin_nu = OccupancyGrid::margin_for(spec.safety_distance_nu, spec.search_cell_nu);
+    OccupancyGrid::from_sdf(exact, &scene.bounds, spec.search_cell_nu, margin_nu).map_err(MapsError::Occupancy)
 }
 
 /// The exact SDF of `scene`'s mesh.

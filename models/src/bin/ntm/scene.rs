@@ -260,17 +260,13 @@ struct MapsInfo {
 
 impl MapsInfo {
     fn build(scene: &Scene, sdf: &ExactSdf) -> anyhow::Result<Self> {
-        use ntm_planning::grid::OccupancyGrid;
-        use ntm_planning::maps::MapSpec;
+        use ntm_planning::maps::{MapSpec, grid_sdf, occupancy_grid};
         let spec = MapSpec::with_safety(ntm_common::metrics::Thresholds::default().safety_distance_nu);
         let started = std::time::Instant::now();
-        let grid = ntm_common::grid_sdf::GridSdf::for_scene(sdf, &scene.bounds, spec.grid_sdf_nu)
-            .context("the grid SDF cannot be built")?;
+        let grid = grid_sdf(scene, &spec, sdf)?;
         let grid_sdf_s = started.elapsed().as_secs_f64();
         let started = std::time::Instant::now();
-        let margin_nu = OccupancyGrid::margin_for(spec.safety_distance_nu, spec.search_cell_nu);
-        let occupancy = OccupancyGrid::from_sdf(sdf, &scene.bounds, spec.search_cell_nu, margin_nu)
-            .context("the occupancy grid cannot be built")?;
+        let occupancy = occupancy_grid(scene, &spec, sdf)?;
         let occupancy_s = started.elapsed().as_secs_f64();
         Ok(Self {
             grid_sdf_nu: spec.grid_sdf_nu,
