@@ -1,8 +1,10 @@
 """A client written from WIRE.md alone (Zenoh's Python binding + cbor2): it declares its
 liveliness token, publishes an intent, receives a plan, sends garbage, reads the
-rejections, and checks that the coordinator still plans afterwards.
+rejections, and checks that the coordinator still plans afterwards. With a site frame
+given (metres per nu, and the coordinator's --geo-origin), a second drone speaks metres
+and WGS84 (*Frames and units*), its conversions made by pymap3d, not by ntm.
 
-    python scripts/wire_client.py tcp/127.0.0.1:7447 [fleet]
+    python scripts/wire_client.py tcp/127.0.0.1:7447 [fleet [METRES_PER_NU LAT,LON,ALT]]
 
 Exits non-zero with a message when anything in the contract does not hold.
 """
@@ -101,7 +103,74 @@ def main():
         expect(answer["valid"] == [True], f"a valid one-shot plan: {answer['valid']}")
         print(f"plan service: {answer['planner']}, {len(answer['trajectories'][0])} rows, {answer['latency_ms']:.1f} ms")
         token.undeclare()
+        if len(sys.argv) > 4:
+            site_frame_client(s, root, float(sys.argv[3]), [float(x) for x in sys.argv[4].split(",")])
     print("wire_client: ok")
+
+
+def site_frame_client(s, root, metres_per_nu, geo_origin):
+    """A drone in metres east-north-up and WGS84, on a built-in scene (site origin = the
+    scene frame's)."""
+    import pymap3d
+
+    lat0, lon0, alt0 = geo_origin
+    agent = "py-si"
+    # Declared first: by the time the refused intents go out (after two answers from the
+    # coordinator), the router has it.
+    rejections = s.declare_subscriber(f"{root}/coordinator/rejection")
+    token = s.liveliness().declare_token(f"{root}/alive/agent/{agent}")
+    plans = s.declare_subscriber(f"{root}/agent/{agent}/plan")
+    start_m = [-0.9 * metres_per_nu, 0.6 * metres_per_nu, 0.9 * metres_per_nu]
+    goal_m = [0.9 * metres_per_nu, -0.6 * metres_per_nu, 0.9 * metres_per_nu]
+    start_wgs84 = list(pymap3d.enu2geodetic(*start_m, lat0, lon0, alt0))
+    s.put(f"{root}/agent/{agent}/intent", cbor2.dumps({
+        "v": 1, "agent": agent, "seq": 1, "time_base_s": 0.0,
+        "start_wgs84": start_wgs84, "goal_m": goal_m, "grounded": True,
+        "trajectory_m": [[0.0] + start_m, [1.0] + start_m],
+    }))
+    plan = recv(plans, 30, "plan for the drone in metres")
+    while plan["action"] != "follow":
+        plan = recv(plans, 30, "follow plan for the drone in metres")
+    rows_nu, rows_m = plan["trajectory"], plan["trajectory_m"]
+    expect(len(rows_nu) == len(rows_m), "trajectory_m has a row for each row of trajectory")
+    for nu, m in zip(rows_nu, rows_m):
+        expect(abs(nu[0] - m[0]) < 1e-6, f"same times: {nu} vs {m}")
+        expect(all(abs(a * metres_per_nu - b) < 1e-3 * (1 + abs(b)) for a, b in zip(nu[1:], m[1:])),
+               f"trajectory_m = trajectory x {metres_per_nu} m: {nu} vs {m}")
+    first, last = rows_m[0], rows_m[-1]
+    expect(all(abs(a - b) < 0.01 for a, b in zip(first[1:], start_m)), f"starts at the WGS84 start: {first}")
+    expect(all(abs(a - b) < 0.01 for a, b in zip(last[1:], goal_m)), f"ends at the goal in metres: {last}")
+    lat, lon, alt = pymap3d.enu2geodetic(*last[1:], lat0, lon0, alt0)
+    print(f"plan in metres: {len(rows_m)} rows, ends at {last[1:]} m = ({lat:.7f}, {lon:.7f}, {alt:.2f} m)")
+
+    # The plan service asked in WGS84 answers in metres only.
+    goal_wgs84 = list(pymap3d.enu2geodetic(*goal_m, lat0, lon0, alt0))
+    replies = s.get(f"{root}/coordinator/plan_service", payload=cbor2.dumps({
+        "v": 1, "starts_wgs84": [start_wgs84], "goals_wgs84": [goal_wgs84]}), timeout=30.0)
+    reply = next(iter(replies))
+    expect(reply.ok is not None, "an ok reply to a request in WGS84")
+    answer = cbor2.loads(reply.ok.payload.to_bytes())
+    expect("trajectories_m" in answer and "trajectories" not in answer, f"a reply in metres: {list(answer)}")
+    end = answer["trajectories_m"][0][-1]
+    expect(all(abs(a - b) < 0.01 for a, b in zip(end[1:], goal_m)), f"the reply ends at the goal: {end}")
+    print(f"plan service in WGS84: {answer['valid']}, ends at {end[1:]} m")
+
+    # Two forms that disagree, and WGS84 out of range, are refused with their reasons.
+    bad = {
+        "py-twins": ({"start": [-0.9, 0.6, 0.9], "start_m": [start_m[0] + 5.0] + start_m[1:]}, "inconsistent"),
+        "py-pole": ({"start_wgs84": [95.0, lon0, alt0]}, "out_of_bounds"),
+    }
+    for a, (start, _) in bad.items():
+        s.put(f"{root}/agent/{a}/intent", cbor2.dumps({
+            "v": 1, "agent": a, "seq": 1, "time_base_s": 0.0, "goal_m": goal_m, "grounded": True,
+            "trajectory_m": [[0.0] + start_m, [1.0] + start_m], **start}))
+    wanted = {(f"{root}/agent/{a}/intent", r) for a, (_, r) in bad.items()}
+    while wanted:
+        r = recv(rejections, 30, "rejection of a site-frame intent")
+        if (r["key"], r["reason"]) in wanted:
+            wanted.discard((r["key"], r["reason"]))
+            print(f"rejected: {r['key']} ({r['reason']}): {r['detail']}")
+    token.undeclare()
 
 
 if __name__ == "__main__":

@@ -127,7 +127,7 @@ struct Watch {
 
 impl Watch {
     fn new(scene: &Scene) -> Self {
-        Self { limits: Limits { bounds: scene.bounds }, report: MonitorReport::default(), flown: BTreeMap::new() }
+        Self { limits: Limits::of(scene), report: MonitorReport::default(), flown: BTreeMap::new() }
     }
 
     /// Decodes a received sample and hands it to `handle`; counts what does not decode.

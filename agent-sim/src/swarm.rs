@@ -446,7 +446,7 @@ impl<'a> Swarm<'a> {
         Self {
             config,
             keys,
-            limits: Limits { bounds: scene.bounds },
+            limits: Limits::of(scene),
             clock: SimClock::start(config.speedup),
             started,
             drones,

@@ -6,6 +6,8 @@
 //! - [`frame`]: the scene frame (axes, units, flyable volume) and the point types.
 //! - [`scene`]: the three built-in procedural scenes, mesh import with normalization,
 //!   OBJ export and the scene fingerprint.
+//! - [`site`]: the site frame (metres, east-north-up) and its WGS84 anchor: what clients
+//!   that speak metres or latitude and longitude are converted through.
 //! - [`sdf`]: the exact signed distance of a scene mesh (parry3d) and batch queries.
 //! - [`winding`]: the hierarchical generalized winding number, the sign of meshes that
 //!   are not watertight.
@@ -33,6 +35,7 @@ pub mod metrics;
 pub mod sampling;
 pub mod scene;
 pub mod sdf;
+pub mod site;
 pub mod stats;
 pub mod trajectory;
 pub mod winding;

@@ -126,8 +126,8 @@ fn plan_service(planner: &Planner, agents: &[RoundAgent]) {
         goals: agents.iter().map(|a| point(a.goal)).collect(),
     };
     let bytes = ntm_wire::encode(&request).expect("encode");
-    let limits = ntm_wire::Limits { bounds: planner.scene().bounds };
-    let reply = ntm_coordinator::plan_request(planner, &bytes, &limits).expect("a reply");
+    let limits = ntm_wire::Limits::of(planner.scene());
+    let (reply, _) = ntm_coordinator::plan_request(planner, &bytes, &limits).expect("a reply");
     let cleared = reply.valid.iter().filter(|&&v| v).count();
     let departure_s = |rows: &Vec<[f64; 4]>| if rows[1][1..] == rows[0][1..] { rows[1][0] } else { 0.0 };
     let latest = reply.trajectories.iter().zip(&reply.valid).filter(|(_, v)| **v).map(|(r, _)| departure_s(r));

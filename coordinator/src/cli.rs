@@ -105,6 +105,11 @@ pub struct RunArgs {
     /// The scene: a built-in name (stonehenge, ice_forest, building_forest) or a mesh file.
     #[arg(long)]
     pub env: Option<String>,
+    /// Where the scene's site frame (metres, east-north-up) lies on Earth: LAT,LON,ALT
+    /// (degrees, degrees, metres above the WGS84 ellipsoid), for clients that give positions
+    /// in WGS84 (WIRE.md, *Frames and units*); overrides a scene manifest's `geo_origin`.
+    #[arg(long, value_name = "LAT,LON,ALT", allow_hyphen_values = true)]
+    pub geo_origin: Option<ntm_common::site::Wgs84>,
     /// NTM checkpoint (`.safetensors`, its `.json` beside it); default: the scene's bundled model.
     #[arg(long, value_name = "PATH", conflicts_with = "no_model")]
     pub model: Option<PathBuf>,
@@ -205,6 +210,7 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
         };
         Ok(CoordinatorConfig {
             env,
+            geo_origin: a.geo_origin,
             fleet: id("fleet", &a.fleet)?,
             id: id("id", &a.id)?,
             model,

@@ -39,8 +39,8 @@ use ntm_common::TimedTrajectory;
 use ntm_common::cli::error_chain;
 use ntm_net as net;
 use ntm_wire::{
-    self as wire, CoordinatorStatus, FleetKeys, Id, Limits, PlanReply, PlanRequest, RejectReason, Rejection,
-    WIRE_VERSION,
+    self as wire, CoordinatorStatus, FleetKeys, Id, Limits, PlanReply, PlanRequest, PositionFrame, RejectReason,
+    Rejection, WIRE_VERSION, Written,
 };
 use tokio::sync::Semaphore;
 use tokio::task::{JoinError, JoinHandle};
@@ -104,6 +104,9 @@ pub enum ModelChoice {
 pub struct CoordinatorConfig {
     /// The scene (`--env`).
     pub env: String,
+    /// Where the scene's site frame lies on Earth (`--geo-origin`; overrides the scene
+    /// manifest's): positions in WGS84 are accepted only with one.
+    pub geo_origin: Option<ntm_common::site::GeoOrigin>,
     /// The fleet whose keys it serves.
     pub fleet: Id,
     /// Its own id, in status messages.
@@ -158,6 +161,7 @@ pub struct RunSummary {
 /// Loads the scene and the model of `config` (blocking; seconds for a large scene).
 pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorError> {
     let scene = Scene::load(&config.env).map_err(|e| CoordinatorError::Scene(Box::new(e)))?;
+    let scene = Scene { geo_origin: config.geo_origin.or(scene.geo_origin), ..scene };
     let path = match &config.model {
         ModelChoice::Bundled => ntm_network::bundled_weights(&config.env, 8),
         ModelChoice::Path(p) => Some(p.clone()),
@@ -409,7 +413,7 @@ impl Coordinator {
         planner: Arc<Planner>,
         border_tx: tokio::sync::mpsc::UnboundedSender<borders::BorderEvent>,
     ) -> Result<Self, CoordinatorError> {
-        let limits = Limits { bounds: planner.scene().bounds };
+        let limits = Limits::of(planner.scene());
         let regions = config
             .regions
             .map(|split| Regions::new(split, &planner.scene().bounds, planner.gate_thresholds().inter_distance_nu));
@@ -715,9 +719,11 @@ impl Coordinator {
             plan.region = self.region();
             self.fleet.raise_term_floor(&plan.agent, plan.term.unwrap_or(0));
         }
+        // In both frames: a client speaking metres reads `trajectory_m`.
+        let frame = self.service.limits.frame;
         for plan in &plans {
             if let Some(p) = self.plan_pubs.get(&plan.agent) {
-                net::put(p, plan).await;
+                net::put_in(p, plan, &frame, Written::NuAndMetres).await;
             }
         }
         let latency_ms = round.started.elapsed().as_secs_f64() * 1e3;
@@ -887,7 +893,12 @@ async fn serve_query(query: Query, service: &PlanService) {
         let slot = slots.acquire_owned().await.map_err(|_| "the plan service is shutting down".to_owned())?;
         tokio::task::spawn_blocking(move || {
             let _slot = slot;
-            plan_request(&planner, &bytes, &limits)
+            plan_request(&planner, &bytes, &limits).map(|(reply, frame)| {
+                // Answered in the frame asked in: in metres, the reply of a large request
+                // would not fit the payload limit twice.
+                let written = if frame == PositionFrame::SiteMetres { Written::Metres } else { Written::Nu };
+                wire::encode_in(&reply, &limits.frame, written)
+            })
         })
         .await
         .map_err(|e| error_chain(&CoordinatorError::Task(e)))
@@ -898,7 +909,7 @@ async fn serve_query(query: Query, service: &PlanService) {
         Err(_) => Err((RejectReason::Internal, format!("the request took longer than {SERVICE_DEADLINE:?}"))),
     };
     let sent = match result {
-        Ok(reply) => match wire::encode(&reply) {
+        Ok(encoded) => match encoded {
             Ok(b) => query.reply(key.clone(), b).await,
             Err(e) => query.reply_err(e.to_string()).await,
         },
@@ -930,10 +941,16 @@ async fn serve_query(query: Query, service: &PlanService) {
 /// or two departures in a row cleared nobody. An agent that departs later waits on its
 /// start until then (its trajectory's first row stays there). A refusal carries its
 /// reason: the request's fault, or [`RejectReason::Internal`] when the planner failed.
-pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<PlanReply, (RejectReason, String)> {
+/// Returns the reply and the frame the request gave its positions in.
+pub fn plan_request(
+    planner: &Planner,
+    bytes: &[u8],
+    limits: &Limits,
+) -> Result<(PlanReply, PositionFrame), (RejectReason, String)> {
     let started = Instant::now();
     let deadline = started + SERVICE_BUDGET;
-    let req: PlanRequest = wire::decode(bytes, limits).map_err(|e| (e.reason(), e.to_string()))?;
+    let (req, frame): (PlanRequest, _) =
+        wire::decode_in_frame(bytes, limits).map_err(|e| (e.reason(), e.to_string()))?;
     let mut agents = request_agents(planner, &req)?;
     // Per agent: its plan once cleared, else its latest candidate and why it failed.
     let mut cleared: Vec<Option<TimedTrajectory>> = vec![None; agents.len()];
@@ -987,7 +1004,7 @@ pub fn plan_request(planner: &Planner, bytes: &[u8], limits: &Limits) -> Result<
         reply.reasons.push(reason);
     }
     reply.latency_ms = started.elapsed().as_secs_f64() * 1e3;
-    Ok(reply)
+    Ok((reply, frame))
 }
 
 /// A request's agents, each hovering at its start (in the air: an obstacle to the others

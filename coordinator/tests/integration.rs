@@ -22,6 +22,7 @@ use zenoh::sample::SampleKind;
 fn config(fleet: &str) -> CoordinatorConfig {
     CoordinatorConfig {
         env: "building_forest".into(),
+        geo_origin: None,
         fleet: Id::try_from(fleet).expect("id"),
         id: Id::try_from("c").expect("id"),
         model: ModelChoice::Bundled,
@@ -167,7 +168,7 @@ fn intent(agent: &str, seq: u64, start: Point, goal: Point) -> Vec<u8> {
 fn fleet_state_rejects_duplicates_and_ignores_stale_intents() {
     let p = planner();
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
+    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
     let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let now = Instant::now();
@@ -250,7 +251,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let now = Instant::now();
     // Sends the plan to an airborne agent; returns the fleet and the round's view of it.
     let sent = || {
-        let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
+        let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
         fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
         fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
         let agents = fleet.round_agents();
@@ -429,7 +430,7 @@ async fn a_bad_plan_request_is_rejected_published_and_counted() {
     let client = within("a client session", open()).await.expect("client");
     let config = config("svc");
     let keys = FleetKeys::new(&config.fleet);
-    let limits = Limits { bounds: planner().scene().bounds };
+    let limits = Limits::of(planner().scene());
     let alive = within("a subscriber", client.liveliness().declare_subscriber(keys.coordinator_alive()).history(true))
         .await
         .expect("subscriber");
@@ -473,7 +474,7 @@ async fn a_bad_plan_request_is_rejected_published_and_counted() {
 fn a_lost_airborne_agent_stays_committed_until_its_motion_has_ended() {
     let p = planner();
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let mut fleet = FleetState::new(keys.clone(), Limits { bounds: p.scene().bounds }, None);
+    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
     let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let flying = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 8, 10.0).expect("line") };
@@ -596,7 +597,7 @@ fn declared_clock_rates_count_at_once_and_one_liar_among_them_moves_nothing() {
 /// A fleet state on fleet `t`, its keys and the scene's free start and goal.
 fn empty_fleet() -> (FleetState, FleetKeys, Point, Point) {
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let fleet = FleetState::new(keys.clone(), Limits { bounds: planner().scene().bounds }, None);
+    let fleet = FleetState::new(keys.clone(), Limits::of(planner().scene()), None);
     (fleet, keys, Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9))
 }
 
@@ -819,8 +820,9 @@ fn the_plan_service_clears_a_crowded_request_in_departures() {
         starts: (0..n).map(|k| ring(k, 0.7)).collect(),
         goals: (0..n).map(|k| ring(k, -0.7)).collect(),
     };
-    let limits = Limits { bounds: p.scene().bounds };
-    let reply = ntm_coordinator::plan_request(p, &wire::encode(&request).expect("encode"), &limits).expect("a reply");
+    let limits = Limits::of(p.scene());
+    let (reply, _) =
+        ntm_coordinator::plan_request(p, &wire::encode(&request).expect("encode"), &limits).expect("a reply");
     assert_eq!((reply.trajectories.len(), reply.valid.len(), reply.reasons.len()), (n, n, n));
     for (valid, reason) in reply.valid.iter().zip(&reply.reasons) {
         assert_eq!(*valid, reason.is_none(), "a reason exactly where invalid: {:?}", reply.reasons);

@@ -179,7 +179,21 @@ pub fn queue() -> FifoChannel {
 /// Encodes `msg` and puts it on `publisher`; a failure is logged, not returned: the
 /// sequence numbers in the messages let the receiver see what went missing.
 pub async fn put<M: ntm_wire::WireMessage>(publisher: &zenoh::pubsub::Publisher<'_>, msg: &M) {
-    match ntm_wire::encode(msg) {
+    send(publisher, ntm_wire::encode(msg)).await;
+}
+
+/// [`put`], with the positions written in `frame` as `written` says.
+pub async fn put_in<M: ntm_wire::WireMessage>(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    msg: &M,
+    frame: &ntm_common::site::SiteFrame,
+    written: ntm_wire::Written,
+) {
+    send(publisher, ntm_wire::encode_in(msg, frame, written)).await;
+}
+
+async fn send(publisher: &zenoh::pubsub::Publisher<'_>, encoded: Result<Vec<u8>, ntm_wire::WireError>) {
+    match encoded {
         Ok(bytes) => {
             if let Err(e) = publisher.put(bytes).await {
                 tracing::warn!(key = %publisher.key_expr(), "publish failed: {e}");

@@ -230,6 +230,7 @@ fn finish(
         bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, ceiling)),
         metres_per_unit: metres_per_file_unit / normalization.scale,
         source: SceneSource::Imported { path: name, normalization, options: *options },
+        geo_origin: None,
     })
 }
 

@@ -24,6 +24,7 @@ pub use mesh::{MeshBuilder, Placement, TriangleMesh};
 pub use options::{ImportOptions, OptionError, Units, UpAxis};
 
 use crate::frame::Bounds;
+use crate::site::{GeoOrigin, SiteFrame, Wgs84};
 
 /// The names of the built-in scenes, in the order `ntm scene list` prints them.
 pub const BUILTIN_SCENES: [&str; 3] = ["stonehenge", "ice_forest", "building_forest"];
@@ -95,6 +96,9 @@ pub struct Scene {
     pub metres_per_unit: f32,
     /// Built-in, or imported with its normalization.
     pub source: SceneSource,
+    /// Where the site frame's origin lies on Earth (a manifest's `geo_origin`, or
+    /// `--geo-origin`); not part of the fingerprint: it moves no obstacle.
+    pub geo_origin: Option<GeoOrigin>,
 }
 
 impl Scene {
@@ -125,21 +129,38 @@ impl Scene {
             return Err(SceneError::Unknown(env.to_owned()));
         }
         if path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json")) {
-            let (mesh, options) = Manifest::read(path)?;
-            return Ok(import::import_mesh_file(&mesh, &options)?);
+            let (mesh, options, geo_origin) = Manifest::read(path)?;
+            return Ok(Scene { geo_origin, ..import::import_mesh_file(&mesh, &options)? });
         }
         Ok(import::import_mesh_file(path, options)?)
     }
 
     /// Writes a scene manifest at `path` naming `mesh` (stored relative to the manifest's
-    /// folder when it lies under it) and `options`.
-    pub fn write_manifest(path: &Path, mesh: &Path, options: &ImportOptions) -> Result<(), SceneError> {
+    /// folder when it lies under it), `options` and the site's geo origin, if any.
+    pub fn write_manifest(
+        path: &Path,
+        mesh: &Path,
+        options: &ImportOptions,
+        geo_origin: Option<GeoOrigin>,
+    ) -> Result<(), SceneError> {
         let write = |reason: String| SceneError::Manifest { path: path.display().to_string(), reason };
         let folder = path.parent().unwrap_or(Path::new(""));
         let mesh = mesh.strip_prefix(folder).unwrap_or(mesh);
-        let manifest = Manifest { mesh: mesh.display().to_string(), up_axis: options.up_axis, units: options.units };
+        let manifest =
+            Manifest { mesh: mesh.display().to_string(), up_axis: options.up_axis, units: options.units, geo_origin };
         let text = serde_json::to_string_pretty(&manifest).map_err(|e| write(e.to_string()))?;
         crate::file::write_atomic(path, text.as_bytes()).map_err(|e| write(e.to_string()))
+    }
+
+    /// The site frame (metres, east-north-up) of this scene: its origin is the mesh
+    /// file's origin (the scene frame's for a built-in or a file read in nu), see
+    /// [`crate::site`].
+    pub fn site_frame(&self) -> SiteFrame {
+        let origin_nu = match &self.source {
+            SceneSource::Imported { normalization, .. } => normalization.translation.map(f64::from),
+            SceneSource::Builtin => [0.0; 3],
+        };
+        SiteFrame { metres_per_unit: f64::from(self.metres_per_unit), origin_nu, geo_origin: self.geo_origin }
     }
 
     /// Number of obstacles (the mesh's closed components).
@@ -217,14 +238,18 @@ struct Manifest {
     /// The file's units (default metres).
     #[serde(default)]
     units: Units,
+    /// Where the file's origin lies on Earth (WGS84), if known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    geo_origin: Option<Wgs84>,
 }
 
 /// Files larger than this are no manifest (bytes).
 const MAX_MANIFEST_BYTES: u64 = 64 * 1024;
 
 impl Manifest {
-    /// The mesh path (resolved against the manifest's folder) and the options.
-    fn read(path: &Path) -> Result<(std::path::PathBuf, ImportOptions), SceneError> {
+    /// The mesh path (resolved against the manifest's folder), the options and the geo
+    /// origin (checked).
+    fn read(path: &Path) -> Result<(std::path::PathBuf, ImportOptions, Option<GeoOrigin>), SceneError> {
         let bad = |reason: String| SceneError::Manifest { path: path.display().to_string(), reason };
         let size = std::fs::metadata(path).map_err(|e| bad(e.to_string()))?.len();
         if size > MAX_MANIFEST_BYTES {
@@ -236,6 +261,13 @@ impl Manifest {
         if mesh.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("json")) {
             return Err(bad("the mesh is another manifest".into()));
         }
-        Ok((mesh, ImportOptions { up_axis: manifest.up_axis, units: manifest.units }))
+        let geo_origin = match manifest.geo_origin {
+            Some(o) => Some(
+                Wgs84::new(o.latitude_deg, o.longitude_deg, o.altitude_m, "geo_origin")
+                    .map_err(|e| bad(e.to_string()))?,
+            ),
+            None => None,
+        };
+        Ok((mesh, ImportOptions { up_axis: manifest.up_axis, units: manifest.units }, geo_origin))
     }
 }

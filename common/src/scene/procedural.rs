@@ -65,6 +65,7 @@ pub(super) fn stonehenge() -> Scene {
         bounds: flyable(0.5),
         metres_per_unit: 25.0,
         source: SceneSource::Builtin,
+        geo_origin: None,
     }
 }
 
@@ -116,6 +117,7 @@ pub(super) fn ice_forest() -> Scene {
         bounds: flyable(1.0),
         metres_per_unit: 20.0,
         source: SceneSource::Builtin,
+        geo_origin: None,
     }
 }
 
@@ -154,5 +156,6 @@ pub(super) fn building_forest() -> Scene {
         bounds: flyable(1.0),
         metres_per_unit: 100.0,
         source: SceneSource::Builtin,
+        geo_origin: None,
     }
 }

@@ -295,7 +295,7 @@ fn up_axis_and_units_map_a_file_into_the_scene_frame() {
     assert_ne!(metres.fingerprint(), s.fingerprint(), "units are in the fingerprint");
     // A manifest carries the options: every --env reads it the same way.
     let manifest = dir.path().join("site.json");
-    Scene::write_manifest(&manifest, std::path::Path::new(&path), &options("y", "cm")).expect("manifest");
+    Scene::write_manifest(&manifest, std::path::Path::new(&path), &options("y", "cm"), None).expect("manifest");
     let via = Scene::load(manifest.to_str().expect("utf-8")).expect("load the manifest");
     assert_eq!(via.fingerprint(), s.fingerprint());
     for (text, expected) in [

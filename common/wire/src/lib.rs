@@ -4,7 +4,9 @@
 //!
 //! # Encoding
 //! Every message is one CBOR map with text keys (serde field names), `v` = [`WIRE_VERSION`]
-//! among them. Positions are `[x, y, z]` in the scene frame (normalized units);
+//! among them. Positions are `[x, y, z]` in the scene frame (normalized units), or in
+//! their twins' site frame (metres east-north-up, WGS84; [`site`], turned into the scene
+//! frame before a message is parsed);
 //! trajectories are arrays of `[t_s, x, y, z]` rows with `t_s` in seconds relative to the
 //! message's `time_base_s` (seconds on the fleet's mission clock). Receivers accept any
 //! CBOR float width and integers where a float is expected, and ignore unknown keys.
@@ -24,12 +26,15 @@ mod keys;
 mod lenient;
 mod messages;
 mod regions;
+pub mod site;
 
 pub use keys::{DEFAULT_FLEET, FleetKeys, KEY_PREFIX};
 pub use messages::*;
 pub use regions::*;
+pub use site::{PositionFrame, Written};
 
-use ntm_common::Bounds;
+use ntm_common::site::SiteFrame;
+use ntm_common::{Bounds, Scene};
 
 /// The version every message carries in its `v` key.
 pub const WIRE_VERSION: u16 = 1;
@@ -108,6 +113,12 @@ pub enum WireError {
         /// What contradicts what.
         detail: String,
     },
+    /// A position given in WGS84 to a receiver whose site frame has no geo origin.
+    #[error("{field} is in WGS84, but this site frame has no geo origin (the coordinator's --geo-origin)")]
+    NoGeoOrigin {
+        /// Which field.
+        field: String,
+    },
     /// Serialization failed (never expected for in-memory buffers).
     #[error("cannot encode {message}: {detail}")]
     Encode {
@@ -130,6 +141,7 @@ impl WireError {
             Self::WrongLength { .. } => RejectReason::WrongLength,
             Self::NonIncreasingTime { .. } => RejectReason::NonIncreasingTime,
             Self::Inconsistent { .. } => RejectReason::Inconsistent,
+            Self::NoGeoOrigin { .. } => RejectReason::NoGeoOrigin,
         }
     }
 }
@@ -139,17 +151,28 @@ impl WireError {
 pub struct Limits {
     /// The flyable volume of the fleet's scene: every position must lie in it.
     pub bounds: Bounds,
+    /// The scene's site frame: how positions in metres or WGS84 map into the scene frame.
+    pub frame: SiteFrame,
+}
+
+impl Limits {
+    /// The limits of a fleet flying `scene`.
+    pub fn of(scene: &Scene) -> Self {
+        Self { bounds: scene.bounds, frame: scene.site_frame() }
+    }
 }
 
 /// A message of the contract: its kind's name and its content checks.
 pub trait WireMessage: serde::Serialize + serde::de::DeserializeOwned {
     /// The message's name in errors and in `WIRE.md`.
     const KIND: &'static str;
+    /// Its position keys, which have site-frame twins ([`site`]).
+    const SITE_KEYS: &'static [site::SiteKey] = &[];
     /// Content checks after the shape is parsed (finite, in bounds, lengths, times).
     fn validate(&self, limits: &Limits) -> Result<(), WireError>;
 }
 
-/// Encodes `msg` as CBOR (see the module doc).
+/// Encodes `msg` as CBOR (see the module doc), positions in normalized units.
 pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, WireError> {
     let mut out = Vec::new();
     ciborium::ser::into_writer(msg, &mut out)
@@ -157,15 +180,36 @@ pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, WireError> {
     Ok(out)
 }
 
+/// Encodes `msg` with its positions written as `written` says, in `frame`'s metres.
+pub fn encode_in<M: WireMessage>(msg: &M, frame: &SiteFrame, written: Written) -> Result<Vec<u8>, WireError> {
+    if written == Written::Nu || M::SITE_KEYS.is_empty() {
+        return encode(msg);
+    }
+    let failed = |detail: String| WireError::Encode { message: M::KIND, detail };
+    let mut value = ciborium::Value::serialized(msg).map_err(|e| failed(e.to_string()))?;
+    if let ciborium::Value::Map(entries) = &mut value {
+        site::to_site_frame(entries, M::SITE_KEYS, frame, written);
+    }
+    let mut out = Vec::new();
+    ciborium::ser::into_writer(&value, &mut out).map_err(|e| failed(e.to_string()))?;
+    Ok(out)
+}
+
 /// Decodes and validates one message; never panics, whatever `bytes` hold.
 pub fn decode<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<M, WireError> {
+    decode_in_frame(bytes, limits).map(|(msg, _)| msg)
+}
+
+/// [`decode`], also telling in which frame the message gave its positions (a reply
+/// answers in the same).
+pub fn decode_in_frame<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<(M, PositionFrame), WireError> {
     if bytes.len() > MAX_PAYLOAD_BYTES {
         return Err(WireError::TooLarge { bytes: bytes.len() });
     }
     let malformed = |detail: String| WireError::Malformed { message: M::KIND, detail };
-    let value: ciborium::Value =
+    let mut value: ciborium::Value =
         ciborium::de::from_reader_with_recursion_limit(bytes, MAX_NESTING).map_err(|e| malformed(e.to_string()))?;
-    let ciborium::Value::Map(entries) = &value else {
+    let ciborium::Value::Map(entries) = &mut value else {
         return Err(malformed("not a CBOR map".into()));
     };
     let version = entries.iter().find_map(|(k, v)| (k.as_text() == Some("v")).then_some(v));
@@ -175,7 +219,8 @@ pub fn decode<M: WireMessage>(bytes: &[u8], limits: &Limits) -> Result<M, WireEr
         Some((v, None)) => return Err(WireError::UnsupportedVersion { got: format!("`v` = {v:?}, not an integer") }),
         None => return Err(WireError::UnsupportedVersion { got: "no `v` key".into() }),
     }
+    let frame = site::to_scene_frame(entries, M::SITE_KEYS, &limits.frame, &limits.bounds, M::KIND)?;
     let msg: M = value.deserialized().map_err(|e| malformed(e.to_string()))?;
     msg.validate(limits)?;
-    Ok(msg)
+    Ok((msg, frame))
 }

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::lenient;
+use crate::site::{Shape, SiteKey};
 use crate::{Limits, MAX_ID_LEN, MAX_REQUEST_AGENTS, MAX_WAYPOINTS, WireError, WireMessage};
 use ntm_common::trajectory::{Trajectory, TrajectoryError, Waypoint};
 use ntm_common::{Bounds, Point};
@@ -168,6 +169,11 @@ pub const MAX_LATE_BY_S: f64 = 600.0;
 
 impl WireMessage for AgentIntent {
     const KIND: &'static str = "agent intent";
+    const SITE_KEYS: &'static [SiteKey] = &[
+        SiteKey::point("start", "start_m", "start_wgs84"),
+        SiteKey::point("goal", "goal_m", "goal_wgs84"),
+        SiteKey { nu: "trajectory", metres: "trajectory_m", wgs84: None, shape: Shape::Rows },
+    ];
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_finite("time_base_s", &[self.time_base_s])?;
         if let Some(late) = self.late_by_s {
@@ -242,6 +248,8 @@ pub struct Plan {
 
 impl WireMessage for Plan {
     const KIND: &'static str = "plan";
+    const SITE_KEYS: &'static [SiteKey] =
+        &[SiteKey { nu: "trajectory", metres: "trajectory_m", wgs84: None, shape: Shape::Rows }];
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         let inconsistent =
             |detail: &str| Err(WireError::Inconsistent { message: Self::KIND, detail: detail.to_owned() });
@@ -310,6 +318,10 @@ pub const CLOCK_RATE_BOUNDS: (f64, f64) = (1e-2, 1e3);
 
 impl WireMessage for AgentState {
     const KIND: &'static str = "agent state";
+    const SITE_KEYS: &'static [SiteKey] = &[
+        SiteKey::point("position", "position_m", "position_wgs84"),
+        SiteKey { nu: "velocity_nu_per_s", metres: "velocity_m_per_s", wgs84: None, shape: Shape::Velocity },
+    ];
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_finite("t_s", &[self.t_s])?;
         if let Some(rate) = self.clock_rate {
@@ -429,6 +441,8 @@ pub enum RejectReason {
     SeqJump,
     /// A state whose time is far from the mission clock's estimate.
     ImplausibleTime,
+    /// A position in WGS84 to a coordinator whose site frame has no geo origin.
+    NoGeoOrigin,
 }
 
 /// A rejected payload, so that its sender learns why.
@@ -471,6 +485,10 @@ pub struct PlanRequest {
 
 impl WireMessage for PlanRequest {
     const KIND: &'static str = "plan request";
+    const SITE_KEYS: &'static [SiteKey] = &[
+        SiteKey { nu: "starts", metres: "starts_m", wgs84: Some("starts_wgs84"), shape: Shape::Points },
+        SiteKey { nu: "goals", metres: "goals_m", wgs84: Some("goals_wgs84"), shape: Shape::Points },
+    ];
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_len("starts", self.starts.len(), 1, MAX_REQUEST_AGENTS)?;
         check_len("goals", self.goals.len(), self.starts.len(), self.starts.len())?;
@@ -517,6 +535,8 @@ pub enum Uncleared {
 
 impl WireMessage for PlanReply {
     const KIND: &'static str = "plan reply";
+    const SITE_KEYS: &'static [SiteKey] =
+        &[SiteKey { nu: "trajectories", metres: "trajectories_m", wgs84: None, shape: Shape::RowsList }];
     fn validate(&self, limits: &Limits) -> Result<(), WireError> {
         check_len("trajectories", self.trajectories.len(), 1, MAX_REQUEST_AGENTS)?;
         check_len("valid", self.valid.len(), self.trajectories.len(), self.trajectories.len())?;

@@ -1,6 +1,7 @@
 //! The wire contract from the outside: golden CBOR bytes, round trips, and every bound
 //! a decoder enforces (each rejection with its reason).
 
+use ntm_common::site::{SiteFrame, Wgs84};
 use ntm_common::{Bounds, Point, Trajectory};
 use ntm_wire::{
     AgentIntent, AgentMode, AgentMotion, AgentState, ApprovalReply, ApprovalRequest, CoordinatorStatus, DEFAULT_FLEET,
@@ -9,8 +10,15 @@ use ntm_wire::{
 };
 use proptest::prelude::*;
 
+/// A site 200 m across (100 m per nu) whose file origin lies 0.25 nu east of the scene's
+/// centre, anchored near Zurich (PX4's default home).
+fn frame() -> SiteFrame {
+    let geo = Wgs84::new(47.397742, 8.545594, 488.0, "test").expect("origin");
+    SiteFrame { metres_per_unit: 100.0, origin_nu: [0.25, 0.0, 0.0], geo_origin: Some(geo) }
+}
+
 fn limits() -> Limits {
-    Limits { bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0)) }
+    Limits { bounds: Bounds::new(Point::new(-1.0, -1.0, 0.0), Point::new(1.0, 1.0, 1.0)), frame: frame() }
 }
 
 fn id(s: &str) -> Id {
@@ -263,6 +271,7 @@ fn every_reject_reason_is_sent_as_its_code() {
         RejectReason::NoToken => "no_token",
         RejectReason::SeqJump => "seq_jump",
         RejectReason::ImplausibleTime => "implausible_time",
+        RejectReason::NoGeoOrigin => "no_geo_origin",
     };
     let all = [
         RejectReason::Malformed,
@@ -279,6 +288,7 @@ fn every_reject_reason_is_sent_as_its_code() {
         RejectReason::NoToken,
         RejectReason::SeqJump,
         RejectReason::ImplausibleTime,
+        RejectReason::NoGeoOrigin,
     ];
     for reason in all {
         let rejection = Rejection { v: WIRE_VERSION, agent: None, key: "k".into(), reason, detail: String::new() };
@@ -510,4 +520,158 @@ proptest! {
         let back = decode::<AgentIntent>(&encode(&m).expect("encode"), &limits());
         prop_assert_eq!(back, Ok(m));
     }
+}
+
+// ---------------------------------------------------------------------------------------
+// The site frame: positions in metres (east-north-up) and WGS84 (WIRE.md, *Frames and units*).
+
+fn cbor(map: Vec<(&str, ciborium::Value)>) -> Vec<u8> {
+    let map = ciborium::Value::Map(map.into_iter().map(|(k, v)| (ciborium::Value::Text(k.into()), v)).collect());
+    let mut bytes = Vec::new();
+    ciborium::ser::into_writer(&map, &mut bytes).expect("encode");
+    bytes
+}
+
+fn floats(xs: &[f64]) -> ciborium::Value {
+    ciborium::Value::Array(xs.iter().map(|&x| ciborium::Value::Float(x)).collect())
+}
+
+fn rows(rs: &[[f64; 4]]) -> ciborium::Value {
+    ciborium::Value::Array(rs.iter().map(|r| floats(r)).collect())
+}
+
+/// [`intent`] as a client that speaks metres writes it (`x_m = (x_nu - 0.25) * 100`), with
+/// the keys of `extra` added or put in the place of its own.
+fn intent_in_metres(extra: Vec<(&str, ciborium::Value)>) -> Vec<u8> {
+    use ciborium::Value as V;
+    let mut map = vec![
+        ("v", V::Integer(1.into())),
+        ("agent", V::Text("drone-7".into())),
+        ("seq", V::Integer(3.into())),
+        ("time_base_s", V::Float(12.5)),
+        ("start_m", floats(&[-75.0, 25.0, 50.0])),
+        ("goal_m", floats(&[50.0, -50.0, 25.0])),
+        ("trajectory_m", rows(&[[0.0, -75.0, 25.0, 50.0], [2.0, 50.0, -50.0, 25.0]])),
+    ];
+    for (key, value) in extra {
+        map.retain(|(k, _)| *k != key);
+        map.push((key, value));
+    }
+    cbor(map)
+}
+
+#[test]
+fn an_intent_in_metres_is_the_intent_in_nu() {
+    let (got, frame) = ntm_wire::decode_in_frame::<AgentIntent>(&intent_in_metres(vec![]), &limits()).expect("decodes");
+    assert_eq!(got, intent());
+    assert_eq!(frame, ntm_wire::PositionFrame::SiteMetres);
+    let (_, frame) = ntm_wire::decode_in_frame::<AgentIntent>(&unhex(GOLDEN_INTENT), &limits()).expect("decodes");
+    assert_eq!(frame, ntm_wire::PositionFrame::SceneNu);
+}
+
+#[test]
+fn positions_in_wgs84_are_placed_through_the_geo_origin() {
+    let f = frame();
+    let start = f.wgs84_from_site_m([-75.0, 25.0, 50.0]).expect("anchored").to_array();
+    let bytes = intent_in_metres(vec![("start_wgs84", floats(&start))]);
+    // Given twice (metres and WGS84), agreeing: accepted.
+    assert_eq!(decode::<AgentIntent>(&bytes, &limits()), Ok(intent()));
+    // WGS84 alone.
+    let only_geo = reencode(|v| {
+        if let ciborium::Value::Map(entries) = v {
+            entries.retain(|(k, _)| k.as_text() != Some("start"));
+            entries.push((ciborium::Value::Text("start_wgs84".into()), floats(&start)));
+        }
+    });
+    let got = decode::<AgentIntent>(&only_geo, &limits()).expect("decodes");
+    for (g, w) in got.start.iter().zip(intent().start) {
+        assert!((g - w).abs() < 1e-9, "{:?}", got.start);
+    }
+    // Without a geo origin there is no WGS84.
+    let unanchored = Limits { frame: SiteFrame { geo_origin: None, ..frame() }, ..limits() };
+    let e = decode::<AgentIntent>(&only_geo, &unanchored).expect_err("no geo origin");
+    assert_eq!(e.reason(), RejectReason::NoGeoOrigin, "{e}");
+    // A latitude out of range.
+    let bad = intent_in_metres(vec![("goal_wgs84", floats(&[95.0, 8.5, 500.0]))]);
+    let e = decode::<AgentIntent>(&bad, &limits()).expect_err("latitude 95");
+    assert!(matches!(&e, WireError::OutOfBounds { field, .. } if field == "goal_wgs84"), "{e}");
+}
+
+#[test]
+fn forms_of_one_position_must_agree() {
+    // 1 cm apart: refused; within a millimetre: accepted.
+    let apart = intent_in_metres(vec![("start", floats(&[-0.5001, 0.25, 0.5]))]);
+    let e = decode::<AgentIntent>(&apart, &limits()).expect_err("1 cm apart");
+    assert!(matches!(&e, WireError::Inconsistent { detail, .. } if detail.contains("start")), "{e}");
+    let close = intent_in_metres(vec![("start", floats(&[-0.500_005, 0.25, 0.5]))]);
+    assert!(decode::<AgentIntent>(&close, &limits()).is_ok());
+    // A twin of the wrong shape, a non-finite one, one outside the volume (named in metres).
+    let cases = [
+        (intent_in_metres(vec![("goal_m", floats(&[1.0, 2.0]))]), RejectReason::Malformed),
+        (intent_in_metres(vec![("goal_m", floats(&[f64::NAN, 0.0, 10.0]))]), RejectReason::NonFinite),
+        (intent_in_metres(vec![("goal_m", floats(&[0.0, 0.0, 150.0]))]), RejectReason::OutOfBounds),
+    ];
+    for (bytes, reason) in cases {
+        let e = decode::<AgentIntent>(&bytes, &limits()).expect_err("refused");
+        assert_eq!(e.reason(), reason, "{e}");
+        assert!(e.to_string().contains("goal_m"), "{e}");
+    }
+}
+
+/// The plan as ntm sends it: both frames, the metres as float32.
+const GOLDEN_PLAN_IN_BOTH: &str = "ab617601656167656e746764726f6e652d3765726f756e64182a63736571096a696e74656e745f7365710366616374696f6e66666f6c6c6f776576616c6964f5686b6565705f736571f66b74696d655f626173655f73f94a406a7472616a6563746f72798384f90000f9b800f93400f9380084f93c00f90000f90000f9380084f94000f93a00f9b800f934006c7472616a6563746f72795f6d8384f90000f9d4b0f94e40f9524084f93c00f9ce40f90000f9524084f94000f95240f9d240f94e40";
+
+#[test]
+fn plans_carry_metres_beside_nu() {
+    let bytes = ntm_wire::encode_in(&plan(), &frame(), ntm_wire::Written::NuAndMetres).expect("encode");
+    assert_eq!(hex(&bytes), GOLDEN_PLAN_IN_BOTH);
+    let value: ciborium::Value = ciborium::from_reader(bytes.as_slice()).expect("cbor");
+    let twin = value.as_map().and_then(|m| m.iter().find(|(k, _)| k.as_text() == Some("trajectory_m")));
+    let twin: Vec<[f64; 4]> = twin.expect("trajectory_m").1.deserialized().expect("rows");
+    assert_eq!(twin, vec![[0.0, -75.0, 25.0, 50.0], [1.0, -25.0, 0.0, 50.0], [2.0, 50.0, -50.0, 25.0]]);
+    assert_eq!(decode::<Plan>(&bytes, &limits()), Ok(plan()));
+    // The plan of the first wire (no twin) still decodes.
+    assert_eq!(decode::<Plan>(&unhex(GOLDEN_PLAN), &limits()), Ok(plan()));
+}
+
+#[test]
+fn a_request_in_metres_is_answered_in_metres() {
+    let request = cbor(vec![
+        ("v", ciborium::Value::Integer(1.into())),
+        ("starts_m", ciborium::Value::Array(vec![floats(&[-75.0, 25.0, 50.0])])),
+        ("goals_m", ciborium::Value::Array(vec![floats(&[50.0, -50.0, 25.0])])),
+    ]);
+    let (req, frame_in) = ntm_wire::decode_in_frame::<PlanRequest>(&request, &limits()).expect("decodes");
+    assert_eq!((req.starts, req.goals), (vec![[-0.5, 0.25, 0.5]], vec![[0.75, -0.5, 0.25]]));
+    assert_eq!(frame_in, ntm_wire::PositionFrame::SiteMetres);
+    let reply = PlanReply {
+        v: WIRE_VERSION,
+        planner: PlannerKind::Ntm,
+        trajectories: vec![plan().trajectory],
+        valid: vec![true],
+        latency_ms: 3.0,
+        reasons: vec![None],
+    };
+    let bytes = ntm_wire::encode_in(&reply, &frame(), ntm_wire::Written::Metres).expect("encode");
+    let value: ciborium::Value = ciborium::from_reader(bytes.as_slice()).expect("cbor");
+    let keys: Vec<&str> = value.as_map().expect("map").iter().filter_map(|(k, _)| k.as_text()).collect();
+    assert!(keys.contains(&"trajectories_m") && !keys.contains(&"trajectories"), "{keys:?}");
+    assert_eq!(decode::<PlanReply>(&bytes, &limits()), Ok(reply));
+}
+
+#[test]
+fn a_state_in_metres_has_its_velocity_in_metres_per_second() {
+    use ciborium::Value as V;
+    let bytes = cbor(vec![
+        ("v", V::Integer(1.into())),
+        ("agent", V::Text("drone-7".into())),
+        ("seq", V::Integer(1.into())),
+        ("t_s", V::Float(3.0)),
+        ("position_m", floats(&[0.0, 0.0, 30.0])),
+        ("velocity_m_per_s", floats(&[5.0, -2.5, 0.0])),
+        ("mode", V::Text("flying".into())),
+    ]);
+    let s = decode::<AgentState>(&bytes, &limits()).expect("decodes");
+    assert_eq!(s.position, [0.25, 0.0, 0.3]);
+    assert_eq!(s.velocity_nu_per_s, [0.05, -0.025, 0.0]);
 }

@@ -229,7 +229,7 @@ async fn listen_to_plans(session: &zenoh::Session, fleet: &str) -> anyhow::Resul
     let keys = FleetKeys::new(&Id::try_from(fleet)?);
     let heard = Arc::new(Mutex::new(Vec::new()));
     let sub = session.declare_subscriber(keys.plans()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let limits = Limits { bounds: scene().0.bounds };
+    let limits = Limits::of(&scene().0);
     let log = Arc::clone(&heard);
     tokio::spawn(async move {
         while let Ok(s) = sub.recv_async().await {

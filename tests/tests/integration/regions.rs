@@ -102,7 +102,7 @@ async fn a_region_approves_only_motions_clear_of_its_drones() -> anyhow::Result<
     let mission = missions(200, 13, "y").into_iter().find(inside).context("a mission inside region 1")?;
     let drone = mission.id.clone();
     let keys = FleetKeys::new(&Id::try_from("fask")?);
-    let limits = Limits { bounds: scene.bounds };
+    let limits = Limits::of(scene);
     let client = fabric.session().await?;
     let plans = client.declare_subscriber(keys.plan(&drone)).await.z()?;
     let sessions = fabric.sessions(1).await?;

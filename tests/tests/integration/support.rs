@@ -22,6 +22,7 @@ pub static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 pub fn coordinator_config(fleet: &str) -> CoordinatorConfig {
     CoordinatorConfig {
         env: ENV.into(),
+        geo_origin: None,
         fleet: Id::try_from(fleet).expect("fleet id"),
         id: Id::try_from("test-coordinator").expect("id"),
         model: ModelChoice::Bundled,
@@ -78,7 +79,7 @@ pub fn swarm_config(fleet: &str, missions: Vec<Mission>) -> SwarmConfig {
 /// Waits until some drone of `fleet` reports `mode`.
 pub async fn wait_for_mode(session: &zenoh::Session, fleet: &str, mode: AgentMode) -> anyhow::Result<()> {
     let keys = FleetKeys::new(&Id::try_from(fleet)?);
-    let limits = Limits { bounds: scene().0.bounds };
+    let limits = Limits::of(&scene().0);
     let states = session.declare_subscriber(keys.states()).await.z()?;
     within(Duration::from_secs(120), &format!("a drone {mode:?}"), async {
         while let Ok(s) = states.recv_async().await {

@@ -58,7 +58,7 @@ async fn garbage_is_rejected_with_reasons_and_the_coordinator_stays_up() -> anyh
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config("fw"), planner()).await?;
     let keys = FleetKeys::new(&Id::try_from("fw")?);
-    let limits = Limits { bounds: scene().0.bounds };
+    let limits = Limits::of(&scene().0);
     let client = fabric.session().await?;
     let rejections = client.declare_subscriber(keys.rejections()).with(net::queue()).await.z()?;
     let status = client.declare_subscriber(keys.status()).with(net::queue()).await.z()?;
@@ -216,7 +216,7 @@ async fn a_liar_about_the_time_does_not_stall_the_fleet() -> anyhow::Result<()> 
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config(fleet), planner()).await?;
     let keys = FleetKeys::new(&Id::try_from(fleet)?);
-    let limits = Limits { bounds: scene().0.bounds };
+    let limits = Limits::of(&scene().0);
     let liar = fabric.session().await?;
     let rejections = liar.declare_subscriber(keys.rejections()).with(net::queue()).await.z()?;
     let sessions = fabric.sessions(4).await?;
@@ -285,7 +285,7 @@ async fn fuzz(count: usize, seed: u64) -> anyhow::Result<(usize, u64, u64)> {
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config("ffz"), planner()).await?;
     let keys = FleetKeys::new(&Id::try_from("ffz")?);
-    let limits = Limits { bounds: scene().0.bounds };
+    let limits = Limits::of(&scene().0);
     let client = fabric.session().await?;
     let status = client.declare_subscriber(keys.status()).with(net::queue()).await.z()?;
     let m = missions(1, 13, "z");
@@ -422,4 +422,110 @@ async fn a_hundred_thousand_fuzzed_payloads() -> anyhow::Result<()> {
     eprintln!("fuzz: {sent} payloads, RSS {before} KiB → {after} KiB");
     assert!(after as f64 <= before as f64 * 1.10, "memory grew from {before} KiB to {after} KiB");
     Ok(())
+}
+
+/// A client that speaks metres and WGS84 (WIRE.md, *Frames and units*), as one written
+/// from WIRE.md would: its intent gives the start in WGS84 and the goal and trajectory in
+/// site metres; its plan carries `trajectory_m`, which is `trajectory` in metres and ends
+/// at its goal; a plan request in metres is answered in metres only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_in_metres_and_wgs84_is_planned_in_metres() -> anyhow::Result<()> {
+    use ciborium::Value as V;
+    let _serial = SERIAL.lock().await;
+    let geo = ntm_common::site::Wgs84::new(47.397742, 8.545594, 488.0, "test")?;
+    let config = ntm_coordinator::CoordinatorConfig { geo_origin: Some(geo), ..coordinator_config("fsi") };
+    let planner = std::sync::Arc::new(ntm_coordinator::load_planner(&config)?);
+    let (frame, limits) = (planner.scene().site_frame(), Limits::of(planner.scene()));
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, config, planner).await?;
+    let keys = FleetKeys::new(&Id::try_from("fsi")?);
+    let client = fabric.session().await?;
+    let agent = Id::try_from("si-1")?;
+    let plans = client.declare_subscriber(keys.plan(&agent)).with(net::queue()).await.z()?;
+    let rejections = client.declare_subscriber(keys.rejections()).with(net::queue()).await.z()?;
+    let _token = client.liveliness().declare_token(keys.agent_alive(&agent)).await.z()?;
+
+    let m = &missions(1, 21, "si")[0];
+    let metres = |p: Point| frame.site_m_from_nu([p.x, p.y, p.z].map(f64::from));
+    let (start_m, goal_m) = (metres(m.start), metres(m.goal));
+    let start_wgs84 = frame.wgs84_from_site_m(start_m)?.to_array();
+    let floats = |xs: &[f64]| V::Array(xs.iter().map(|&x| V::Float(x)).collect());
+    let row = |t: f64, p: [f64; 3]| floats(&[t, p[0], p[1], p[2]]);
+    let intent = |seq: u64| -> anyhow::Result<Vec<u8>> {
+        let entries: Vec<(&str, V)> = vec![
+            ("v", V::Integer(1.into())),
+            ("agent", V::Text(agent.to_string())),
+            ("seq", V::Integer(seq.into())),
+            ("time_base_s", V::Float(0.0)),
+            ("start_wgs84", floats(&start_wgs84)),
+            ("goal_m", floats(&goal_m)),
+            ("trajectory_m", V::Array(vec![row(0.0, start_m), row(1.0, start_m)])),
+            ("grounded", V::Bool(true)),
+        ];
+        let map = V::Map(entries.into_iter().map(|(k, v)| (V::Text(k.into()), v)).collect());
+        let mut bytes = Vec::new();
+        ciborium::ser::into_writer(&map, &mut bytes)?;
+        Ok(bytes)
+    };
+    // As WIRE.md asks of a client: the intent again every half second until it flies.
+    let intent_pub = net::publisher(&client, keys.intent(&agent), net::Urgency::Data).await?;
+    let mut resend = tokio::time::interval(Duration::from_millis(500));
+    let mut seq = 0;
+    let (plan, twin) = within(Duration::from_secs(60), "a follow plan", async {
+        loop {
+            let sample = tokio::select! {
+                _ = resend.tick() => {
+                    seq += 1;
+                    intent_pub.put(intent(seq)?).await.z()?;
+                    continue;
+                }
+                p = plans.recv_async() => p.z()?,
+                r = rejections.recv_async() => {
+                    let r: Rejection = wire::decode(&r.z()?.payload().to_bytes(), &limits)?;
+                    anyhow::bail!("the intent in metres was rejected: {r:?}");
+                }
+            };
+            let bytes = sample.payload().to_bytes().into_owned();
+            let plan: Plan = wire::decode(&bytes, &limits)?;
+            if plan.action == PlanAction::Follow {
+                let value: V = ciborium::from_reader(bytes.as_slice())?;
+                let twin = value.as_map().and_then(|m| m.iter().find(|(k, _)| k.as_text() == Some("trajectory_m")));
+                let twin: Vec<[f64; 4]> = twin.ok_or_else(|| anyhow::anyhow!("no trajectory_m"))?.1.deserialized()?;
+                return anyhow::Ok((plan, twin));
+            }
+        }
+    })
+    .await??;
+    assert_eq!(plan.trajectory.len(), twin.len());
+    for (nu, m) in plan.trajectory.iter().zip(&twin) {
+        let want = frame.site_m_from_nu([nu[1], nu[2], nu[3]]);
+        assert_eq!(nu[0] as f32, m[0] as f32, "times");
+        for i in 0..3 {
+            assert!((want[i] - m[i + 1]).abs() < 1e-3 * (1.0 + want[i].abs()), "{want:?} vs {m:?}");
+        }
+    }
+    let last = twin.last().expect("rows");
+    assert!((0..3).all(|i| (last[i + 1] - goal_m[i]).abs() < 0.01 * frame.metres_per_unit), "{last:?} vs {goal_m:?}");
+
+    // The plan service, asked in metres, answers in metres only.
+    let request = V::Map(vec![
+        (V::Text("v".into()), V::Integer(1.into())),
+        (V::Text("starts_m".into()), V::Array(vec![floats(&start_m)])),
+        (V::Text("goals_m".into()), V::Array(vec![floats(&goal_m)])),
+    ]);
+    let mut bytes = Vec::new();
+    ciborium::ser::into_writer(&request, &mut bytes)?;
+    let replies = client.get(keys.plan_service()).payload(bytes).timeout(Duration::from_secs(30)).await.z()?;
+    let reply = within(Duration::from_secs(30), "the service's reply", replies.recv_async()).await?.z()?;
+    let ok = reply.result().map_err(|_| anyhow::anyhow!("an error reply to a good request"))?;
+    let raw: V = ciborium::from_reader(ok.payload().to_bytes().as_ref())?;
+    let keys_sent: Vec<&str> =
+        raw.as_map().map(|m| m.iter().filter_map(|(k, _)| k.as_text()).collect()).unwrap_or_default();
+    assert!(keys_sent.contains(&"trajectories_m") && !keys_sent.contains(&"trajectories"), "{keys_sent:?}");
+    let answer: PlanReply = wire::decode(&ok.payload().to_bytes(), &limits)?;
+    assert_eq!(answer.valid, vec![true]);
+
+    coordinator.stop().await?;
+    client.close().await.z()?;
+    fabric.close().await
 }

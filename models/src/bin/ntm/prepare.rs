@@ -158,7 +158,7 @@ fn import(env: &EnvArgs, out: &Path) -> anyhow::Result<(String, Scene)> {
     };
     let mesh = std::path::absolute(path).with_context(|| format!("cannot resolve {path}"))?;
     let manifest = out.join("scene.json");
-    Scene::write_manifest(&manifest, &mesh, options)?;
+    Scene::write_manifest(&manifest, &mesh, options, scene.geo_origin)?;
     let manifest_env = manifest.display().to_string();
     let again = Scene::load(&manifest_env).with_context(|| format!("cannot read back {manifest_env}"))?;
     if again.fingerprint() != scene.fingerprint() {

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use ntm_common::scene::{BUILTIN_SCENES, ImportOptions, SceneSource, Units, UpAxis};
+use ntm_common::site::Wgs84;
 use ntm_common::{ExactSdf, Point, Scene};
 
 /// A scene and, for a mesh file, how to read it.
@@ -24,6 +25,10 @@ pub struct EnvArgs {
     /// file is already in the scene frame and is taken as it is).
     #[arg(long, default_value = "m")]
     pub units: Units,
+    /// Where the site frame's origin lies on Earth: LAT,LON,ALT (degrees, degrees, metres
+    /// above the WGS84 ellipsoid); overrides a manifest's `geo_origin`.
+    #[arg(long, value_name = "LAT,LON,ALT", allow_hyphen_values = true)]
+    pub geo_origin: Option<Wgs84>,
 }
 
 impl EnvArgs {
@@ -32,9 +37,11 @@ impl EnvArgs {
         ImportOptions { up_axis: self.up_axis, units: self.units }
     }
 
-    /// Loads the scene.
+    /// Loads the scene, anchored at `--geo-origin` when given.
     pub fn load(&self) -> anyhow::Result<Scene> {
-        Scene::load_with(&self.env, &self.options()).with_context(|| format!("cannot load scene '{}'", self.env))
+        let scene = Scene::load_with(&self.env, &self.options())
+            .with_context(|| format!("cannot load scene '{}'", self.env))?;
+        Ok(Scene { geo_origin: self.geo_origin.or(scene.geo_origin), ..scene })
     }
 }
 
@@ -142,7 +149,7 @@ fn manifest(env: &EnvArgs, out: &Path) -> anyhow::Result<()> {
     };
     let mesh = std::path::absolute(path).with_context(|| format!("cannot resolve {path}"))?;
     let out_abs = std::path::absolute(out).with_context(|| format!("cannot resolve {}", out.display()))?;
-    Scene::write_manifest(&out_abs, &mesh, options)?;
+    Scene::write_manifest(&out_abs, &mesh, options, scene.geo_origin)?;
     eprintln!("wrote {} (fingerprint {})", out.display(), scene.fingerprint());
     Ok(())
 }
@@ -173,6 +180,8 @@ fn info(env: &EnvArgs, json: bool, maps: bool) -> anyhow::Result<()> {
     let sdf_s = started.elapsed().as_secs_f64();
     let maps = if maps { Some(MapsInfo::build(scene, &sdf)?) } else { None };
     let b = &scene.bounds;
+    let site = scene.site_frame();
+    let corner = |p: Point| [p.x, p.y, p.z].map(f64::from);
     let (normalization, options) = match &scene.source {
         SceneSource::Builtin => (None, None),
         SceneSource::Imported { normalization, options, .. } => (Some(*normalization), Some(*options)),
@@ -186,6 +195,8 @@ fn info(env: &EnvArgs, json: bool, maps: bool) -> anyhow::Result<()> {
             "triangles": scene.mesh.triangles.len(),
             "flyable_volume_nu": { "min": [b.min.x, b.min.y, b.min.z], "max": [b.max.x, b.max.y, b.max.z] },
             "metres_per_unit": scene.metres_per_unit,
+            "site_frame": site,
+            "flyable_volume_site_m": { "min": site.site_m_from_nu(corner(b.min)), "max": site.site_m_from_nu(corner(b.max)) },
             "sign": sdf.sign_source().to_string(),
             "load_s": load_s,
             "sdf_build_s": sdf_s,
@@ -205,6 +216,18 @@ fn info(env: &EnvArgs, json: bool, maps: bool) -> anyhow::Result<()> {
         b.min.x, b.max.x, b.min.y, b.max.y, b.min.z, b.max.z
     );
     println!("scale        {} m per nu", scene.metres_per_unit);
+    let [lo, hi] = [b.min, b.max].map(|p| site.site_m_from_nu(corner(p)).map(|c| format!("{c:.2}")));
+    println!(
+        "site frame   x [{}, {}]  y [{}, {}]  z [{}, {}] m (x east, y north, z up; origin at nu {:?})",
+        lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], site.origin_nu
+    );
+    match site.geo_origin {
+        Some(o) => println!(
+            "geo origin   latitude {} deg, longitude {} deg, {} m above the WGS84 ellipsoid",
+            o.latitude_deg, o.longitude_deg, o.altitude_m
+        ),
+        None => println!("geo origin   none (--geo-origin LAT,LON,ALT, or geo_origin in a manifest)"),
+    }
     if let (Some(n), Some(o)) = (normalization, options) {
         println!("file frame   {} up, units {} (turned to z up, then normalized)", o.up_axis, o.units);
         println!("normalized   p_scene = {} * p_file + {:?}", n.scale, n.translation);
