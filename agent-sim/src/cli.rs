@@ -1,5 +1,6 @@
 //! The binary's flags: `agent-sim [swarm flags]` flies a swarm, `agent-sim monitor`
-//! watches a fleet; both validate into the library's configurations.
+//! watches a fleet, `agent-sim ros-bridge` shows it to ROS 2; each validates into the
+//! library's configuration.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -10,6 +11,7 @@ use ntm_net::ZenohArgs;
 use ntm_wire::{DEFAULT_FLEET, Id};
 
 use crate::monitor::MonitorConfig;
+use crate::ros_bridge::BridgeConfig;
 use crate::swarm::SwarmConfig;
 
 /// `agent-sim --env NAME --agents N ...`: flies N simulated drones over Zenoh.
@@ -29,6 +31,77 @@ pub struct Args {
 pub enum Command {
     /// Watch a fleet's plans, states and status; print a live table; draw what was flown.
     Monitor(MonitorArgs),
+    /// Show a fleet to ROS 2 (rmw_zenoh): plans as nav_msgs/Path, the fleet as
+    /// visualization_msgs/MarkerArray; take goals as geometry_msgs/PoseStamped.
+    RosBridge(RosBridgeArgs),
+}
+
+/// Flags of the ROS 2 bridge.
+#[derive(Clone, Debug, clap::Args)]
+pub struct RosBridgeArgs {
+    /// The scene (for its site frame: metres east-north-up).
+    #[arg(long)]
+    pub env: String,
+    /// The fleet id.
+    #[arg(long, default_value = DEFAULT_FLEET)]
+    pub fleet: String,
+    /// The ROS domain id (ROS_DOMAIN_ID of the ROS 2 side).
+    #[arg(long, default_value_t = 0)]
+    pub domain: u32,
+    /// The topics' namespace: /NS/DRONE/plan, /NS/DRONE/goal_pose, /NS/fleet.
+    #[arg(long, default_value = "ntm")]
+    pub namespace: String,
+    /// The frame_id of every message (the site frame in the ROS side's TF tree).
+    #[arg(long, default_value = "map")]
+    pub frame_id: String,
+    /// Wall ms between two marker arrays of the fleet.
+    #[arg(long, default_value_t = 200)]
+    pub markers_every_ms: u64,
+    /// The id the goal commands name as their sender.
+    #[arg(long, default_value = "ros-bridge")]
+    pub operator: String,
+    /// Stop after this many wall seconds.
+    #[arg(long)]
+    pub timeout_s: Option<f64>,
+    /// Zenoh session flags (default mode: client).
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Whether `s` is one ROS 2 name chunk: `[A-Za-z0-9_]`, not starting with a digit.
+fn ros_chunk(flag: &'static str, s: &str) -> Result<String, InvalidArg> {
+    let ok = s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+        && s.starts_with(|c: char| c.is_ascii_alphabetic() || c == '_');
+    if ok {
+        Ok(s.to_owned())
+    } else {
+        Err(InvalidArg {
+            flag,
+            detail: format!("{s:?} is no ROS name: letters, digits and _, not starting with a digit"),
+        })
+    }
+}
+
+impl TryFrom<&RosBridgeArgs> for BridgeConfig {
+    type Error = InvalidArg;
+    fn try_from(a: &RosBridgeArgs) -> Result<Self, InvalidArg> {
+        if a.domain > 232 {
+            return Err(InvalidArg {
+                flag: "domain",
+                detail: format!("{} is above ROS 2's largest domain id, 232", a.domain),
+            });
+        }
+        Ok(BridgeConfig {
+            fleet: fleet_id(&a.fleet)?,
+            domain: a.domain,
+            namespace: ros_chunk("namespace", &a.namespace)?,
+            frame_id: ros_chunk("frame-id", &a.frame_id)?,
+            markers_every: Duration::from_millis(positive("markers-every-ms", a.markers_every_ms as f64)? as u64),
+            operator: Id::try_from(a.operator.as_str())
+                .map_err(|e| InvalidArg { flag: "operator", detail: e.to_string() })?,
+            timeout: a.timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()?,
+        })
+    }
 }
 
 /// Flags of a swarm.

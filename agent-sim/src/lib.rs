@@ -9,6 +9,8 @@
 //! - [`scenario`]: missions drawn in free space from a seed, or read from a file.
 //! - [`swarm`]: N drones on N sessions on one simulation clock ([`swarm::run`]).
 //! - [`monitor`]: subscribes to a fleet's plans, states and status and prints a table.
+//! - [`ros_bridge`]: the fleet for ROS 2 tools (plans as paths, the fleet as markers) and
+//!   goals from them, as ROS 2's Zenoh middleware speaks ([`ntm_ros2`]).
 //! - [`output`]: the flown trajectories as a file and as a PNG; the report as a file and
 //!   as text (every file written atomically).
 //! - [`cli`]: the binary's flags and their validation.
@@ -17,6 +19,7 @@ pub mod cli;
 pub mod drone;
 pub mod monitor;
 pub mod output;
+pub mod ros_bridge;
 pub mod scenario;
 pub mod swarm;
 pub mod world;

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use ntm_agent_sim::cli::{Args, Command, MonitorArgs, OutputArgs, SwarmArgs, client_by_default};
-use ntm_agent_sim::{monitor, output, scenario, swarm};
+use ntm_agent_sim::cli::{Args, Command, MonitorArgs, OutputArgs, RosBridgeArgs, SwarmArgs, client_by_default};
+use ntm_agent_sim::{monitor, output, ros_bridge, scenario, swarm};
 use ntm_common::{ExactSdf, Scene};
 use ntm_net as net;
 use tokio_util::sync::CancellationToken;
@@ -22,6 +22,7 @@ async fn main() -> ExitCode {
     let args = Args::parse();
     let result = match &args.command {
         Some(Command::Monitor(m)) => run_monitor(m).await.map(|()| true),
+        Some(Command::RosBridge(b)) => run_ros_bridge(b).await.map(|()| true),
         None => run_swarm(&args.swarm).await,
     };
     match result {
@@ -103,5 +104,22 @@ async fn run_monitor(a: &MonitorArgs) -> anyhow::Result<()> {
     session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
     eprintln!("{}", report.table());
     write_outputs(&a.output, &scene, &report.flown)?;
+    Ok(())
+}
+
+async fn run_ros_bridge(a: &RosBridgeArgs) -> anyhow::Result<()> {
+    let config = ros_bridge::BridgeConfig::try_from(a)?;
+    let (scene, _) = load_scene(&a.env)?;
+    let session = net::open(&client_by_default(&a.zenoh)).await.context("opening the Zenoh session")?;
+    eprintln!(
+        "agent-sim: bridging fleet {} to ROS 2 domain {} under /{} (frame {})",
+        config.fleet, config.domain, config.namespace, config.frame_id
+    );
+    let report = ros_bridge::run(&session, &scene, &config, shutdown_on_signal()).await?;
+    session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    eprintln!(
+        "agent-sim: ROS bridge: {} paths, {} marker arrays, {} goals sent ({} refused), {} undecodable ntm payloads",
+        report.paths, report.marker_arrays, report.goals, report.goals_refused, report.undecodable
+    );
     Ok(())
 }

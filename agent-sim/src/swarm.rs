@@ -17,7 +17,8 @@ use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene};
 use ntm_net::{self as net, Urgency};
 use ntm_wire::{
-    self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, Id, Limits, Plan, PlanAction, WireError,
+    self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, GoalCommand, Id, Limits, Plan, PlanAction,
+    WireError,
 };
 use serde::Serialize;
 use tokio::sync::mpsc;
@@ -173,6 +174,8 @@ enum Event {
     Coordinator(String, bool),
     /// A coordinator status.
     Status(Vec<u8>),
+    /// A goal command on drone `.0`'s key.
+    Goal(usize, Vec<u8>),
 }
 
 /// Why the loop ended.
@@ -201,8 +204,25 @@ enum Dropped {
         #[source]
         source: WireError,
     },
-    /// A plan on a drone's key named another drone.
-    #[error("a plan on {drone}'s key names {named}")]
+    /// A goal command on a drone's key did not decode.
+    #[error("a goal command for {drone} does not decode")]
+    BadGoal {
+        /// The drone whose key it came on.
+        drone: Id,
+        /// Why.
+        #[source]
+        source: WireError,
+    },
+    /// A goal command the drone does not take.
+    #[error("{drone} refused a goal command: {why}")]
+    GoalRefused {
+        /// The drone.
+        drone: Id,
+        /// Why.
+        why: String,
+    },
+    /// A plan or goal command on a drone's key named another drone.
+    #[error("a message on {drone}'s key names {named}")]
     WrongAgent {
         /// The drone whose key it came on.
         drone: Id,
@@ -227,6 +247,8 @@ struct Link<'a> {
     state: zenoh::pubsub::Publisher<'static>,
     /// Held only to stay subscribed: its callback feeds the loop's channel.
     _plans: zenoh::pubsub::Subscriber<()>,
+    /// Its goal commands, the same way.
+    _goals: zenoh::pubsub::Subscriber<()>,
 }
 
 /// One simulated drone: the drone itself, its link, and what the swarm tracks about it.
@@ -254,6 +276,8 @@ struct SimDrone<'a> {
     first_planned: bool,
     /// Its flown trajectory `[t_s, x, y, z]` (mission s, nu), every `RECORD_EVERY_S`.
     flown: Vec<[f32; 4]>,
+    /// The `seq` of the last goal command it took (0: none).
+    goal_seq: u64,
 }
 
 impl SimDrone<'_> {
@@ -339,11 +363,18 @@ async fn connect<'a>(
     let mut drones = Vec::with_capacity(sessions.len());
     for (i, (session, m)) in sessions.iter().zip(&config.missions).enumerate() {
         let drone = Drone::new(m.id.clone(), m.start, m.goal, config.max_speed_nu_per_s);
-        let tx = tx.clone();
+        let to_loop = tx.clone();
         let plans = session
             .declare_subscriber(keys.plan(&drone.id))
             .callback(move |sample| {
-                let _ = tx.send(Event::Plan(i, Instant::now(), sample.payload().to_bytes().into_owned()));
+                let _ = to_loop.send(Event::Plan(i, Instant::now(), sample.payload().to_bytes().into_owned()));
+            })
+            .await?;
+        let to_loop = tx.clone();
+        let goals = session
+            .declare_subscriber(keys.goal(&drone.id))
+            .callback(move |sample| {
+                let _ = to_loop.send(Event::Goal(i, sample.payload().to_bytes().into_owned()));
             })
             .await?;
         let link = Link {
@@ -352,6 +383,7 @@ async fn connect<'a>(
             intent: net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?,
             state: net::publisher(session, keys.state(&drone.id), Urgency::Data).await?,
             _plans: plans,
+            _goals: goals,
         };
         drones.push(SimDrone {
             flown: vec![[0.0, drone.start.x, drone.start.y, drone.start.z]],
@@ -364,6 +396,7 @@ async fn connect<'a>(
             requests: BTreeMap::new(),
             first_intent_at: None,
             first_planned: false,
+            goal_seq: 0,
         });
     }
     Ok(drones)
@@ -487,6 +520,7 @@ impl<'a> Swarm<'a> {
                 Ok(())
             }
             Some(Event::Status(bytes)) => self.on_status(&bytes),
+            Some(Event::Goal(i, bytes)) => self.on_goal(i, &bytes).await,
         };
         if let Err(e) = handled {
             // Debug level: a flood of bad payloads must not flood the log.
@@ -526,6 +560,37 @@ impl<'a> Swarm<'a> {
         if d.in_fleet() && d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
         }
+        Ok(())
+    }
+
+    /// A goal command for drone `i`: a drone still on its mission takes a newer one whose
+    /// goal is clear of the obstacles (twice the safety distance: the coordinator refuses
+    /// a goal within its safety distance and tracking margin) and announces it at once.
+    async fn on_goal(&mut self, i: usize, bytes: &[u8]) -> Result<(), Dropped> {
+        let d = &mut self.drones[i];
+        let command = match wire::decode::<GoalCommand>(bytes, &self.limits) {
+            Ok(c) if c.agent == d.drone.id => c,
+            Ok(c) => return Err(Dropped::WrongAgent { drone: d.drone.id.clone(), named: c.agent }),
+            Err(source) => return Err(Dropped::BadGoal { drone: d.drone.id.clone(), source }),
+        };
+        let goal = wire::to_point(&command.goal);
+        let clearance_nu = self.world.sdf().distance(&goal);
+        let refused = if command.seq <= d.goal_seq {
+            Some("not newer than the last one taken".to_owned())
+        } else if !d.in_fleet() || !d.drone.on_mission() {
+            Some("the drone is not on a mission".to_owned())
+        } else if clearance_nu < 2.0 * self.config.thresholds.safety_distance_nu {
+            Some(format!("the goal is {clearance_nu:.4} nu from an obstacle"))
+        } else {
+            None
+        };
+        if let Some(why) = refused {
+            return Err(Dropped::GoalRefused { drone: d.drone.id.clone(), why });
+        }
+        tracing::info!(drone = %d.drone.id, operator = ?command.operator.map(String::from), goal = ?command.goal, "new goal");
+        d.goal_seq = command.seq;
+        d.drone.goal = goal;
+        d.publish_intent(self.clock.at(Instant::now())).await;
         Ok(())
     }
 

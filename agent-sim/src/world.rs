@@ -42,6 +42,11 @@ pub struct CollisionMonitor<'a> {
 }
 
 impl<'a> CollisionMonitor<'a> {
+    /// The scene's signed distance the checks use.
+    pub fn sdf(&self) -> &ExactSdf {
+        self.sdf
+    }
+
     /// A monitor of the scene `sdf` within `bounds`, with the metrics' thresholds.
     pub fn new(sdf: &'a ExactSdf, bounds: Bounds, thresholds: Thresholds) -> Self {
         Self { sdf, bounds, thresholds, env_hit: BTreeSet::new(), pair_hit: BTreeSet::new(), collisions: Vec::new() }

@@ -381,10 +381,12 @@ fn coordinator_grants(keys: &FleetKeys) -> Grants {
 fn agent_grants(keys: &FleetKeys, id: &Id) -> Grants {
     use Message::*;
     let mut g = Grants::new(format!("agent {id}"), keys);
+    // Its goal key too, though no role may send goal commands yet: on this profile a
+    // drone's goal changes only with its own mission.
     g.send(&[Put], &[keys.intent(id), keys.state(id)])
         .send(&[LivelinessToken], &[keys.agent_alive(id)])
-        .send(&[DeclareSubscriber], &[keys.plan(id), keys.status()])
-        .receive(&[Put], &[keys.plan(id), keys.status()])
+        .send(&[DeclareSubscriber], &[keys.plan(id), keys.status(), keys.goal(id)])
+        .receive(&[Put], &[keys.plan(id), keys.status(), keys.goal(id)])
         .send(&[DeclareLivelinessSubscriber, LivelinessQuery], &[keys.coordinators_alive()])
         .receive(&[LivelinessToken], &[keys.coordinators_alive()]);
     g

@@ -5,6 +5,7 @@
 //! | `ntm/v1/<fleet>/agent/<agent>/intent` | [`crate::AgentIntent`] | agent |
 //! | `ntm/v1/<fleet>/agent/<agent>/state` | [`crate::AgentState`] | agent |
 //! | `ntm/v1/<fleet>/agent/<agent>/plan` | [`crate::Plan`] | coordinator |
+//! | `ntm/v1/<fleet>/agent/<agent>/goal` | [`crate::GoalCommand`] | an operator (the ROS bridge) |
 //! | `ntm/v1/<fleet>/coordinator/status` | [`crate::CoordinatorStatus`] | coordinator |
 //! | `ntm/v1/<fleet>/coordinator/rejection` | [`crate::Rejection`] | coordinator |
 //! | `ntm/v1/<fleet>/coordinator/plan_service` | query: [`crate::PlanRequest`] → [`crate::PlanReply`] | coordinator (queryable) |
@@ -80,6 +81,14 @@ impl FleetKeys {
     /// Every agent's plan: `ntm/v1/<fleet>/agent/*/plan`
     pub fn plans(&self) -> String {
         format!("{}/agent/*/plan", self.root)
+    }
+    /// `ntm/v1/<fleet>/agent/<agent>/goal`
+    pub fn goal(&self, agent: &Id) -> String {
+        format!("{}/agent/{agent}/goal", self.root)
+    }
+    /// Every agent's goal commands: `ntm/v1/<fleet>/agent/*/goal`
+    pub fn goals(&self) -> String {
+        format!("{}/agent/*/goal", self.root)
     }
     /// `ntm/v1/<fleet>/coordinator/status`
     pub fn status(&self) -> String {

@@ -550,3 +550,31 @@ impl WireMessage for PlanReply {
         Ok(())
     }
 }
+
+/// An operator's command to an agent: fly to `goal` instead (the agent announces it in its
+/// next intent, and the coordinator plans it there). Key: [`crate::FleetKeys::goal`]. An
+/// agent takes a command whose `seq` is above the last it took, and ignores the others; an
+/// agent that has arrived (landed) takes none.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GoalCommand {
+    /// Wire version.
+    pub v: u16,
+    /// The agent; must match the key's agent chunk.
+    pub agent: Id,
+    /// Increases with every command its sender sends to this agent.
+    pub seq: u64,
+    /// The new goal (scene frame, nu; or its twins `goal_m`, `goal_wgs84`).
+    #[serde(deserialize_with = "lenient::point")]
+    pub goal: [f64; 3],
+    /// Who sent it (for the agent's log), if it says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operator: Option<Id>,
+}
+
+impl WireMessage for GoalCommand {
+    const KIND: &'static str = "goal command";
+    const SITE_KEYS: &'static [SiteKey] = &[SiteKey::point("goal", "goal_m", "goal_wgs84")];
+    fn validate(&self, limits: &Limits) -> Result<(), WireError> {
+        check_point("goal", &self.goal, &limits.bounds)
+    }
+}

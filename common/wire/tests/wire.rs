@@ -311,6 +311,13 @@ fn every_message_round_trips() {
     }
     round(intent());
     round(plan());
+    round(ntm_wire::GoalCommand {
+        v: WIRE_VERSION,
+        agent: id("drone-7"),
+        seq: 4,
+        goal: [0.5, 0.5, 0.25],
+        operator: Some(id("ros-bridge")),
+    });
     round(AgentState {
         v: 1,
         agent: id("a1"),
@@ -674,4 +681,27 @@ fn a_state_in_metres_has_its_velocity_in_metres_per_second() {
     let s = decode::<AgentState>(&bytes, &limits()).expect("decodes");
     assert_eq!(s.position, [0.25, 0.0, 0.3]);
     assert_eq!(s.velocity_nu_per_s, [0.05, -0.025, 0.0]);
+}
+
+#[test]
+fn a_goal_command_in_metres() {
+    use ciborium::Value as V;
+    let bytes = cbor(vec![
+        ("v", V::Integer(1.into())),
+        ("agent", V::Text("drone-7".into())),
+        ("seq", V::Integer(2.into())),
+        ("goal_m", floats(&[25.0, 50.0, 40.0])),
+    ]);
+    let g = decode::<ntm_wire::GoalCommand>(&bytes, &limits()).expect("decodes");
+    assert_eq!(g.goal, [0.5, 0.5, 0.4]);
+    let high = cbor(vec![
+        ("v", V::Integer(1.into())),
+        ("agent", V::Text("drone-7".into())),
+        ("seq", V::Integer(3.into())),
+        ("goal_m", floats(&[25.0, 50.0, 400.0])),
+    ]);
+    assert_eq!(
+        decode::<ntm_wire::GoalCommand>(&high, &limits()).map_err(|e| e.reason()),
+        Err(RejectReason::OutOfBounds)
+    );
 }

@@ -24,5 +24,8 @@ mod regions;
 /// The secured profile: mTLS and per-identity access control at the router.
 mod secure;
 
+/// The ROS 2 bridge: plans as ROS paths, goals from ROS.
+mod ros;
+
 /// Shared by the fabric and wire tests.
 mod support;

@@ -1,4 +1,5 @@
-//! The workspace's shape: crate dependencies point one way (geometry ← wire ← net;
+//! The workspace's shape: crate dependencies point one way (geometry ← wire ← net; ros2
+//! alone;
 //! geometry ← planning ← network; geometry ← render; the offline tools, the coordinator
 //! and the simulator on top, each with only the concerns it uses; `tests` above all), no
 //! binary crate depends on another, and each crate's normal dependencies, followed to the
@@ -22,13 +23,15 @@ fn crate_dependencies_point_one_way() {
         ("ntm-common", &[][..]),
         ("ntm-wire", &["ntm-common"][..]),
         ("ntm-net", &["ntm-common", "ntm-wire"][..]),
+        // ROS 2's contract knows nothing of ntm's.
+        ("ntm-ros2", &[][..]),
         ("ntm-planning", &["ntm-common"][..]),
         ("ntm-network", &["ntm-common", "ntm-planning"][..]),
         ("ntm-render", &["ntm-common"][..]),
         ("ntm-models", &["ntm-common", "ntm-planning", "ntm-network", "ntm-render"][..]),
         ("ntm-coordinator", &["ntm-common", "ntm-wire", "ntm-net", "ntm-planning", "ntm-network"][..]),
-        ("ntm-agent-sim", &["ntm-common", "ntm-wire", "ntm-net", "ntm-render"][..]),
-        ("ntm-tests", &["ntm-common", "ntm-wire", "ntm-net", "ntm-coordinator", "ntm-agent-sim"][..]),
+        ("ntm-agent-sim", &["ntm-common", "ntm-wire", "ntm-net", "ntm-render", "ntm-ros2"][..]),
+        ("ntm-tests", &["ntm-common", "ntm-wire", "ntm-net", "ntm-ros2", "ntm-coordinator", "ntm-agent-sim"][..]),
     ]);
     assert_eq!(ours, allowed.keys().map(|k| k.to_string()).collect::<BTreeSet<_>>(), "the workspace's crates");
     for p in packages {
@@ -91,6 +94,8 @@ fn each_crate_pulls_in_only_what_its_concern_needs() {
         // Geometry and the wire contract: no network stack, no runtime, no CLI.
         ("ntm-common", &["zenoh", "tokio", "clap"]),
         ("ntm-wire", &["zenoh", "tokio", "clap", "candle-core"]),
+        // ROS 2's messages and keys: Zenoh's types, no planning, no CLI.
+        ("ntm-ros2", &["clap", "candle-core", "ntm-common", "ntm-planning"]),
         // Planning and pictures: geometry and arithmetic only.
         ("ntm-planning", &["zenoh", "tokio", "clap", "candle-core", "plotters"]),
         ("ntm-render", &["zenoh", "tokio", "clap", "candle-core"]),
