@@ -208,6 +208,11 @@ pub fn to_scene_frame(
 ) -> Result<PositionFrame, WireError> {
     let mut used = PositionFrame::SceneNu;
     for key in keys {
+        // Most messages give nu alone: nothing to convert or compare.
+        let twins = [Some(key.metres), key.wgs84];
+        if !twins.iter().flatten().any(|name| entries.iter().any(|(k, _)| k.as_text() == Some(name))) {
+            continue;
+        }
         let mut forms = Vec::new();
         for (form, name) in [(Form::Nu, Some(key.nu)), (Form::Metres, Some(key.metres)), (Form::Wgs84, key.wgs84)] {
             let Some(name) = name else { continue };
