@@ -6,7 +6,7 @@
 //!   stamped with the mission-clock time it is reached.
 //! - The fleet, as `visualization_msgs/msg/MarkerArray` on `/<ns>/fleet`, a few times a
 //!   second: per drone a sphere where it is, its plan's remainder as a line strip and its
-//!   id as text (ids per drone, kept; an arrived drone's markers are deleted).
+//!   id as text (ids per drone, kept; an arrived drone's markers are deleted, once).
 //! - Goals, as `geometry_msgs/msg/PoseStamped` on `/<ns>/<drone>/goal_pose` (RViz's
 //!   "2D Goal Pose" tool publishes one): turned into a [`GoalCommand`] for that drone.
 //!   A goal at or below the ground (a 2D goal) keeps the drone's present height.
@@ -163,6 +163,8 @@ struct Drone {
     plan_m: Vec<[f64; 4]>,
     /// The last goal command's `seq`.
     goal_seq: u64,
+    /// Whether its markers were deleted (it arrived): nothing more is sent for it.
+    markers_deleted: bool,
 }
 
 /// The bridge's state.
@@ -258,6 +260,7 @@ impl<'s> Bridge<'s> {
             mode: AgentMode::Waiting,
             plan_m: Vec::new(),
             goal_seq: 0,
+            markers_deleted: false,
         };
         self.drones.insert(agent.clone(), drone);
         Ok(())
@@ -359,7 +362,8 @@ impl<'s> Bridge<'s> {
         }
         let header = msgs::Header { stamp: msgs::Time::from_secs(self.now_s), frame_id: self.config.frame_id.clone() };
         let mut markers = Vec::with_capacity(3 * self.drones.len());
-        for (id, d) in &self.drones {
+        let size = 0.03 * self.frame.metres_per_unit; // the drones' separation, about
+        for (id, d) in self.drones.iter_mut().filter(|(_, d)| !d.markers_deleted) {
             let marker = |offset: i32, kind: i32| Marker {
                 header: header.clone(),
                 ns: "ntm".into(),
@@ -369,7 +373,6 @@ impl<'s> Bridge<'s> {
                 ..Marker::default()
             };
             let Some(at) = d.position_m else { continue };
-            let size = 0.03 * self.frame.metres_per_unit; // the drones' separation, about
             let colour = match d.mode {
                 AgentMode::Flying => msgs::ColorRgba { r: 0.1, g: 0.6, b: 1.0, a: 1.0 },
                 AgentMode::Holding => msgs::ColorRgba { r: 1.0, g: 0.6, b: 0.0, a: 1.0 },
@@ -402,6 +405,9 @@ impl<'s> Bridge<'s> {
                 text: id.to_string(),
                 ..marker(2, Marker::TEXT_VIEW_FACING)
             });
+            // Deleted once: the topic is reliable, and a viewer that comes later never
+            // had them.
+            d.markers_deleted = d.mode == AgentMode::Arrived;
         }
         if self.fleet_pub.put(&MarkerArray { markers }).await {
             self.report.marker_arrays += 1;
