@@ -13,6 +13,7 @@ use ntm_wire::{DEFAULT_FLEET, Id};
 use crate::monitor::MonitorConfig;
 use crate::ros_bridge::BridgeConfig;
 use crate::swarm::SwarmConfig;
+use crate::view::{DEFAULT_VIEWER_URL, RerunTargets};
 
 /// `agent-sim --env NAME --agents N ...`: flies N simulated drones over Zenoh.
 #[derive(Clone, Debug, clap::Parser)]
@@ -201,6 +202,14 @@ pub struct MonitorArgs {
     /// Where to write what was flown.
     #[command(flatten)]
     pub output: OutputArgs,
+    /// Stream the 3D view to a Rerun viewer at this gRPC URL; without a value, the viewer
+    /// on this machine (rerun+http://127.0.0.1:9876/proxy). Needs the `rerun` feature.
+    #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = DEFAULT_VIEWER_URL)]
+    pub rerun_connect: Option<String>,
+    /// Write the 3D view as a Rerun recording (.rrd), to open later with `rerun FILE`.
+    /// Needs the `rerun` feature.
+    #[arg(long, value_name = "FILE")]
+    pub rerun_save: Option<PathBuf>,
     /// Zenoh session flags (default mode: client).
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -246,6 +255,20 @@ impl TryFrom<&MonitorArgs> for MonitorConfig {
             every: Duration::from_millis(positive("every-ms", a.every_ms as f64)? as u64),
             until_arrived: a.until_arrived,
             timeout: a.timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()?,
+            rerun: rerun_targets(a)?,
         })
     }
+}
+
+/// The monitor's Rerun targets; refused in a build without the `rerun` feature.
+fn rerun_targets(a: &MonitorArgs) -> Result<RerunTargets, InvalidArg> {
+    let targets = RerunTargets { connect: a.rerun_connect.clone(), save: a.rerun_save.clone() };
+    if targets.any() && !cfg!(feature = "rerun") {
+        let flag = if a.rerun_connect.is_some() { "rerun-connect" } else { "rerun-save" };
+        let detail = "this agent-sim was built without the 3D view: build it with \
+                      `cargo build --release -p ntm-agent-sim --features rerun`"
+            .to_string();
+        return Err(InvalidArg { flag, detail });
+    }
+    Ok(targets)
 }

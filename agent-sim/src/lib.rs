@@ -9,6 +9,9 @@
 //! - [`scenario`]: missions drawn in free space from a seed, or read from a file.
 //! - [`swarm`]: N drones on N sessions on one simulation clock ([`swarm::run`]).
 //! - [`monitor`]: subscribes to a fleet's plans, states and status and prints a table.
+//! - [`view`]: what the 3D view shows of a mission (scene, drones, plans, what was
+//!   flown, events, round figures), in site metres; shown in Rerun with the `rerun`
+//!   feature (`view::rerun_sink`).
 //! - [`ros_bridge`]: the fleet for ROS 2 tools (plans as paths, the fleet as markers) and
 //!   goals from them, as ROS 2's Zenoh middleware speaks ([`ntm_ros2`]).
 //! - [`output`]: the flown trajectories as a file and as a PNG; the report as a file and
@@ -22,6 +25,7 @@ pub mod output;
 pub mod ros_bridge;
 pub mod scenario;
 pub mod swarm;
+pub mod view;
 pub mod world;
 
 use std::path::PathBuf;

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use ntm_agent_sim::cli::{Args, Command, MonitorArgs, OutputArgs, RosBridgeArgs, SwarmArgs, client_by_default};
+use ntm_agent_sim::view::{RerunTargets, View};
 use ntm_agent_sim::{monitor, output, ros_bridge, scenario, swarm};
 use ntm_common::{ExactSdf, Scene};
 use ntm_net as net;
@@ -98,13 +99,35 @@ fn write_outputs(out: &OutputArgs, scene: &Scene, flown: &[(ntm_wire::Id, Vec<[f
 
 async fn run_monitor(a: &MonitorArgs) -> anyhow::Result<()> {
     let config = monitor::MonitorConfig::try_from(a)?;
-    let (scene, _) = load_scene(&a.env)?;
+    let (scene, sdf) = load_scene(&a.env)?;
+    let view = view(&config.rerun, &scene, sdf)?;
     let session = net::open(&client_by_default(&a.zenoh)).await.context("opening the Zenoh session")?;
-    let report = monitor::run(&session, &scene, &config, shutdown_on_signal()).await?;
+    let report = monitor::run(&session, &scene, &config, view, shutdown_on_signal()).await?;
     session.close().await.map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
     eprintln!("{}", report.table());
     write_outputs(&a.output, &scene, &report.flown)?;
     Ok(())
+}
+
+/// The monitor's 3D view in Rerun, when targets were given.
+#[cfg(feature = "rerun")]
+fn view(targets: &RerunTargets, scene: &Scene, sdf: ExactSdf) -> anyhow::Result<Option<View>> {
+    if !targets.any() {
+        return Ok(None);
+    }
+    // Rerun's gRPC client brings rustls with aws-lc-rs beside Zenoh's ring: with two
+    // providers rustls cannot pick one by itself, so pick aws-lc-rs, rustls' own default.
+    // An error means one is installed already, which is as good.
+    let _ = rustls::crypto::aws_lc_rs::default_provider().install_default();
+    let sink = ntm_agent_sim::view::rerun_sink::RerunSink::new(targets).context("starting the 3D view")?;
+    let thresholds = ntm_common::metrics::Thresholds::default();
+    Ok(Some(View::new(scene, sdf, thresholds, Box::new(sink))))
+}
+
+/// Without the `rerun` feature there is no view (the flags were refused already).
+#[cfg(not(feature = "rerun"))]
+fn view(_: &RerunTargets, _: &Scene, _: ExactSdf) -> anyhow::Result<Option<View>> {
+    Ok(None)
 }
 
 async fn run_ros_bridge(a: &RosBridgeArgs) -> anyhow::Result<()> {

@@ -14,6 +14,7 @@ use tokio_util::sync::CancellationToken;
 use zenoh::sample::Sample;
 
 use crate::SimError;
+use crate::view::{RerunTargets, View};
 
 /// A validated monitor configuration.
 #[derive(Clone, Debug)]
@@ -26,6 +27,8 @@ pub struct MonitorConfig {
     pub until_arrived: Option<usize>,
     /// Stop after this wall time.
     pub timeout: Option<Duration>,
+    /// Where the 3D view goes (none: no view); the caller builds the [`View`] from it.
+    pub rerun: RerunTargets,
 }
 
 /// What the monitor saw.
@@ -83,12 +86,14 @@ impl MonitorReport {
 }
 
 /// Watches the fleet of `config` on `session` until `shutdown`, the arrival count or
-/// the timeout; prints the table to stderr every `config.every`. A payload that does not
-/// decode is counted and dropped; a subscriber that closes ends the watch.
+/// the timeout; prints the table to stderr every `config.every` and shows everything it
+/// sees in `view`, if given. A payload that does not decode is counted and dropped; a
+/// subscriber that closes ends the watch.
 pub async fn run(
     session: &zenoh::Session,
     scene: &Scene,
     config: &MonitorConfig,
+    view: Option<View>,
     shutdown: CancellationToken,
 ) -> Result<MonitorReport, SimError> {
     let keys = FleetKeys::new(&config.fleet);
@@ -96,7 +101,7 @@ pub async fn run(
     let plans = session.declare_subscriber(keys.plans()).with(net::queue()).await?;
     let status = session.declare_subscriber(keys.status()).with(net::queue()).await?;
     let rejections = session.declare_subscriber(keys.rejections()).with(net::queue()).await?;
-    let mut watch = Watch::new(scene);
+    let mut watch = Watch::new(scene, view);
     let started = Instant::now();
     let mut ticker = tokio::time::interval(config.every);
     loop {
@@ -123,11 +128,13 @@ struct Watch {
     report: MonitorReport,
     /// Per drone, its reported positions so far (sorted by id for the report).
     flown: BTreeMap<Id, Vec<[f32; 4]>>,
+    /// The 3D view, when one was asked for.
+    view: Option<View>,
 }
 
 impl Watch {
-    fn new(scene: &Scene) -> Self {
-        Self { limits: Limits::of(scene), report: MonitorReport::default(), flown: BTreeMap::new() }
+    fn new(scene: &Scene, view: Option<View>) -> Self {
+        Self { limits: Limits::of(scene), report: MonitorReport::default(), flown: BTreeMap::new(), view }
     }
 
     /// Decodes a received sample and hands it to `handle`; counts what does not decode.
@@ -143,6 +150,9 @@ impl Watch {
 
     /// A drone's state: its mode, and a point of what it flew (in time order only).
     fn on_state(&mut self, st: AgentState) {
+        if let Some(v) = &mut self.view {
+            v.on_state(&st);
+        }
         self.report.modes.insert(st.agent.clone(), st.mode);
         let rows = self.flown.entry(st.agent).or_default();
         let t = st.t_s as f32;
@@ -151,22 +161,34 @@ impl Watch {
         }
     }
 
-    fn on_plan(&mut self, _: Plan) {
+    fn on_plan(&mut self, plan: Plan) {
+        if let Some(v) = &mut self.view {
+            v.on_plan(&plan);
+        }
         self.report.plans += 1;
     }
 
     fn on_status(&mut self, st: CoordinatorStatus) {
+        if let Some(v) = &mut self.view {
+            v.on_status(&st);
+        }
         self.report.planning_rounds += u64::from(st.planned > 0);
         self.report.last_status = Some(st);
     }
 
     fn on_rejection(&mut self, r: Rejection) {
+        if let Some(v) = &mut self.view {
+            v.on_rejection(&r);
+        }
         self.report.rejections += 1;
         eprintln!("rejected {} ({:?}): {}", r.key, r.reason, r.detail);
     }
 
     /// Prints the table; ends the watch once enough drones arrived or time is up.
-    fn on_tick(&self, config: &MonitorConfig, started: Instant) -> ControlFlow<()> {
+    fn on_tick(&mut self, config: &MonitorConfig, started: Instant) -> ControlFlow<()> {
+        if let Some(v) = &mut self.view {
+            v.on_tick();
+        }
         eprintln!("{}", self.report.table());
         if config.until_arrived.is_some_and(|n| self.report.arrived() >= n)
             || config.timeout.is_some_and(|t| started.elapsed() >= t)
@@ -178,6 +200,9 @@ impl Watch {
     }
 
     fn finish(mut self) -> MonitorReport {
+        if let Some(v) = self.view.take() {
+            v.finish();
+        }
         self.report.flown = self.flown.into_iter().collect();
         self.report
     }

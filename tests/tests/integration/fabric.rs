@@ -2,11 +2,15 @@
 //! router in this process. Every drone must arrive with zero collisions by the
 //! simulator's own continuous check, and no plan may be lost.
 
+use std::collections::BTreeSet;
 use std::time::Duration;
 
 use ntm_agent_sim::SimError;
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
+use ntm_agent_sim::view::{EventKind, Recorded, RerunTargets, View, ViewRecord};
+use ntm_common::ExactSdf;
+use ntm_common::metrics::Thresholds;
 use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
 use ntm_wire::{AgentMode, Id};
 use tokio_util::sync::CancellationToken;
@@ -35,6 +39,32 @@ pub(crate) async fn fly(sessions: &[zenoh::Session], config: &swarm::SwarmConfig
     .await??;
     assert_clean(&report);
     Ok(report)
+}
+
+/// The monitor's 3D view showed the mission it watched: the scene once, every drone it
+/// saw, a plan update for each plan but `keep_last`, an arrival event per arrival, what
+/// each flew, and no collision (the swarm had none).
+fn assert_view_shows(records: &[ViewRecord], seen: &monitor::MonitorReport, flown: &SwarmReport) {
+    let scenes = records.iter().filter(|r| matches!(r, ViewRecord::Scene { .. })).count();
+    assert_eq!(scenes, 1);
+    assert!(matches!(records.first(), Some(ViewRecord::Scene { .. })), "the scene comes first");
+    // The distinct drones of the records `pick` picks.
+    let distinct = |pick: fn(&ViewRecord) -> Option<&Id>| records.iter().filter_map(pick).collect::<BTreeSet<&Id>>();
+    let drones = distinct(|r| if let ViewRecord::Drone { agent, .. } = r { Some(agent) } else { None });
+    assert_eq!(drones, seen.modes.keys().collect(), "the view shows the drones the monitor saw");
+    let plans = records.iter().filter(|r| matches!(r, ViewRecord::Plan { .. })).count() as u64;
+    assert!(plans > 0 && plans <= seen.plans, "{plans} plan updates of {} plans", seen.plans);
+    let event =
+        |k: EventKind| records.iter().filter(|r| matches!(r, ViewRecord::Event { kind, .. } if *kind == k)).count();
+    assert_eq!(event(EventKind::Arrival), 20);
+    let faults: Vec<&ViewRecord> =
+        records.iter().filter(|r| matches!(r, ViewRecord::Event { kind, .. } if kind.is_fault())).collect();
+    assert!(faults.is_empty(), "the swarm had no collision and nothing was rejected: {faults:?}");
+    let flew = distinct(|r| if let ViewRecord::Flown { agent, .. } = r { Some(agent) } else { None });
+    assert!(flew.len() >= 20, "what {} drones flew", flew.len());
+    // Times are the mission clock's: never past the end of the mission.
+    let last_t_s = records.iter().filter_map(|r| if let ViewRecord::Drone { t_s, .. } = r { Some(*t_s) } else { None });
+    assert!(last_t_s.fold(0.0, f64::max) <= flown.mission_s + 1.0);
 }
 
 /// A swarm flying in the background: its report, and its sessions back, when it ends.
@@ -78,17 +108,21 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
     let sessions = fabric.sessions(24).await?;
     let (scene, _) = scene();
-    // A monitor watches the same fleet until twenty drones have arrived.
+    // A monitor watches the same fleet until twenty drones have arrived, with its 3D view
+    // kept as a list.
     let monitor_session = fabric.session().await?;
     let watch = MonitorConfig {
         fleet: Id::try_from("fjl")?,
         every: Duration::from_millis(100),
         until_arrived: Some(20),
         timeout: Some(Duration::from_secs(300)),
+        rerun: RerunTargets::default(),
     };
+    let recorded = Recorded::default();
+    let view = View::new(scene, ExactSdf::new(&scene.mesh)?, Thresholds::default(), Box::new(recorded.clone()));
     let monitor = {
         let session = monitor_session.clone();
-        tokio::spawn(async move { monitor::run(&session, scene, &watch, CancellationToken::new()).await })
+        tokio::spawn(async move { monitor::run(&session, scene, &watch, Some(view), CancellationToken::new()).await })
     };
     let report = fly(&sessions, &config).await?;
     assert_eq!((report.arrived, report.departed), (20, 4));
@@ -97,6 +131,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     assert_eq!(arrived, 20, "the monitor saw every arrival: {}", seen.table());
     assert!(seen.planning_rounds > 0 && seen.plans >= report.plans_received, "{}", seen.table());
     assert!(seen.flown.len() >= 20 && seen.flown.iter().all(|(_, rows)| !rows.is_empty()));
+    assert_view_shows(&recorded.records(), &seen, &report);
     monitor_session.close().await.z()?;
     coordinator.stop().await?;
     close_all(sessions).await?;

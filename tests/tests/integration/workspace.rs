@@ -3,7 +3,8 @@
 //! geometry ← planning ← network; geometry ← render; the offline tools, the coordinator
 //! and the simulator on top, each with only the concerns it uses; `tests` above all), no
 //! binary crate depends on another, and each crate's normal dependencies, followed to the
-//! end, hold only what its concern needs.
+//! end, hold only what its concern needs; the README names the viewer version the pinned
+//! Rerun crate speaks.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -103,10 +104,11 @@ fn each_crate_pulls_in_only_what_its_concern_needs() {
         ("ntm-network", &["zenoh", "tokio", "clap", "plotters", "indicatif", "ntm-models"]),
         // The offline tools never talk to the network.
         ("ntm-models", &["zenoh", "tokio"]),
-        // The coordinator plans and runs models: no plotting, progress bars or training.
-        ("ntm-coordinator", &["plotters", "indicatif", "ntm-models", "ntm-render"]),
-        // The simulator flies and draws: no neural network, no planning.
-        ("ntm-agent-sim", &["candle-core", "candle-nn", "ntm-network", "ntm-planning", "ntm-models"]),
+        // The coordinator plans and runs models: no plotting, progress bars, training or viewer.
+        ("ntm-coordinator", &["plotters", "indicatif", "ntm-models", "ntm-render", "rerun"]),
+        // The simulator flies and draws: no neural network, no planning; its 3D view (Rerun)
+        // only with the `rerun` feature, off by default.
+        ("ntm-agent-sim", &["candle-core", "candle-nn", "ntm-network", "ntm-planning", "ntm-models", "rerun"]),
     ];
     for (krate, banned) in forbidden {
         let closure = normal_closure(&meta, krate);
@@ -121,4 +123,20 @@ fn each_crate_pulls_in_only_what_its_concern_needs() {
     let tools = normal_closure(&meta, "ntm-models");
     assert!(tools.contains("plotters") && tools.contains("candle-core") && tools.contains("indicatif"));
     assert!(normal_closure(&meta, "ntm-agent-sim").contains("plotters"));
+}
+
+/// The Rerun viewer the README tells users to install is the version the crate is pinned
+/// to: a viewer of another version may not read the monitor's recordings.
+#[test]
+fn the_readme_names_the_rerun_viewer_the_crate_speaks() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let lock = std::fs::read_to_string(root.join("Cargo.lock")).expect("Cargo.lock");
+    let version = lock
+        .split("[[package]]")
+        .find_map(|p| p.trim().strip_prefix("name = \"rerun\"\nversion = \"")?.split('"').next())
+        .expect("rerun in Cargo.lock");
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).expect("Cargo.toml");
+    assert!(manifest.contains(&format!("rerun = {{ version = \"={version}\"")), "Cargo.toml pins rerun {version}");
+    let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
+    assert!(readme.contains(&format!("rerun-sdk=={version}")), "README.md names rerun-sdk=={version}");
 }
