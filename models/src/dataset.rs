@@ -658,16 +658,29 @@ pub struct Split {
     pub info: serde_json::Value,
 }
 
-/// Reads `DIR/<split>.safetensors`.
+/// Reads `DIR/<split>.safetensors` (a dataset's split: its `ntm` metadata entry is required).
 pub fn read_split(dir: &Path, split: &str) -> Result<Split, DatasetError> {
     let path = dir.join(format!("{split}.safetensors"));
-    let bytes = std::fs::read(&path).map_err(io(&path))?;
-    let corrupt = |source: Corruption| DatasetError::Corrupt { path: path.clone(), source };
+    let read = read_fleets(&path)?;
+    if read.info.is_null() {
+        return Err(DatasetError::Corrupt { path, source: Corruption::NoInfo });
+    }
+    Ok(read)
+}
+
+/// Reads fleets from any file in the dataset format: the three tensors `starts`, `goals`
+/// and `trajectories`, nothing else required, any number of waypoints. Its `ntm` metadata
+/// entry, if there is one, is `info` (`Null` without).
+pub fn read_fleets(path: &Path) -> Result<Split, DatasetError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let corrupt = |source: Corruption| DatasetError::Corrupt { path: path.to_owned(), source };
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
     let (_, header) =
         safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
-    let info_json = header.metadata().as_ref().and_then(|m| m.get("ntm")).ok_or_else(|| corrupt(Corruption::NoInfo))?;
-    let info: serde_json::Value = serde_json::from_str(info_json).map_err(|e| corrupt(Corruption::Info(e)))?;
+    let info = match header.metadata().as_ref().and_then(|m| m.get("ntm")) {
+        Some(json) => serde_json::from_str(json).map_err(|e| corrupt(Corruption::Info(e)))?,
+        None => serde_json::Value::Null,
+    };
     let tensor = |name: &'static str| -> Result<(Vec<usize>, Vec<f32>), DatasetError> {
         let t = st.tensor(name).map_err(|source| corrupt(Corruption::Tensor { name, source }))?;
         if t.dtype() != safetensors::Dtype::F32 {

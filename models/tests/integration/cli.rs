@@ -508,6 +508,117 @@ mod bundled {
     }
 }
 
+/// `ntm coordinate`: fleets of one's own, in a file with the three tensors alone.
+mod coordinate {
+    use super::*;
+
+    /// `fleets` (per fleet, per agent: start, goal) as straight lines of `waypoints` rows
+    /// over `duration_s`, in a safetensors file with `starts`, `goals` and `trajectories`
+    /// only (no metadata).
+    fn write_lines(path: &Path, fleets: &[Vec<([f32; 3], [f32; 3])>], waypoints: usize, duration_s: f32) {
+        use safetensors::tensor::{Dtype, TensorView};
+        let (m, n) = (fleets.len(), fleets[0].len());
+        let bytes = |v: Vec<f32>| v.into_iter().flat_map(f32::to_le_bytes).collect::<Vec<u8>>();
+        let starts = bytes(fleets.iter().flatten().flat_map(|(s, _)| *s).collect());
+        let goals = bytes(fleets.iter().flatten().flat_map(|(_, g)| *g).collect());
+        let rows = fleets
+            .iter()
+            .flatten()
+            .flat_map(|(s, g)| {
+                (0..waypoints).flat_map(move |j| {
+                    let f = j as f32 / (waypoints - 1) as f32;
+                    [f * duration_s, s[0] + (g[0] - s[0]) * f, s[1] + (g[1] - s[1]) * f, s[2] + (g[2] - s[2]) * f]
+                })
+            })
+            .collect();
+        let trajectories = bytes(rows);
+        let tensors = [
+            ("starts", TensorView::new(Dtype::F32, vec![m, n, 3], &starts).expect("view")),
+            ("goals", TensorView::new(Dtype::F32, vec![m, n, 3], &goals).expect("view")),
+            ("trajectories", TensorView::new(Dtype::F32, vec![m, n, waypoints, 4], &trajectories).expect("view")),
+        ];
+        std::fs::write(path, safetensors::tensor::serialize(tensors, None).expect("serialize")).expect("write");
+    }
+
+    /// The number after `label` in the summary line (the first one).
+    fn figure(line: &str, label: &str) -> f64 {
+        let rest = &line[line.find(label).unwrap_or_else(|| panic!("{label} in {line}")) + label.len()..];
+        let word = rest.split_whitespace().next().map(|x| x.trim_end_matches([',', ';']));
+        word.and_then(|x| x.parse().ok()).unwrap_or_else(|| panic!("{label} in {line}"))
+    }
+
+    #[test]
+    fn conflicting_fleets_of_ones_own_are_de_conflicted_and_gated() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let input = dir.path().join("conflicts.safetensors");
+        let z = 0.4;
+        // Two head-on swaps side by side, and four drones meeting at the centre at once:
+        // every agent is in conflict (input ICR 1). 17 waypoints over 20 s: not the model's grid.
+        let swaps = vec![
+            ([-0.6, -0.3, z], [0.6, -0.3, z]),
+            ([0.6, -0.3, z], [-0.6, -0.3, z]),
+            ([-0.6, 0.3, z], [0.6, 0.3, z]),
+            ([0.6, 0.3, z], [-0.6, 0.3, z]),
+        ];
+        let cross = vec![
+            ([-0.5, -0.5, z], [0.5, 0.5, z]),
+            ([0.5, -0.5, z], [-0.5, 0.5, z]),
+            ([0.5, 0.5, z], [-0.5, -0.5, z]),
+            ([-0.5, 0.5, z], [0.5, -0.5, z]),
+        ];
+        write_lines(&input, &[swaps, cross], 17, 20.0);
+        let out = dir.path().join("coordinated.safetensors");
+        let o =
+            ntm(&["coordinate", "--env", "stonehenge", "--input", path(&input), "--refine", "10", "--out", path(&out)]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let line = stdout(&o);
+        assert!(line.starts_with("2 fleets of 4 agents"), "{line}");
+        assert_eq!(figure(&line, "ICR input "), 1.0, "every input agent conflicts: {line}");
+        let refined_icr = figure(&line, "refined(10) ");
+        assert!(refined_icr < 1.0, "the network and the optimizer resolve conflicts: {line}");
+        let read = ntm_models::dataset::read_split(dir.path(), "coordinated").expect("the output reads as a split");
+        assert_eq!(read.instances.len(), 2);
+        assert!(read.instances.iter().all(|i| i.trajectories.len() == 4));
+        assert_eq!(read.info["split"], "coordinate");
+        let bytes = std::fs::read(&out).expect("out");
+        let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
+        let valid = st.tensor("valid").expect("valid");
+        assert_eq!(valid.shape(), &[2, 4]);
+        let passed =
+            valid.data().chunks_exact(4).filter(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) == 1.0).count();
+        assert!(line.contains(&format!("{passed}/8 passed the safety gate")), "{line}");
+    }
+
+    #[test]
+    fn bad_input_is_refused_with_its_reason() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let out = dir.path().join("out.safetensors");
+        let run =
+            |input: &Path| ntm(&["coordinate", "--env", "stonehenge", "--input", path(input), "--out", path(&out)]);
+        // Not a safetensors file.
+        let junk = dir.path().join("junk.safetensors");
+        std::fs::write(&junk, b"not tensors").expect("write");
+        let o = run(&junk);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("reading the --input fleets"), "{}", stderr(&o));
+        // A fleet larger than the bundled model's n_max.
+        let big = dir.path().join("big.safetensors");
+        let agents: Vec<_> =
+            (0..65).map(|k| ([-0.9 + 0.02 * k as f32, -0.6, 0.4], [-0.9 + 0.02 * k as f32, 0.6, 0.4])).collect();
+        write_lines(&big, &[agents], 5, 10.0);
+        let o = run(&big);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("n_max"), "{}", stderr(&o));
+        // Time running backwards in one trajectory.
+        let backwards = dir.path().join("backwards.safetensors");
+        write_lines(&backwards, &[vec![([0.0, 0.0, 0.4], [0.1, 0.0, 0.4])]], 3, -5.0);
+        let o = run(&backwards);
+        assert_eq!(o.status.code(), Some(1));
+        assert!(stderr(&o).contains("fleet 0"), "{}", stderr(&o));
+        assert!(!out.exists(), "nothing written for bad input");
+    }
+}
+
 /// `ntm bench --quick`: a smoke run (sanity of the tables, not speed).
 mod bench {
     use super::*;

@@ -35,6 +35,9 @@ enum Command {
     /// Plan one random start/goal query with a model (Alg. 1), optionally refined, through
     /// the safety gate; dataset format out.
     Plan(model::PlanArgs),
+    /// De-conflict given fleets (a file in the dataset format) with a model in coordination
+    /// mode (Alg. 1 on the given trajectories), optionally refined, through the safety gate.
+    Coordinate(model::CoordinateArgs),
     /// Evaluate a model on a dataset's test split: ECR, ICR, TD, CT, raw and refined, the
     /// gate recounted by sampling.
     Eval(model::EvalArgs),
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Generate(args) => generate::run(args),
         Command::Train(args) => model::train_cmd(args),
         Command::Plan(args) => model::plan_cmd(args),
+        Command::Coordinate(args) => model::coordinate_cmd(args),
         Command::Eval(args) => model::eval_cmd(args),
         Command::Bench(args) => bench::run_cmd(args),
     };

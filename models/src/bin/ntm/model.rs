@@ -6,6 +6,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use ntm_common::file::write_atomic;
 use ntm_common::grid_sdf::GridSdf;
+use ntm_common::metrics::{CheckMode, evaluate};
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{Fleet, Point, Scene, Trajectory};
 use ntm_models::dataset::{DatasetMeta, Instance, Split, fleets_to_safetensors, read_split};
@@ -241,6 +242,92 @@ pub fn plan_cmd(args: PlanArgs) -> anyhow::Result<()> {
         1e3 * planned.refine_s,
         planned.steps,
         args.agents,
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Debug, Args)]
+pub struct CoordinateArgs {
+    /// A built-in scene name, a mesh file or a scene manifest.
+    #[arg(long)]
+    env: String,
+    /// Model weights (`.safetensors` with its `.json`); default: the bundled model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Fleets to de-conflict: a file in the dataset format (`starts`, `goals`,
+    /// `trajectories`; any number of waypoints, nothing else required).
+    #[arg(long)]
+    input: PathBuf,
+    /// Optimizer refinement steps after the network (0: none).
+    #[arg(long, default_value_t = 0)]
+    refine: usize,
+    /// Output file (dataset format, the model's waypoints; an extra `valid` tensor [M, N]
+    /// from the safety gate).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `ntm coordinate`: each fleet of the input through the network in coordination mode
+/// (Alg. 1 with the given trajectories in place of the lines), optionally refined, gated.
+pub fn coordinate_cmd(args: CoordinateArgs) -> anyhow::Result<()> {
+    let scene = Scene::load(&args.env).with_context(|| format!("cannot load scene '{}'", args.env))?;
+    let input = ntm_models::dataset::read_fleets(&args.input).context("reading the --input fleets")?;
+    let (m, n) = (input.instances.len(), input.instances.first().map_or(0, |i| i.starts.len()));
+    if m == 0 || n == 0 {
+        bail!("{} holds no fleet ({m} fleets of {n} agents)", args.input.display());
+    }
+    let fleets: Vec<Fleet> = input
+        .instances
+        .iter()
+        .enumerate()
+        .map(|(k, i)| i.ground_truth().with_context(|| format!("fleet {k} of {}", args.input.display())))
+        .collect::<anyhow::Result<_>>()?;
+    let ntm = load_model(args.model.as_deref(), &args.env, &scene, n)?;
+    if n > ntm.meta().n_max {
+        bail!("fleets of {n} agents: this model plans at most {} (its n_max)", ntm.meta().n_max);
+    }
+    let exact = exact_sdf(&scene)?;
+    let th = ntm.meta().thresholds;
+    let optimizer = Optimizer::new(ntm.grid_sdf(), &exact, scene.bounds, OptimizerConfig::refinement(th));
+    let planned: Vec<_> = fleets
+        .iter()
+        .enumerate()
+        .map(|(k, f)| plan_and_refine(&ntm, &optimizer, f, args.refine).with_context(|| format!("fleet {k}")))
+        .collect::<anyhow::Result<_>>()?;
+    let w = ntm.meta().model.waypoints;
+    let instances: Vec<Instance> = input
+        .instances
+        .iter()
+        .zip(&planned)
+        .map(|(i, p)| Instance {
+            starts: i.starts.clone(),
+            goals: i.goals.clone(),
+            trajectories: p.refined.trajectories.iter().map(Trajectory::to_arrays).collect(),
+        })
+        .collect();
+    let valid: Vec<f32> = planned.iter().flat_map(|p| (0..n).map(|a| f32::from(u8::from(p.check.valid(a))))).collect();
+    let info = serde_json::json!({ "scene": args.env, "fingerprint": scene.fingerprint(), "split": "coordinate", "agents": n, "segments": w - 1, "input": args.input.display().to_string(), "refine_steps": args.refine });
+    let bytes = fleets_to_safetensors(&instances, w, &[("valid", vec![m, n], valid)], &info)?;
+    write_atomic(&args.out, &bytes).with_context(|| format!("cannot write {}", args.out.display()))?;
+    let continuous = |fs: &[Fleet]| evaluate(fs, &exact, &scene.bounds, &th, CheckMode::Continuous, None);
+    let raw: Vec<Fleet> = planned.iter().map(|p| p.raw.clone()).collect();
+    let refined: Vec<Fleet> = planned.iter().map(|p| p.refined.clone()).collect();
+    let (before, after_raw, after) = (continuous(&fleets), continuous(&raw), continuous(&refined));
+    let ok: usize = planned.iter().map(|p| (0..n).filter(|&a| p.check.valid(a)).count()).sum();
+    let ms = |pick: fn(&ntm_network::Planned) -> f64| 1e3 * planned.iter().map(pick).sum::<f64>() / m as f64;
+    println!(
+        "{m} fleets of {n} agents (continuous checks): ICR input {:.4}, raw {:.4}, refined({}) {:.4}; ECR input {:.4}, raw {:.4}, refined {:.4}; {ok}/{} passed the safety gate; network {:.2} ms, refinement {:.2} ms per fleet -> {}",
+        before.icr,
+        after_raw.icr,
+        args.refine,
+        after.icr,
+        before.ecr,
+        after_raw.ecr,
+        after.ecr,
+        m * n,
+        ms(|p| p.network_s),
+        ms(|p| p.refine_s),
         args.out.display()
     );
     Ok(())
