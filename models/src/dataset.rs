@@ -660,18 +660,19 @@ pub struct Split {
 
 /// Reads `DIR/<split>.safetensors` (a dataset's split: its `ntm` metadata entry is required).
 pub fn read_split(dir: &Path, split: &str) -> Result<Split, DatasetError> {
-    let path = dir.join(format!("{split}.safetensors"));
-    let read = read_fleets(&path)?;
-    if read.info.is_null() {
-        return Err(DatasetError::Corrupt { path, source: Corruption::NoInfo });
-    }
-    Ok(read)
+    read_safetensors(&dir.join(format!("{split}.safetensors")), true)
 }
 
 /// Reads fleets from any file in the dataset format: the three tensors `starts`, `goals`
 /// and `trajectories`, nothing else required, any number of waypoints. Its `ntm` metadata
 /// entry, if there is one, is `info` (`Null` without).
 pub fn read_fleets(path: &Path) -> Result<Split, DatasetError> {
+    read_safetensors(path, false)
+}
+
+/// The reader of both: a file without the `ntm` metadata entry is refused (before its
+/// tensors are looked at) when `info_required`.
+fn read_safetensors(path: &Path, info_required: bool) -> Result<Split, DatasetError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let corrupt = |source: Corruption| DatasetError::Corrupt { path: path.to_owned(), source };
     let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
@@ -679,6 +680,7 @@ pub fn read_fleets(path: &Path) -> Result<Split, DatasetError> {
         safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(Corruption::Safetensors(e)))?;
     let info = match header.metadata().as_ref().and_then(|m| m.get("ntm")) {
         Some(json) => serde_json::from_str(json).map_err(|e| corrupt(Corruption::Info(e)))?,
+        None if info_required => return Err(corrupt(Corruption::NoInfo)),
         None => serde_json::Value::Null,
     };
     let tensor = |name: &'static str| -> Result<(Vec<usize>, Vec<f32>), DatasetError> {
