@@ -100,7 +100,7 @@ impl TryFrom<&RosBridgeArgs> for BridgeConfig {
             markers_every: Duration::from_millis(positive("markers-every-ms", a.markers_every_ms as f64)? as u64),
             operator: Id::try_from(a.operator.as_str())
                 .map_err(|e| InvalidArg { flag: "operator", detail: e.to_string() })?,
-            timeout: a.timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()?,
+            timeout: optional_timeout(a.timeout_s)?,
         })
     }
 }
@@ -215,6 +215,11 @@ pub struct MonitorArgs {
     pub zenoh: ZenohArgs,
 }
 
+/// `--timeout-s`, when given: a positive number of wall seconds.
+fn optional_timeout(timeout_s: Option<f64>) -> Result<Option<Duration>, InvalidArg> {
+    timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()
+}
+
 fn fleet_id(s: &str) -> Result<Id, InvalidArg> {
     Id::try_from(s).map_err(|e| InvalidArg { flag: "fleet", detail: e.to_string() })
 }
@@ -254,7 +259,7 @@ impl TryFrom<&MonitorArgs> for MonitorConfig {
             fleet: fleet_id(&a.fleet)?,
             every: Duration::from_millis(positive("every-ms", a.every_ms as f64)? as u64),
             until_arrived: a.until_arrived,
-            timeout: a.timeout_s.map(|t| positive("timeout-s", t).map(Duration::from_secs_f64)).transpose()?,
+            timeout: optional_timeout(a.timeout_s)?,
             rerun: rerun_targets(a)?,
         })
     }

@@ -283,16 +283,8 @@ impl<'s> Bridge<'s> {
         if plan.agent != agent || plan.action != PlanAction::Follow {
             return None;
         }
-        let frame = self.frame;
-        let d = self.drones.get_mut(&agent)?;
-        d.plan_m = plan
-            .trajectory
-            .iter()
-            .map(|r| {
-                let p = frame.site_m_from_nu([r[1], r[2], r[3]]);
-                [plan.time_base_s + r[0], p[0], p[1], p[2]]
-            })
-            .collect();
+        let plan_m = plan.rows_site_m(&self.frame);
+        self.drones.get_mut(&agent)?.plan_m = plan_m;
         Some(agent)
     }
 

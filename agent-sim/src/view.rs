@@ -16,7 +16,8 @@
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex, PoisonError};
 
-use ntm_common::metrics::{Thresholds, segment_collides};
+use crate::world::hits_scene;
+use ntm_common::metrics::Thresholds;
 use ntm_common::site::SiteFrame;
 use ntm_common::{Bounds, ExactSdf, Point, Scene, Vector};
 use ntm_wire::{AgentMode, AgentState, CoordinatorStatus, Id, Plan, PlanAction, Rejection};
@@ -274,9 +275,8 @@ impl View {
     /// pair reported once.
     fn check_collisions(&mut self, st: &AgentState, from: Point, to: Point) {
         let s = self.thresholds.safety_distance_nu;
-        let out = !self.bounds.contains(&from) || !self.bounds.contains(&to);
         let at_m = self.site_m(&to);
-        if (out || segment_collides(&from, &to, &self.sdf, s))
+        if hits_scene(&from, &to, &self.sdf, &self.bounds, s)
             && let Some(d) = self.drones.get_mut(&st.agent)
             && !std::mem::replace(&mut d.hit_scene, true)
         {
@@ -328,7 +328,7 @@ impl View {
         if !self.drones.contains_key(&plan.agent) && self.drones.len() >= MAX_VIEWED_DRONES {
             return;
         }
-        let path_m = plan.trajectory.iter().map(|r| to_f32(self.site.site_m_from_nu([r[1], r[2], r[3]]))).collect();
+        let path_m = plan.rows_site_m(&self.site).iter().map(|r| to_f32([r[1], r[2], r[3]])).collect();
         self.sink.record(ViewRecord::Plan {
             t_s: self.now_s,
             agent: plan.agent.clone(),

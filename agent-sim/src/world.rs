@@ -29,6 +29,12 @@ pub struct Collision {
     pub kind: CollisionKind,
 }
 
+/// Whether a straight move `a → b` (nu) leaves the flyable volume `bounds` or comes
+/// closer than `safety_distance_nu` to the scene `sdf`: an environment collision.
+pub fn hits_scene(a: &Point, b: &Point, sdf: &ExactSdf, bounds: &Bounds, safety_distance_nu: f32) -> bool {
+    !bounds.contains(a) || !bounds.contains(b) || segment_collides(a, b, sdf, safety_distance_nu)
+}
+
 /// The collision monitor.
 #[derive(Debug)]
 pub struct CollisionMonitor<'a> {
@@ -68,8 +74,7 @@ impl<'a> CollisionMonitor<'a> {
         let s = self.thresholds.safety_distance_nu;
         for (i, m) in moves.iter().enumerate() {
             let Some((a, b)) = m else { continue };
-            let out = !self.bounds.contains(a) || !self.bounds.contains(b);
-            if (out || segment_collides(a, b, self.sdf, s)) && self.env_hit.insert(i) {
+            if hits_scene(a, b, self.sdf, &self.bounds, s) && self.env_hit.insert(i) {
                 self.collisions.push(Collision { t_s: t1_s, agents: vec![i], kind: CollisionKind::Environment });
             }
         }

@@ -80,10 +80,9 @@ impl RerunSink {
             return Err(RerunError::NoTarget);
         }
         let rec = RecordingStreamBuilder::new(APPLICATION_ID).set_sinks(sinks).map_err(RerunError::Stream)?;
-        if let Err(e) = rec.log_static("world", &ViewCoordinates::RIGHT_HAND_Z_UP()) {
-            tracing::warn!("rerun: {e}");
-        }
-        Ok(Self { rec, started: Instant::now() })
+        let sink = Self { rec, started: Instant::now() };
+        sink.log_static("world", &ViewCoordinates::RIGHT_HAND_Z_UP());
+        Ok(sink)
     }
 
     fn at(&self, t_s: f64) {
@@ -94,6 +93,13 @@ impl RerunSink {
     fn log(&self, path: impl Into<rerun::EntityPath>, what: &impl rerun::AsComponents) {
         if let Err(e) = self.rec.log(path, what) {
             tracing::warn!("rerun: {e}");
+        }
+    }
+
+    /// [`Self::log`] for what holds at every time.
+    fn log_static(&self, path: &str, what: &impl rerun::AsComponents) {
+        if let Err(e) = self.rec.log_static(path, what) {
+            tracing::warn!("rerun: {path}: {e}");
         }
     }
 }
@@ -108,14 +114,8 @@ impl ViewSink for RerunSink {
                 let volume = LineStrips3D::new(box_edges(volume_min_m, volume_max_m))
                     .with_colors([Color::from_rgb(110, 110, 110)])
                     .with_radii([rerun::Radius::new_ui_points(1.0)]);
-                for (path, result) in [
-                    ("world/scene", self.rec.log_static("world/scene", &mesh)),
-                    ("world/volume", self.rec.log_static("world/volume", &volume)),
-                ] {
-                    if let Err(e) = result {
-                        tracing::warn!("rerun: {path}: {e}");
-                    }
-                }
+                self.log_static("world/scene", &mesh);
+                self.log_static("world/volume", &volume);
             }
             ViewRecord::Drone { t_s, agent, position_m, mode, radius_m } => {
                 self.at(t_s);

@@ -246,6 +246,20 @@ pub struct Plan {
     pub region: Option<u32>,
 }
 
+impl Plan {
+    /// The plan's rows in `frame`'s site metres, `[t_s, x, y, z]` with `t_s` on the mission
+    /// clock (`time_base_s` added): what a viewer draws.
+    pub fn rows_site_m(&self, frame: &ntm_common::site::SiteFrame) -> Vec<[f64; 4]> {
+        self.trajectory
+            .iter()
+            .map(|r| {
+                let [x, y, z] = frame.site_m_from_nu([r[1], r[2], r[3]]);
+                [self.time_base_s + r[0], x, y, z]
+            })
+            .collect()
+    }
+}
+
 impl WireMessage for Plan {
     const KIND: &'static str = "plan";
     const SITE_KEYS: &'static [SiteKey] =

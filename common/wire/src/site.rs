@@ -213,53 +213,82 @@ pub fn to_scene_frame(
         if !twins.iter().flatten().any(|name| entries.iter().any(|(k, _)| k.as_text() == Some(name))) {
             continue;
         }
-        let mut forms = Vec::new();
-        for (form, name) in [(Form::Nu, Some(key.nu)), (Form::Metres, Some(key.metres)), (Form::Wgs84, key.wgs84)] {
-            let Some(name) = name else { continue };
-            let Some(at) = position(entries, name) else { continue };
-            let Some((mut items, lens)) = triples(key.shape, &entries[at].1) else {
-                if form == Form::Nu {
-                    continue; // the message's own parser names what is wrong with it
-                }
-                let detail = format!("{name}: not the shape of {}", key.nu);
-                return Err(WireError::Malformed { message, detail });
-            };
-            in_metres(form, frame, key.shape, name, &mut items)?;
-            forms.push((form, name, items, lens));
-        }
-        let Some((_, first_name, first, lens)) = forms.first() else { continue };
-        if let Some((_, other, _, _)) = forms[1..].iter().find(|(_, _, items, _)| !agree(first, items)) {
-            let detail = format!("{first_name} and {other} name different places");
+        let forms = forms_in_metres(entries, key, frame, message)?;
+        let Some(first) = forms.first() else { continue };
+        if let Some(other) = forms[1..].iter().find(|f| !agree(&first.items, &f.items)) {
+            let detail = format!("{} and {} name different places", first.name, other.name);
             return Err(WireError::Inconsistent { message, detail });
         }
-        if forms.iter().any(|(form, ..)| *form != Form::Nu) {
+        if forms.iter().any(|f| f.form != Form::Nu) {
             used = PositionFrame::SiteMetres;
         }
-        if !forms.iter().any(|(form, ..)| *form == Form::Nu) {
-            let items: Triples = first
-                .iter()
-                .map(|(t, p)| {
-                    let nu = match key.shape {
-                        Shape::Velocity => frame.nu_from_site_m_vector(*p),
-                        _ => frame.nu_from_site_m(*p),
-                    };
-                    (*t, nu)
-                })
-                .collect();
-            if key.shape != Shape::Velocity
-                && let Some((_, p)) = items.iter().find(|(_, p)| !bounds.contains(&crate::to_point(p)))
-            {
-                let [lo, hi] = [bounds.min, bounds.max].map(|c| frame.site_m_from_nu([c.x, c.y, c.z].map(f64::from)));
-                let back = frame.site_m_from_nu(*p).map(|c| (c * 1000.0).round() / 1000.0);
-                let detail = format!("{back:?} m is outside the flyable volume {lo:.2?} to {hi:.2?} m (site frame)");
-                return Err(WireError::OutOfBounds { field: (*first_name).to_owned(), detail });
-            }
-            let value = build(key.shape, &items, lens, false);
+        if !forms.iter().any(|f| f.form == Form::Nu) {
+            let value = nu_value(key, first, frame, bounds)?;
             entries.push((Value::Text(key.nu.to_owned()), value));
         }
         entries.retain(|(k, _)| k.as_text().is_none_or(|k| k != key.metres && Some(k) != key.wgs84));
     }
     Ok(used)
+}
+
+/// One form of a key that a message gave, in site metres.
+struct FormInMetres {
+    form: Form,
+    /// The key it came on.
+    name: &'static str,
+    items: Triples,
+    /// Items per outer element (nested shapes).
+    lens: Vec<usize>,
+}
+
+/// Every form of `key` the message gives, each turned into site metres (the nu form in
+/// a shape its parser refuses is left to the parser, which names what is wrong).
+fn forms_in_metres(
+    entries: &[(Value, Value)],
+    key: &SiteKey,
+    frame: &SiteFrame,
+    message: &'static str,
+) -> Result<Vec<FormInMetres>, WireError> {
+    let mut forms = Vec::new();
+    for (form, name) in [(Form::Nu, Some(key.nu)), (Form::Metres, Some(key.metres)), (Form::Wgs84, key.wgs84)] {
+        let Some(name) = name else { continue };
+        let Some(at) = position(entries, name) else { continue };
+        let Some((mut items, lens)) = triples(key.shape, &entries[at].1) else {
+            if form == Form::Nu {
+                continue;
+            }
+            let detail = format!("{name}: not the shape of {}", key.nu);
+            return Err(WireError::Malformed { message, detail });
+        };
+        in_metres(form, frame, key.shape, name, &mut items)?;
+        forms.push(FormInMetres { form, name, items, lens });
+    }
+    Ok(forms)
+}
+
+/// The normalized value of `key` from a form in site metres; a position outside the
+/// flyable volume is refused, named by the key it came on and told in metres.
+fn nu_value(key: &SiteKey, given: &FormInMetres, frame: &SiteFrame, bounds: &Bounds) -> Result<Value, WireError> {
+    let items: Triples = given
+        .items
+        .iter()
+        .map(|(t, p)| {
+            let nu = match key.shape {
+                Shape::Velocity => frame.nu_from_site_m_vector(*p),
+                _ => frame.nu_from_site_m(*p),
+            };
+            (*t, nu)
+        })
+        .collect();
+    if key.shape != Shape::Velocity
+        && let Some((_, p)) = items.iter().find(|(_, p)| !bounds.contains(&crate::to_point(p)))
+    {
+        let [lo, hi] = [bounds.min, bounds.max].map(|c| frame.site_m_from_nu([c.x, c.y, c.z].map(f64::from)));
+        let back = frame.site_m_from_nu(*p).map(|c| (c * 1000.0).round() / 1000.0);
+        let detail = format!("{back:?} m is outside the flyable volume {lo:.2?} to {hi:.2?} m (site frame)");
+        return Err(WireError::OutOfBounds { field: given.name.to_owned(), detail });
+    }
+    Ok(build(key.shape, &items, &given.lens, false))
 }
 
 /// Adds the site-frame twin (metres) after every normalized key of `keys` that a message
