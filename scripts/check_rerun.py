@@ -158,7 +158,11 @@ def main():
         at = np.stack([np.interp(times[inside], flown_nu[:, 0], flown_nu[:, k]) for k in (1, 2, 3)], axis=1)
         gaps_m = np.linalg.norm(shown - to_m(at), axis=1)
         expect(len(gaps_m) >= 10, f"{agent}: {len(gaps_m)} states within its flight")
-        expect(np.median(gaps_m) < 0.01 and gaps_m.max() < 3.0,
+        # Bounds with room: five runs gave median gaps of 0.9-9.3 mm and largest gaps of
+        # 1.2-1.6 m; a drone at the speed limit (0.25 nu/s, 25 m/s here) travels 6.25 m in a
+        # 0.25 s step, and cuts a corner by at most half that. A wrong scale or origin is off
+        # by tens of metres.
+        expect(np.median(gaps_m) < 0.05 and gaps_m.max() < 3.5,
                f"{agent}: its states in metres are where it flew: gaps p50 {np.median(gaps_m):.4f} m, max {gaps_m.max():.3f} m")
         worst_gap_m = max(worst_gap_m, gaps_m.max())
         median_gaps_m.append(np.median(gaps_m))
