@@ -14,7 +14,7 @@ export COMPOSE_PROJECT_NAME=${COMPOSE_PROJECT_NAME:-ntmfaults}
 files=(-f docker-compose.yml)
 [ "${SECURE:-0}" = 1 ] && files+=(-f docker-compose.secure.yml)
 compose() { docker-compose "${files[@]}" "$@"; }
-cleanup() { compose logs > "${FAULT_LOG:-/dev/null}" 2>&1 || true; compose down -v --remove-orphans >/dev/null 2>&1 || true; }
+cleanup() { compose logs --no-color > "${FAULT_LOG:-/dev/null}" 2>&1 || true; compose down -v --remove-orphans >/dev/null 2>&1 || true; }
 trap cleanup EXIT
 mkdir -p out
 if [ "${SECURE:-0}" = 1 ]; then

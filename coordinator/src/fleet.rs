@@ -70,6 +70,9 @@ pub const CLOCK_SLACK_S: f64 = 1.0;
 /// one: a mission restarted (every time new) is taken up within it, while one sender that
 /// lies beside honest ones stays refused.
 pub const CLOCK_STALE: Duration = Duration::from_secs(5);
+/// Wall time between two checks of whether most agents disagree with the clock (a check
+/// reads every agent's latest report, so a flood of refused states costs it 10 a second).
+pub const CLOCK_QUORUM_EVERY: Duration = Duration::from_millis(100);
 
 /// One agent of the fleet.
 #[derive(Clone, Debug, Default)]
@@ -203,6 +206,26 @@ pub struct MissionClock {
     from_states: bool,
     /// The latest rate each agent's states declared (at most [`RATE_CLAIMS`] agents).
     claims: BTreeMap<Id, f64>,
+    /// Each agent's latest state and whether the clock took it (at most [`RATE_CLAIMS`]
+    /// agents): when most of those heard within [`CLOCK_STALE`] were refused and agree
+    /// with each other, the clock is the one that is wrong, and it follows them.
+    reports: BTreeMap<Id, Report>,
+    /// When most agents' disagreement was last looked for (wall).
+    quorum_checked: Option<Instant>,
+    /// How often most agents took the clock over: each time, every plan sent before was
+    /// timed on a clock that was wrong ([`FleetState::on_state`] replans everyone).
+    takeovers: u64,
+}
+
+/// An agent's latest state as the clock saw it.
+#[derive(Clone, Copy, Debug)]
+struct Report {
+    /// When it came (wall).
+    wall: Instant,
+    /// Its time (mission s).
+    t_s: f64,
+    /// The clock refused it (`implausible_time`).
+    refused: bool,
 }
 
 /// Why the clock refused a time.
@@ -236,7 +259,9 @@ impl MissionClock {
     /// Records that mission time `t_s` was current at `wall`, by `source`; refuses a time
     /// far from the estimate (more than the rate × [`CLOCK_TOLERANCE`] +
     /// [`CLOCK_SLACK_S`]), unless the clock went [`CLOCK_STALE`] without a state (then it
-    /// starts afresh from this one).
+    /// starts afresh from this one) or most agents heard within it disagree with the clock
+    /// and agree with each other (then it starts afresh from their median,
+    /// [`MissionClock::follow_quorum`]).
     pub fn observe(&mut self, wall: Instant, t_s: f64, source: ClockSource) -> Result<(), ImplausibleTime> {
         if !t_s.is_finite() {
             return Ok(());
@@ -252,8 +277,18 @@ impl MissionClock {
         if let (Some(estimate_s), Some(rate)) = (self.now_s(wall), self.rate(wall)) {
             let tolerance_s = rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
             if (t_s - estimate_s).abs() > tolerance_s {
-                return Err(ImplausibleTime { estimate_s, tolerance_s });
+                let refused = ImplausibleTime { estimate_s, tolerance_s };
+                let ClockSource::State { agent, .. } = &source else { return Err(refused) };
+                self.report(agent, Report { wall, t_s, refused: true });
+                match self.follow_quorum(wall, rate, tolerance_s) {
+                    Some(median_s) if (t_s - median_s).abs() <= tolerance_s => {}
+                    Some(median_s) => return Err(ImplausibleTime { estimate_s: median_s, tolerance_s }),
+                    None => return Err(refused),
+                }
             }
+        }
+        if let ClockSource::State { agent, .. } = &source {
+            self.report(agent, Report { wall, t_s, refused: false });
         }
         if let ClockSource::State { agent, rate: Some(rate) } = source
             && (CLOCK_RATE_BOUNDS.0..=CLOCK_RATE_BOUNDS.1).contains(&rate)
@@ -267,6 +302,69 @@ impl MissionClock {
             _ => self.latest = Some((wall, t_s)),
         }
         Ok(())
+    }
+
+    /// Keeps `report` as `agent`'s latest, for at most [`RATE_CLAIMS`] agents (those not
+    /// heard within [`CLOCK_STALE`] make room).
+    fn report(&mut self, agent: &Id, report: Report) {
+        if self.reports.len() >= RATE_CLAIMS && !self.reports.contains_key(agent) {
+            self.reports.retain(|_, r| report.wall.saturating_duration_since(r.wall) < CLOCK_STALE);
+        }
+        if self.reports.len() < RATE_CLAIMS || self.reports.contains_key(agent) {
+            self.reports.insert(agent.clone(), report);
+        }
+    }
+
+    /// Starts the clock afresh at `wall` when more than half of the agents heard within
+    /// [`CLOCK_STALE`] had their latest state refused and those refused times, carried to
+    /// `wall` at `rate`, lie within `tolerance_s` of their median: the clock started from a
+    /// liar who reported first, or from states that came late, and the fleet's own times
+    /// take over. One agent among honest ones never has a majority; on a tie nothing
+    /// changes. Until the rate is measured again, it is the declared rates' median or,
+    /// without any, `rate`. Looks at
+    /// most every [`CLOCK_QUORUM_EVERY`]; returns the median when it started afresh (the
+    /// agents that agree with it are no longer counted as refused).
+    fn follow_quorum(&mut self, wall: Instant, rate: f64, tolerance_s: f64) -> Option<f64> {
+        if self.quorum_checked.is_some_and(|w| wall.saturating_duration_since(w) < CLOCK_QUORUM_EVERY) {
+            return None;
+        }
+        self.quorum_checked = Some(wall);
+        let heard: Vec<&Report> =
+            self.reports.values().filter(|r| wall.saturating_duration_since(r.wall) < CLOCK_STALE).collect();
+        let now_of = |r: &Report| r.t_s + wall.saturating_duration_since(r.wall).as_secs_f64() * rate;
+        let mut refused: Vec<f64> = heard.iter().filter(|r| r.refused).map(|r| now_of(r)).collect();
+        if 2 * refused.len() <= heard.len() {
+            return None;
+        }
+        refused.sort_by(f64::total_cmp);
+        let median_s = refused[refused.len() / 2];
+        let agree = |r: &Report| (now_of(r) - median_s).abs() <= tolerance_s;
+        if 2 * heard.iter().filter(|r| r.refused && agree(r)).count() <= heard.len() {
+            return None;
+        }
+        tracing::warn!(
+            from_s = self.now_s(wall),
+            to_s = median_s,
+            agents = heard.len(),
+            "most agents disagree with the mission clock: it follows them"
+        );
+        for r in self.reports.values_mut().filter(|r| r.refused && agree(r)) {
+            r.refused = false;
+        }
+        // Until measured again, the rate is the declared rates' median, or, without any,
+        // the rate it ran at (an origin one span back at it).
+        self.first = Some(match wall.checked_sub(CLOCK_SPAN) {
+            Some(w0) if self.claims.is_empty() => (w0, median_s - rate * CLOCK_SPAN.as_secs_f64()),
+            _ => (wall, median_s),
+        });
+        self.latest = Some((wall, median_s));
+        self.takeovers += 1;
+        Some(median_s)
+    }
+
+    /// How often most agents have taken the clock over (see [`MissionClock::observe`]).
+    pub fn takeovers(&self) -> u64 {
+        self.takeovers
     }
 
     /// Mission seconds per wall second: measured once the observations span
@@ -347,6 +445,10 @@ pub struct FleetState {
     pub lag: DeliveryLag,
     /// Intents and states rejected since start (the plan service counts its own).
     pub rejected_total: u64,
+    /// The latest time base of any plan sent or heard (mission s): an intent that echoes a
+    /// plan starts no later; one that starts later than it and the clock's now (beyond the
+    /// clock's tolerance) is refused, for it would push every round's start after it.
+    plans_until_s: Option<f64>,
     /// The regions, when the sky is split: an agent is this coordinator's only if its
     /// mission starts in its region, or it was handed over.
     regions: Option<Regions>,
@@ -377,6 +479,7 @@ impl FleetState {
             clock: MissionClock::default(),
             lag: DeliveryLag::default(),
             rejected_total: 0,
+            plans_until_s: None,
             regions,
         }
     }
@@ -465,13 +568,43 @@ impl FleetState {
             return Ok(());
         }
         let source = ClockSource::State { agent: state.agent.clone(), rate: state.clock_rate };
-        self.clock.observe(wall, state.t_s, source).map_err(|e| {
+        let takeovers = self.clock.takeovers();
+        let observed = self.clock.observe(wall, state.t_s, source).map_err(|e| {
             let detail = format!(
                 "t_s {} is more than {:.3} s from the mission clock's {:.3} s",
                 state.t_s, e.tolerance_s, e.estimate_s
             );
             (RejectReason::ImplausibleTime, detail)
-        })
+        });
+        if self.clock.takeovers() != takeovers {
+            self.on_clock_takeover(wall);
+        }
+        observed
+    }
+
+    /// Most agents took the mission clock over: every plan sent was timed on the clock
+    /// that was wrong (far ahead of the agents, which then wait for it, or behind them,
+    /// which then refuse it as late). So each agent's next intent says what it flies (as
+    /// after a takeover from another coordinator), none counts as following a plan of
+    /// ours (each is replanned), and the lateness reported against that clock is
+    /// forgotten (it would widen every later plan's lead).
+    /// A motion committed to start later than the clock's new now (beyond its tolerance)
+    /// is a wait for that clock: the agent hovers (or stands on its pad) where that motion
+    /// starts until it is replanned.
+    fn on_clock_takeover(&mut self, wall: Instant) {
+        let Some(now_s) = self.clock.now_s(wall) else { return };
+        let tolerance_s = self.clock.rate(wall).unwrap_or(1.0) * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+        for member in self.members.values_mut() {
+            member.following = None;
+            member.awaiting = None;
+            member.rejoined = true;
+            if let Some(c) = member.committed.as_mut().filter(|c| c.start_s() > now_s + tolerance_s) {
+                *c = TimedTrajectory::hover(c.trajectory.first().position, now_s, 1.0);
+            }
+        }
+        self.plans_until_s = None;
+        self.lag = DeliveryLag::default();
+        self.dirty = true;
     }
 
     /// Forgets the ids whose intent came [`NO_TOKEN_GRACE`] before `wall` and whose token
@@ -519,6 +652,7 @@ impl FleetState {
         let msg: AgentIntent = wire::decode(bytes, &self.limits).map_err(|e| (e.reason(), e.to_string()))?;
         check_named_by(&self.keys, key, "/intent", &msg.agent)?;
         let trajectory = wire::from_rows(&msg.trajectory).map_err(|e| (RejectReason::Malformed, e.to_string()))?;
+        self.check_intent_start(msg.time_base_s + f64::from(trajectory.first().t_s), wall)?;
         let (start, goal) = (wire::to_point(&msg.start), wire::to_point(&msg.goal));
         let current = trajectory.first().position;
         for (what, p) in [("start", start), ("goal", goal), ("current position", current)] {
@@ -603,6 +737,25 @@ impl FleetState {
         Ok(())
     }
 
+    /// Refuses an intent that starts later than both the clock's now and the latest plan
+    /// sent or heard, by more than the clock's tolerance (`implausible_time`): a round
+    /// starts after every committed motion's start, so one such intent would hold every
+    /// later round back (an agent's own motion starts now; an echo, at its plan's time
+    /// base).
+    fn check_intent_start(&self, start_s: f64, wall: Instant) -> Result<(), (RejectReason, String)> {
+        let (Some(now_s), Some(rate)) = (self.clock.now_s(wall), self.clock.rate(wall)) else { return Ok(()) };
+        let tolerance_s = rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+        let latest_s = self.plans_until_s.map_or(now_s, |t| t.max(now_s));
+        if start_s > latest_s + tolerance_s {
+            let detail = format!(
+                "the intent starts at {start_s} s, more than {tolerance_s:.3} s after both the mission clock's \
+                 {now_s:.3} s and the latest plan's time base"
+            );
+            return Err((RejectReason::ImplausibleTime, detail));
+        }
+        Ok(())
+    }
+
     /// The agents a round looks at: alive or lost (a lost one as unconfirmed: fixed, its
     /// prior motion committed too), with an intent; in id order.
     pub fn round_agents(&self) -> Vec<RoundAgent> {
@@ -659,6 +812,9 @@ impl FleetState {
         member.plan_seq = plan.seq;
         let grounded = member.grounded();
         member.commit(plan.seq, grounded, &decision, plan.time_base_s);
+        if plan.action != PlanAction::KeepLast {
+            self.plans_until_s = Some(self.plans_until_s.map_or(plan.time_base_s, |t| t.max(plan.time_base_s)));
+        }
         member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
     }
 
@@ -772,6 +928,9 @@ impl FleetState {
             }
             member.plan_seq += 1;
             member.commit(member.plan_seq, agent.grounded, decision, outcome.t0_s);
+            if !matches!(decision, Decision::KeepLast(_)) {
+                self.plans_until_s = Some(self.plans_until_s.map_or(outcome.t0_s, |t| t.max(outcome.t0_s)));
+            }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => (PlanAction::Follow, None, wire::to_rows(&plan.trajectory)),
                 Decision::Hold(_) => (PlanAction::Hold, None, Vec::new()),

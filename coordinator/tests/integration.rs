@@ -594,6 +594,60 @@ fn declared_clock_rates_count_at_once_and_one_liar_among_them_moves_nothing() {
     assert!((rate - 4.0).abs() < 1e-6, "the measured rate wins: {rate}");
 }
 
+/// A clock started by a liar who reported first is taken over by the fleet: once more
+/// than half of the agents heard are refused and agree with each other (two honest agents
+/// of three), the clock follows them and the liar is refused from then on. One honest
+/// agent against the liar is a tie, and a tie changes nothing.
+#[test]
+fn most_agents_disagreeing_with_the_clock_take_it_over_from_a_liar_who_came_first() {
+    use ntm_coordinator::fleet::{CLOCK_QUORUM_EVERY, ClockSource, MissionClock};
+    let at = |w0: Instant, k: u32| w0 + CLOCK_QUORUM_EVERY * k;
+    // Honest agents' time is 10 s at w0, the liar's 1,000 s, both at real time.
+    let honest = |k: u32| 10.0 + (CLOCK_QUORUM_EVERY * k).as_secs_f64();
+    let lie = |k: u32| 1000.0 + (CLOCK_QUORUM_EVERY * k).as_secs_f64();
+    let w0 = Instant::now();
+    // With declared rates (their median gives the rate after the takeover) and without
+    // (the rate the clock ran at carries over).
+    for declared in [Some(1.0), None] {
+        let state = |agent: &str| ClockSource::State { agent: Id::try_from(agent).expect("id"), rate: declared };
+        let mut tie = MissionClock::default();
+        tie.observe(w0, lie(0), state("liar")).expect("the first state starts the clock");
+        for k in 1..20 {
+            tie.observe(at(w0, k), lie(k), state("liar")).expect("the liar's clock");
+            // From the step at which the clock has a rate (without declared rates, once
+            // measured over its span) on.
+            if k >= 3 {
+                let refused = tie.observe(at(w0, k), honest(k), state("h1"));
+                assert!(refused.is_err(), "one against one changes nothing (step {k})");
+            }
+        }
+        let now_s = tie.now_s(at(w0, 19)).expect("a time");
+        assert!((now_s - lie(19)).abs() < 1e-6, "still the liar's: {now_s}");
+
+        let mut clock = MissionClock::default();
+        clock.observe(w0, lie(0), state("liar")).expect("the first state starts the clock");
+        for k in 1..=3 {
+            clock.observe(at(w0, k), lie(k), state("liar")).expect("the liar's clock");
+        }
+        let refused = clock.observe(at(w0, 3), honest(3), state("h1")).expect_err("one of two refused");
+        assert!((refused.estimate_s - lie(3)).abs() < 1e-6);
+        clock.observe(at(w0, 4), honest(4), state("h2")).expect("two of three: the clock follows them");
+        let now_s = clock.now_s(at(w0, 4)).expect("a time");
+        assert!((now_s - honest(4)).abs() < 1e-6, "the fleet's time: {now_s}");
+        clock.observe(at(w0, 5), honest(5), state("h1")).expect("h1 agrees now");
+        clock.observe(at(w0, 5), lie(5), state("liar")).expect_err("the liar is refused from then on");
+        let rate = clock.rate(at(w0, 5)).expect("a rate");
+        assert!((rate - 1.0).abs() < 1e-6, "{declared:?}: rate {rate}");
+        for k in 6..40 {
+            clock.observe(at(w0, k), lie(k), state("liar")).expect_err("refused");
+            clock.observe(at(w0, k), honest(k), state("h1")).expect("taken");
+            clock.observe(at(w0, k), honest(k), state("h2")).expect("taken");
+        }
+        let now_s = clock.now_s(at(w0, 39)).expect("a time");
+        assert!((now_s - honest(39)).abs() < 1e-6, "the liar never takes it back: {now_s}");
+    }
+}
+
 /// A fleet state on fleet `t`, its keys and the scene's free start and goal.
 fn empty_fleet() -> (FleetState, FleetKeys, Point, Point) {
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
@@ -706,6 +760,32 @@ fn one_participant_cannot_move_the_mission_clock() {
     let wrong_key = fleet.on_state(&keys.state(&a), &state("liar", 2, 1.0), wall);
     assert_eq!(wrong_key.expect_err("a mismatch").reason, RejectReason::Inconsistent);
     assert_eq!(fleet.rejected_total, 2);
+}
+
+/// An intent that starts far after the clock's now (and after every plan sent) is refused:
+/// each round starts after every committed motion's start, so it would hold back every
+/// later round. One that starts now, or within the clock's tolerance of it, is taken in.
+#[test]
+fn an_intent_that_starts_far_ahead_of_the_clock_is_refused() {
+    use ntm_coordinator::fleet::{CLOCK_SLACK_S, CLOCK_TOLERANCE};
+    let (mut fleet, keys, s, g) = empty_fleet();
+    let w0 = Instant::now();
+    let a = Id::try_from("a").expect("id");
+    fleet.on_liveliness(&keys.agent_alive(&a), true, w0);
+    for k in 0..=10u32 {
+        let wall = w0 + Duration::from_millis(100) * k;
+        fleet.on_state(&keys.state(&a), &state("a", u64::from(k) + 1, f64::from(k) * 0.1), wall).expect("a state");
+    }
+    // The clock reads 1 s at real time; `intent(.., seq, ..)` starts at `seq` s.
+    let wall = w0 + Duration::from_secs(1);
+    let tolerance_s = CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+    let far = 1 + tolerance_s.ceil() as u64 + 1;
+    let refused = fleet.on_intent(&keys.intent(&a), &intent("a", far, s, g), planner(), wall);
+    assert_eq!(refused.expect_err("far ahead").reason, RejectReason::ImplausibleTime);
+    assert!(fleet.round_agents().is_empty(), "nothing of it was taken in");
+    let near = tolerance_s.floor() as u64;
+    fleet.on_intent(&keys.intent(&a), &intent("a", near, s, g), planner(), wall).expect("within the tolerance");
+    assert_eq!(fleet.round_agents().len(), 1);
 }
 
 /// A flood of rejections writes one full line per reason and interval, then one line of

@@ -268,6 +268,86 @@ async fn a_liar_about_the_time_does_not_stall_the_fleet() -> anyhow::Result<()> 
     fabric.close().await
 }
 
+/// A liar who reports first holds the mission clock only until the fleet outvotes it: a
+/// live id sends states 10⁶ s ahead of the drones (at their rate, claiming it) from before
+/// the swarm starts to its end. The drones' first states are refused (the liar held the
+/// clock), then most agents disagreeing with the clock take it over, the liar is refused,
+/// and every drone arrives (plans timed on the liar's clock would have held them for ever).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_liar_who_reports_first_holds_the_clock_only_until_the_fleet_outvotes_it() -> anyhow::Result<()> {
+    use ntm_agent_sim::swarm;
+    use tokio_util::sync::CancellationToken;
+    let _serial = SERIAL.lock().await;
+    let fleet = "fvote";
+    let fabric = Fabric::start().await?;
+    let coordinator = RunningCoordinator::start(&fabric, coordinator_config(fleet), planner()).await?;
+    let keys = FleetKeys::new(&Id::try_from(fleet)?);
+    let limits = Limits::of(&scene().0);
+    let liar_session = fabric.session().await?;
+    let rejections = liar_session.declare_subscriber(keys.rejections()).with(net::queue()).await.z()?;
+    let liar = Id::try_from("liar")?;
+    let _token = liar_session.liveliness().declare_token(keys.agent_alive(&liar)).await.z()?;
+    let mut config = crate::support::swarm_config(fleet, missions(4, 17, "v"));
+    config.timeout = Duration::from_secs(60);
+    let speedup = config.speedup;
+    // The lies, every 50 ms until told to stop: the drones' time + 10⁶ s.
+    let stop = CancellationToken::new();
+    let lies = {
+        let (stop, publisher) =
+            (stop.clone(), net::publisher(&liar_session, keys.state(&liar), net::Urgency::Data).await?);
+        let started = std::time::Instant::now();
+        tokio::spawn(async move {
+            for seq in 1.. {
+                let lie = wire::AgentState {
+                    v: WIRE_VERSION,
+                    agent: liar.clone(),
+                    seq,
+                    t_s: 1e6 + started.elapsed().as_secs_f64() * speedup,
+                    position: [0.0, 0.0, 0.9],
+                    velocity_nu_per_s: [0.0; 3],
+                    mode: wire::AgentMode::Flying,
+                    plan_seq: None,
+                    clock_rate: Some(speedup),
+                };
+                net::put(&publisher, &lie).await;
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    _ = tokio::time::sleep(Duration::from_millis(50)) => {}
+                }
+            }
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let sessions = fabric.sessions(4).await?;
+    let (scene, sdf) = scene();
+    let swarm = tokio::spawn(async move {
+        let report = swarm::run(&sessions, scene, sdf, &config, CancellationToken::new()).await;
+        (report, sessions)
+    });
+    let (report, sessions) = within(Duration::from_secs(120), "the swarm", swarm).await??;
+    stop.cancel();
+    lies.await?;
+    let report = report?;
+    // Whose states were refused for their time, in order: drones first, then the liar.
+    // (The drones' intents that echo plans timed on the liar's clock are refused too.)
+    let mut refused = Vec::new();
+    while let Ok(Some(s)) = rejections.try_recv() {
+        let r: Rejection = wire::decode(&s.payload().to_bytes(), &limits)?;
+        if r.reason == RejectReason::ImplausibleTime && r.key.ends_with("/state") {
+            refused.push(r.key.as_str() == keys.state(&Id::try_from("liar")?).as_str());
+        }
+    }
+    assert_eq!(report.arrived, report.agents, "every drone arrives: {report:?}");
+    assert_eq!(report.inter_collisions + report.env_collisions, 0, "{report:?}");
+    let first_liar = refused.iter().position(|&liar| liar).expect("the liar is refused in the end");
+    assert!(first_liar > 0, "the drones were refused first (the liar held the clock): {refused:?}");
+    assert!(refused[first_liar..].iter().all(|&liar| liar), "after the takeover only the liar: {refused:?}");
+    coordinator.stop().await?;
+    ntm_tests::close_all(sessions).await?;
+    liar_session.close().await.z()?;
+    fabric.close().await
+}
+
 /// The process's resident memory (KiB), from `/proc/self/status`.
 fn rss_kib() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
