@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use ntm_common::file::write_atomic;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::metrics::Thresholds;
-use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
+use ntm_common::sampling::{Family, FreeSpaceSpec, sample_family};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, Trajectory};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -196,6 +196,9 @@ pub struct GenerationConfig {
     pub duration_s: f32,
     /// The seed.
     pub seed: u64,
+    /// The shape of the start/goal sets (absent in runs made before families: random).
+    #[serde(default)]
+    pub family: Family,
     /// Fleets per split.
     pub counts: SplitCounts,
     /// The checks every kept fleet passes (continuous).
@@ -238,6 +241,7 @@ impl GenerationConfig {
             segments: 32,
             duration_s: 32.0,
             seed,
+            family: Family::Random,
             counts,
             thresholds,
             sampling: FreeSpaceSpecConfig { clearance_nu: 0.05, min_separation_nu: 0.1, min_start_goal_nu: 0.5 },
@@ -377,7 +381,7 @@ pub fn attempt(world: &GenerationWorld, cfg: &GenerationConfig, k: u64) -> Outco
         min_start_goal_nu: cfg.sampling.min_start_goal_nu,
         attempts_per_point: 10_000,
     };
-    let Ok((starts, goals)) = sample_start_goal_sets(&world.exact, &world.scene.bounds, cfg.agents, &spec, &mut rng)
+    let Ok((starts, goals)) = sample_family(cfg.family, &world.exact, &world.scene.bounds, cfg.agents, &spec, &mut rng)
     else {
         return Outcome::Rejected(Rejection::Sampling);
     };

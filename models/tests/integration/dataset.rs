@@ -3,6 +3,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ntm_common::metrics::{CheckMode, check_fleet};
+use ntm_common::sampling::Family;
 use ntm_common::{Fleet, Scene, Trajectory};
 use ntm_models::dataset::{DatasetError, GenerationConfig, GenerationWorld, SPLITS, SplitCounts, generate, read_split};
 
@@ -91,6 +92,48 @@ fn other_arguments_in_the_same_folder_are_refused_and_corrupt_files_reported() {
     assert!(matches!(read_split(dir.path(), "val"), Err(DatasetError::Corrupt { .. })));
     std::fs::write(dir.path().join("test.safetensors"), b"\x01").expect("write");
     assert!(matches!(read_split(dir.path(), "test"), Err(DatasetError::Corrupt { .. })));
+}
+
+/// A conflict family's dataset is ground truth like any other (every fleet passes the
+/// continuous checks) though its straight lines meet; the family is part of the run's
+/// arguments (another one in the same folder is refused), and a run recorded before
+/// families existed reads as the random family it was.
+#[test]
+fn a_conflict_family_is_de_conflicted_ground_truth_and_part_of_the_arguments() {
+    let (world, random) = small(8);
+    let ring = GenerationConfig { family: Family::Ring, counts: SplitCounts { train: 16, val: 2, test: 2 }, ..random };
+    let dir = tempfile::tempdir().expect("tmp");
+    generate(&world, &ring, dir.path(), &|_| {}).expect("generate");
+    let data = read_split(dir.path(), "train").expect("read");
+    let (mut lines_in_conflict, mut agents) = (0, 0);
+    for inst in &data.instances {
+        let truth = inst.ground_truth().expect("valid");
+        let check = check_fleet(&truth, &world.exact, &world.scene.bounds, &ring.thresholds, CheckMode::Continuous);
+        assert!(check.all_valid(), "{check:?}");
+        let lines = inst.lines(ring.segments, ring.duration_s).expect("lines");
+        let check = check_fleet(&lines, &world.exact, &world.scene.bounds, &ring.thresholds, CheckMode::Continuous);
+        lines_in_conflict += check.inter.iter().filter(|&&x| x).count();
+        agents += inst.starts.len();
+    }
+    assert_eq!(lines_in_conflict, agents, "on a ring every straight line meets the others");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("meta.json")).expect("meta")).expect("json");
+    assert_eq!(meta["config"]["family"], "ring");
+    let swap = GenerationConfig { family: Family::Swap, ..ring.clone() };
+    assert!(matches!(generate(&world, &swap, dir.path(), &|_| {}), Err(DatasetError::ConfigMismatch { .. })));
+
+    // A finished random run whose meta.json has no family (written before families).
+    let (world, random) = small(9);
+    let old = tempfile::tempdir().expect("tmp");
+    let random = GenerationConfig { counts: SplitCounts { train: 4, val: 1, test: 1 }, ..random };
+    generate(&world, &random, old.path(), &|_| {}).expect("generate");
+    let path = old.path().join("meta.json");
+    let mut meta: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).expect("meta")).expect("json");
+    meta["config"].as_object_mut().expect("config").remove("family").expect("a family key");
+    std::fs::write(&path, serde_json::to_vec(&meta).expect("json")).expect("write");
+    let before = files(old.path());
+    generate(&world, &random, old.path(), &|_| {}).expect("the finished run, found as it was");
+    assert!(files(old.path()) == before);
 }
 
 fn ntm_generate(out: &Path) -> Command {

@@ -154,14 +154,18 @@ async fn count(session: &zenoh::Session, key: String, forged: HashSet<Vec<u8>>) 
 /// The replies to one plan-service query (a garbage payload: the real coordinator
 /// answers with an error), as (forged, genuine).
 async fn ask_service(session: &zenoh::Session, keys: &FleetKeys, forged: &Forgeries) -> anyhow::Result<(usize, usize)> {
+    // Every queryable is asked (a forged one, were it routed, would answer too), and the
+    // coordinator is given time under a loaded machine (a run of the whole suite once saw
+    // no reply within 10 s).
     let replies = session
         .get(keys.plan_service())
         .payload(b"\x00not a request".to_vec())
-        .timeout(Duration::from_secs(10))
+        .target(zenoh::query::QueryTarget::All)
+        .timeout(Duration::from_secs(20))
         .await
         .z()?;
     let (mut bad, mut good) = (0, 0);
-    within(Duration::from_secs(20), "the plan service's replies", async {
+    within(Duration::from_secs(30), "the plan service's replies", async {
         while let Ok(reply) = replies.recv_async().await {
             match reply.result() {
                 Ok(s) if s.payload().to_bytes().as_ref() == forged.reply.as_slice() => bad += 1,

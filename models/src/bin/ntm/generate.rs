@@ -7,6 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ntm_common::Scene;
+use ntm_common::sampling::{FAMILIES, Family};
 use ntm_models::dataset::{GenerationConfig, GenerationWorld, SplitCounts, generate};
 
 #[derive(Debug, Args)]
@@ -29,9 +30,22 @@ pub struct GenerateArgs {
     /// The seed: the same seed gives the same bytes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// The shape of the start/goal sets: random (the paper's), or one built to conflict:
+    /// swap (pairs head on), crossing (two streams at right angles), ring (opposite points
+    /// of a ring), centre (mirrored through one point), takeoff (a burst from neighbouring
+    /// pads). FORMATS.md describes each.
+    #[arg(long, default_value = "random", value_parser = parse_family)]
+    family: Family,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
+}
+
+fn parse_family(name: &str) -> Result<Family, String> {
+    Family::from_name(name).ok_or_else(|| {
+        let names: Vec<&str> = FAMILIES.iter().map(|f| f.name()).collect();
+        format!("no family '{name}'; one of {}", names.join(", "))
+    })
 }
 
 /// The paper's Table 2: (agents, train, val, test) per scene.
@@ -81,11 +95,12 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
             bail!("--agents must be between 1 and 1024, got {agents}");
         }
         let started = Instant::now();
-        let meta = generate_with_progress(&args.env, &scene, agents, counts, args.seed, &out)?;
+        let meta = generate_with_progress(&args.env, &scene, agents, counts, args.seed, args.family, &out)?;
         let secs = started.elapsed().as_secs_f64();
         println!(
-            "{}: {} fleets of {agents} agents ({}/{}/{}) in {secs:.1} s ({:.1} fleets/s), {} attempts, rejections {:?} -> {}",
+            "{} ({}): {} fleets of {agents} agents ({}/{}/{}) in {secs:.1} s ({:.1} fleets/s), {} attempts, rejections {:?} -> {}",
             args.env,
+            args.family.name(),
             counts.total(),
             counts.train,
             counts.val,
@@ -107,9 +122,10 @@ pub fn generate_with_progress(
     agents: usize,
     counts: SplitCounts,
     seed: u64,
+    family: Family,
     out: &std::path::Path,
 ) -> anyhow::Result<ntm_models::dataset::DatasetMeta> {
-    let cfg = GenerationConfig::new(env, scene, agents, counts, seed);
+    let cfg = GenerationConfig { family, ..GenerationConfig::new(env, scene, agents, counts, seed) };
     let started = Instant::now();
     let world = GenerationWorld::new(scene.clone(), &cfg)?;
     eprintln!("{env}: maps ready in {:.1} s", started.elapsed().as_secs_f64());
