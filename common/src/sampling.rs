@@ -74,6 +74,11 @@ pub fn sample_free_point(
     })
 }
 
+/// Whether `p` is at least `min_nu` from every point of `taken`.
+fn apart_from(taken: &[Point], p: &Point, min_nu: f32) -> bool {
+    taken.iter().all(|q| (p - q).norm() >= min_nu)
+}
+
 /// Draws `n` start/goal pairs: every point free, starts pairwise at least
 /// `min_separation_nu` apart, goals likewise, each goal at least `min_start_goal_nu`
 /// from its start. Deterministic given the generator's state.
@@ -100,7 +105,7 @@ pub fn sample_start_goal_sets(
         }
         None
     };
-    let apart = |taken: &[Point], p: &Point| taken.iter().all(|q| (p - q).norm() >= spec.min_separation_nu);
+    let apart = |taken: &[Point], p: &Point| apart_from(taken, p, spec.min_separation_nu);
     let mut starts: Vec<Point> = Vec::with_capacity(n);
     let mut goals: Vec<Point> = Vec::with_capacity(n);
     for _ in 0..n {
@@ -169,7 +174,7 @@ impl Family {
 
 /// Structure draws a family may make before it gives up (each costs up to two exact SDF
 /// queries per agent).
-const FAMILY_DRAWS: usize = 1000;
+pub const FAMILY_DRAWS: usize = 1000;
 
 /// Draws `n` start/goal pairs of `family` that keep `spec` as [`sample_start_goal_sets`]'s
 /// do (every point free, starts and goals pairwise apart, each goal far enough from its
@@ -212,9 +217,7 @@ pub fn sample_family(
 /// Whether a set keeps `spec` inside `region` (the volume shrunk by the clearance).
 fn keeps(sdf: &ExactSdf, region: &Bounds, spec: &FreeSpaceSpec, starts: &[Point], goals: &[Point]) -> bool {
     let free = |p: &Point| region.contains(p) && sdf.distance(p) > spec.clearance_nu;
-    let apart = |ps: &[Point]| {
-        ps.iter().enumerate().all(|(i, p)| ps[i + 1..].iter().all(|q| (p - q).norm() >= spec.min_separation_nu))
-    };
+    let apart = |ps: &[Point]| ps.iter().enumerate().all(|(i, p)| apart_from(&ps[i + 1..], p, spec.min_separation_nu));
     starts.iter().chain(goals).all(free)
         && apart(starts)
         && apart(goals)
@@ -322,7 +325,7 @@ fn centre(
         let (s, g) = (0..100).find_map(|_| {
             let s = sample_free_point(sdf, bounds, spec.clearance_nu, 1, rng)?;
             let g = Point::from(2.0 * c.coords - s.coords);
-            let apart = |ps: &[Point], p: &Point| ps.iter().all(|q| (p - q).norm() >= spec.min_separation_nu);
+            let apart = |ps: &[Point], p: &Point| apart_from(ps, p, spec.min_separation_nu);
             let fits = region.contains(&g) && sdf.distance(&g) > spec.clearance_nu;
             (fits && apart(&starts, &s) && apart(&goals, &g) && (g - s).norm() >= spec.min_start_goal_nu)
                 .then_some((s, g))

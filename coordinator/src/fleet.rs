@@ -23,6 +23,11 @@ fn check_named_by(keys: &FleetKeys, key: &str, suffix: &str, agent: &Id) -> Resu
     Ok(())
 }
 
+/// The later of `t_s` and `until_s` (mission s), `t_s` when there is none yet.
+fn later(until_s: Option<f64>, t_s: f64) -> Option<f64> {
+    Some(until_s.map_or(t_s, |u| u.max(t_s)))
+}
+
 /// Distance under which two starts are the same mission start (nu): an intent whose
 /// start differs from its id's registered start comes from another drone.
 const SAME_START_NU: f32 = 1e-4;
@@ -259,9 +264,9 @@ impl MissionClock {
     /// Records that mission time `t_s` was current at `wall`, by `source`; refuses a time
     /// far from the estimate (more than the rate × [`CLOCK_TOLERANCE`] +
     /// [`CLOCK_SLACK_S`]), unless the clock went [`CLOCK_STALE`] without a state (then it
-    /// starts afresh from this one) or most agents heard within it disagree with the clock
-    /// and agree with each other (then it starts afresh from their median,
-    /// [`MissionClock::follow_quorum`]).
+    /// starts afresh from this one) or more than half of the agents heard within it were
+    /// refused and agree with each other (then it starts afresh from their median; a tie
+    /// changes nothing).
     pub fn observe(&mut self, wall: Instant, t_s: f64, source: ClockSource) -> Result<(), ImplausibleTime> {
         if !t_s.is_finite() {
             return Ok(());
@@ -270,7 +275,7 @@ impl MissionClock {
         match source {
             ClockSource::Intent if self.from_states => return Ok(()),
             ClockSource::State { .. } if !self.from_states || stale => {
-                *self = Self { from_states: true, ..Self::default() }
+                *self = Self { from_states: true, takeovers: self.takeovers, ..Self::default() }
             }
             _ => {}
         }
@@ -321,9 +326,9 @@ impl MissionClock {
     /// liar who reported first, or from states that came late, and the fleet's own times
     /// take over. One agent among honest ones never has a majority; on a tie nothing
     /// changes. Until the rate is measured again, it is the declared rates' median or,
-    /// without any, `rate`. Looks at
-    /// most every [`CLOCK_QUORUM_EVERY`]; returns the median when it started afresh (the
-    /// agents that agree with it are no longer counted as refused).
+    /// without any, `rate`. Looks at most every [`CLOCK_QUORUM_EVERY`]; returns the median
+    /// when it started afresh (the agents that agree with it are no longer counted as
+    /// refused).
     fn follow_quorum(&mut self, wall: Instant, rate: f64, tolerance_s: f64) -> Option<f64> {
         if self.quorum_checked.is_some_and(|w| wall.saturating_duration_since(w) < CLOCK_QUORUM_EVERY) {
             return None;
@@ -588,6 +593,7 @@ impl FleetState {
     /// after a takeover from another coordinator), none counts as following a plan of
     /// ours (each is replanned), and the lateness reported against that clock is
     /// forgotten (it would widen every later plan's lead).
+    ///
     /// A motion committed to start later than the clock's new now (beyond its tolerance)
     /// is a wait for that clock: the agent hovers (or stands on its pad) where that motion
     /// starts until it is replanned.
@@ -786,6 +792,10 @@ impl FleetState {
     /// agent is a constraint of every round. The plan's region owns the agent from now on.
     /// Plans for unknown agents, and plans not newer than the last recorded, change nothing.
     pub fn on_heard_plan(&mut self, plan: &Plan, wall: Instant) {
+        // Whatever becomes of it here, its agent may echo it.
+        if plan.action != PlanAction::KeepLast {
+            self.plans_until_s = later(self.plans_until_s, plan.time_base_s);
+        }
         let mine = self.regions.map(|r| r.mine());
         let Some(member) = self.members.get_mut(&plan.agent) else { return };
         if plan.seq <= member.plan_seq || member.committed.is_none() {
@@ -812,9 +822,6 @@ impl FleetState {
         member.plan_seq = plan.seq;
         let grounded = member.grounded();
         member.commit(plan.seq, grounded, &decision, plan.time_base_s);
-        if plan.action != PlanAction::KeepLast {
-            self.plans_until_s = Some(self.plans_until_s.map_or(plan.time_base_s, |t| t.max(plan.time_base_s)));
-        }
         member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
     }
 
@@ -929,7 +936,7 @@ impl FleetState {
             member.plan_seq += 1;
             member.commit(member.plan_seq, agent.grounded, decision, outcome.t0_s);
             if !matches!(decision, Decision::KeepLast(_)) {
-                self.plans_until_s = Some(self.plans_until_s.map_or(outcome.t0_s, |t| t.max(outcome.t0_s)));
+                self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
             }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => (PlanAction::Follow, None, wire::to_rows(&plan.trajectory)),
