@@ -23,6 +23,12 @@ fn check_named_by(keys: &FleetKeys, key: &str, suffix: &str, agent: &Id) -> Resu
     Ok(())
 }
 
+/// How far a time may stray from the mission clock running at `rate` (mission s):
+/// [`CLOCK_TOLERANCE`] of wall time at that rate, plus [`CLOCK_SLACK_S`].
+fn tolerance_s(rate: f64) -> f64 {
+    rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S
+}
+
 /// The later of `t_s` and `until_s` (mission s), `t_s` when there is none yet.
 fn later(until_s: Option<f64>, t_s: f64) -> Option<f64> {
     Some(until_s.map_or(t_s, |u| u.max(t_s)))
@@ -280,7 +286,7 @@ impl MissionClock {
             _ => {}
         }
         if let (Some(estimate_s), Some(rate)) = (self.now_s(wall), self.rate(wall)) {
-            let tolerance_s = rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+            let tolerance_s = tolerance_s(rate);
             if (t_s - estimate_s).abs() > tolerance_s {
                 let refused = ImplausibleTime { estimate_s, tolerance_s };
                 let ClockSource::State { agent, .. } = &source else { return Err(refused) };
@@ -599,7 +605,7 @@ impl FleetState {
     /// starts until it is replanned.
     fn on_clock_takeover(&mut self, wall: Instant) {
         let Some(now_s) = self.clock.now_s(wall) else { return };
-        let tolerance_s = self.clock.rate(wall).unwrap_or(1.0) * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+        let tolerance_s = tolerance_s(self.clock.rate(wall).unwrap_or(1.0));
         for member in self.members.values_mut() {
             member.following = None;
             member.awaiting = None;
@@ -750,7 +756,7 @@ impl FleetState {
     /// base).
     fn check_intent_start(&self, start_s: f64, wall: Instant) -> Result<(), (RejectReason, String)> {
         let (Some(now_s), Some(rate)) = (self.clock.now_s(wall), self.clock.rate(wall)) else { return Ok(()) };
-        let tolerance_s = rate * CLOCK_TOLERANCE.as_secs_f64() + CLOCK_SLACK_S;
+        let tolerance_s = tolerance_s(rate);
         let latest_s = self.plans_until_s.map_or(now_s, |t| t.max(now_s));
         if start_s > latest_s + tolerance_s {
             let detail = format!(
