@@ -147,9 +147,13 @@ pub enum Family {
     /// altitude, goals on a grid twice as wide elsewhere, turned half a turn (every line
     /// crosses the others between the grids).
     Takeoff,
+    /// Each fleet one of [`FAMILIES`], drawn uniformly from the fleet's own stream: one
+    /// dataset that teaches the network every shape (the paper's sets among them).
+    Mixed,
 }
 
-/// Every family, in the order `--family` lists them.
+/// Every family of one shape, in the order `--family` lists them ([`Family::Mixed`] draws
+/// from these).
 pub const FAMILIES: [Family; 6] =
     [Family::Random, Family::Swap, Family::Crossing, Family::Ring, Family::Centre, Family::Takeoff];
 
@@ -163,12 +167,13 @@ impl Family {
             Family::Ring => "ring",
             Family::Centre => "centre",
             Family::Takeoff => "takeoff",
+            Family::Mixed => "mixed",
         }
     }
 
     /// The family named `name`, if any.
     pub fn from_name(name: &str) -> Option<Self> {
-        FAMILIES.into_iter().find(|f| f.name() == name)
+        FAMILIES.into_iter().chain([Family::Mixed]).find(|f| f.name() == name)
     }
 }
 
@@ -189,6 +194,10 @@ pub fn sample_family(
     spec: &FreeSpaceSpec,
     rng: &mut impl Rng,
 ) -> Result<(Vec<Point>, Vec<Point>), SamplingError> {
+    let family = match family {
+        Family::Mixed => FAMILIES[rng.gen_range(0..FAMILIES.len())],
+        one => one,
+    };
     if family == Family::Random {
         return sample_start_goal_sets(sdf, bounds, n, spec, rng);
     }
@@ -198,7 +207,7 @@ pub fn sample_family(
     }
     for _ in 0..FAMILY_DRAWS {
         let drawn = match family {
-            Family::Random => None, // drawn above, point by point
+            Family::Random | Family::Mixed => None, // drawn above, point by point; resolved above
             Family::Swap => swap(sdf, bounds, n, spec, rng),
             Family::Crossing => Some(crossing(&region, n, spec, rng)),
             Family::Ring => ring(&region, n, spec, rng),

@@ -6,7 +6,8 @@
 //! - Table 5: computation time against the number of agents (Building Forest) — NTM's
 //!   forward pass, NTM with refinement and the gate, ECBS up to 64 agents.
 //! - Table 6: coordination (Building Forest) — NTM given each agent's own A* path, for
-//!   fleets where those paths conflict.
+//!   fleets of every start/goal family (random and built to conflict) where those paths
+//!   conflict.
 //! - Table 7: the refinement ablation (Building Forest) — 0, 5 and 10 optimizer steps after
 //!   NTM, and the paper-faithful full-attention network when one is bundled.
 //!
@@ -29,6 +30,7 @@
 use std::time::Instant;
 
 use ntm_common::metrics::{CheckMode, Metrics, Thresholds, evaluate};
+use ntm_common::sampling::Family;
 use ntm_common::stats::Spread;
 use ntm_common::{Fleet, Point, Scene};
 use serde::Serialize;
@@ -37,7 +39,7 @@ use crate::dataset::{
     DatasetError, GenerationConfig, GenerationWorld, Outcome, SplitCounts, attempt, spacetime_to_fleet,
 };
 use ntm_network::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
-use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
+use ntm_planning::optimizer::{Optimizer, OptimizerConfig, Refined};
 use ntm_planning::search::astar::{PathQuery, plan_path, to_trajectory};
 use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
 use ntm_planning::search::prioritized::prioritized;
@@ -162,6 +164,23 @@ pub struct TimingRow {
     pub note: String,
 }
 
+/// One row of the clearing table beside Table 6: from the same conflicting inputs to a
+/// fleet that passes the safety gate, optimizer steps (each followed by the gate's checks)
+/// until it passes, at most [`CLEAR_STEPS`].
+#[derive(Clone, Debug, Serialize)]
+pub struct ClearingRow {
+    /// The method: the optimizer alone, or the network first.
+    pub method: String,
+    /// Fleets tried.
+    pub fleets: usize,
+    /// Fleets that passed the gate within [`CLEAR_STEPS`].
+    pub valid: usize,
+    /// Optimizer steps per fleet (a fleet that never passed counts its whole budget).
+    pub steps: Option<Spread>,
+    /// Wall time per fleet (s), the network's forward included.
+    pub wall_s: Option<Spread>,
+}
+
 /// Everything `ntm bench` measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchReport {
@@ -177,12 +196,16 @@ pub struct BenchReport {
     pub table5: Vec<TimingRow>,
     /// Table 6 (coordination, Building Forest).
     pub table6: SceneTable,
+    /// Beside Table 6: time to a gate-valid fleet, the optimizer alone and after the network.
+    pub clearing: Vec<ClearingRow>,
     /// Table 7 (refinement ablation, Building Forest).
     pub table7: SceneTable,
 }
 
 const ECBS: EcbsConfig = EcbsConfig { w: 1.5, max_high_level_nodes: 1_000, max_low_level_expansions: 200_000 };
 const REFINE_STEPS: usize = 10;
+/// The optimizer's step budget per fleet in the clearing table.
+pub const CLEAR_STEPS: usize = 600;
 /// File-name suffix of a bundled paper-faithful (full-attention) checkpoint.
 const FULL_ATTENTION: &str = "full_attention";
 
@@ -365,13 +388,15 @@ pub fn table3(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
-/// Table 6: coordination on Building Forest. Inputs: each agent's own A* path (planned
-/// alone, the paper's "trajectories created by other methods"), kept only for fleets where
-/// they conflict; then NTM in coordination mode (those trajectories in place of lines),
-/// raw and with 10 refinement steps.
-pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
+/// Table 6: coordination on Building Forest. Queries of every start/goal family
+/// ([`Family::Mixed`]: the paper's random sets and those built to conflict). Inputs: each
+/// agent's own A* path (planned alone, the paper's "trajectories created by other
+/// methods"), kept only for fleets where they conflict; then NTM in coordination mode
+/// (those trajectories in place of lines), raw and with 10 refinement steps.
+pub fn table6(config: &BenchConfig) -> Result<(SceneTable, Vec<ClearingRow>), BenchError> {
     let env = "building_forest";
     let (world, cfg) = world_for(env, 8, config.fleets, config.seed ^ 0x6)?;
+    let cfg = GenerationConfig { family: Family::Mixed, ..cfg };
     let th = cfg.thresholds;
     let ntm = bundled_model(env, 8, &world)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
@@ -408,7 +433,40 @@ pub fn table6(config: &BenchConfig) -> Result<SceneTable, BenchError> {
         ),
     ];
     let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
-    Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
+    let given: Vec<Fleet> = inputs.iter().map(|(_, f)| f.clone()).collect();
+    let clearing = vec![
+        clearing("optimizer alone", &given, |f| refiner.refine(f, CLEAR_STEPS).ok()),
+        clearing("NTM coordination, then the optimizer", &given, |f| {
+            plan_and_refine(&ntm, &refiner, f, CLEAR_STEPS).ok().map(|p| Refined {
+                fleet: p.refined,
+                check: p.check,
+                steps: p.steps,
+            })
+        }),
+    ];
+    Ok((SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples }, clearing))
+}
+
+/// One clearing row: `method` on every input (one warm-up first), its steps and wall time.
+fn clearing(method: &str, inputs: &[Fleet], run: impl Fn(&Fleet) -> Option<Refined>) -> ClearingRow {
+    if let Some(f) = inputs.first() {
+        let _ = run(f);
+    }
+    let (mut steps, mut wall_s, mut valid) = (Vec::new(), Vec::new(), 0);
+    for f in inputs {
+        let (r, s) = timed(|| run(f));
+        let passed = r.as_ref().is_some_and(|r| r.check.all_valid());
+        valid += usize::from(passed);
+        steps.push(r.filter(|_| passed).map_or(CLEAR_STEPS, |r| r.steps) as f64);
+        wall_s.push(s);
+    }
+    ClearingRow {
+        method: method.to_owned(),
+        fleets: inputs.len(),
+        valid,
+        steps: Spread::of(&steps),
+        wall_s: Spread::of(&wall_s),
+    }
 }
 
 /// Table 7: the refinement ablation on Building Forest (0, 5, 10 optimizer steps).
@@ -542,7 +600,7 @@ pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport,
     progress("table 5: building_forest");
     let table5 = table5(config)?;
     progress("table 6: coordination, building_forest");
-    let table6 = table6(config)?;
+    let (table6, clearing) = table6(config)?;
     progress("table 7: refinement ablation, building_forest");
     let table7 = table7(config)?;
     Ok(BenchReport {
@@ -552,6 +610,7 @@ pub fn run(config: &BenchConfig, progress: &dyn Fn(&str)) -> Result<BenchReport,
         table4: table4s,
         table5,
         table6,
+        clearing,
         table7,
     })
 }
@@ -602,10 +661,40 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
     let _ = writeln!(out, "\n{PAPER_TABLE5}\n");
     let _ = writeln!(
         out,
-        "## Table 6 — coordination, {} ({} conflicting fleets of 8 agents)\n",
+        "## Table 6 — coordination, {} ({} conflicting fleets of 8 agents, every start/goal family)\n",
         r.table6.env, r.table6.fleets
     );
     method_table(&mut out, &r.table6, PAPER_TABLE6);
+    let _ = writeln!(
+        out,
+        "### Beside Table 6 — to a gate-valid fleet from the same inputs (optimizer steps of the refinement, at most {CLEAR_STEPS})\n"
+    );
+    let _ = writeln!(out, "| method | valid fleets | steps p50 | steps p90 | wall ms p50 | wall ms p90 |");
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    for c in &r.clearing {
+        let (st, wl) = (c.steps.as_ref(), c.wall_s.as_ref());
+        let _ = writeln!(
+            out,
+            "| {} | {} / {} | {} | {} | {} | {} |",
+            c.method,
+            c.valid,
+            c.fleets,
+            st.map_or("—".into(), |s| format!("{:.0}", s.p50)),
+            st.map_or("—".into(), |s| format!("{:.0}", s.p90)),
+            wl.map_or("—".into(), |s| format!("{:.1}", s.p50 * 1e3)),
+            wl.map_or("—".into(), |s| format!("{:.1}", s.p90 * 1e3)),
+        );
+    }
+    if let [alone, net] = &r.clearing[..]
+        && let (Some(a), Some(n), Some(aw), Some(nw)) = (alone.steps, net.steps, alone.wall_s, net.wall_s)
+    {
+        let _ = writeln!(
+            out,
+            "\nThe network first: {:.1}x fewer steps and {:.1}x less wall time at the median (a median of 0 steps counted as 1; the issue's bar: 5x and 3x).\n",
+            a.p50 / n.p50.max(1.0),
+            aw.p50 / nw.p50.max(1e-9)
+        );
+    }
     let _ =
         writeln!(out, "## Table 7 — refinement ablation, {} ({} fleets of 8 agents)\n", r.table7.env, r.table7.fleets);
     method_table(&mut out, &r.table7, PAPER_TABLE7);

@@ -13,8 +13,9 @@
 //!
 //! # On-disk format (see FORMATS.md)
 //! `DIR/{train,val,test}.safetensors` with float32 tensors `starts` `[M, N, 3]`, `goals`
-//! `[M, N, 3]`, `trajectories` `[M, N, T+1, 4]` (`[t_s, x, y, z]`, scene frame, nu), and
-//! one metadata entry `ntm` (JSON: scene, fingerprint, split); `DIR/meta.json` holds the
+//! `[M, N, 3]`, `trajectories` `[M, N, T+1, 4]` (`[t_s, x, y, z]`, scene frame, nu),
+//! with [`GenerationConfig::proposals`] also `proposals` (the same shape: every agent's
+//! independent A* path, the generator's first proposal), and one metadata entry `ntm` (JSON: scene, fingerprint, split); `DIR/meta.json` holds the
 //! whole configuration, counts and rejection counts.
 
 use std::collections::BTreeMap;
@@ -41,6 +42,8 @@ use ntm_planning::{MapSpec, SceneMaps};
 pub const CHUNK_ATTEMPTS: usize = 64;
 /// The generator's version, recorded in every dataset; bump it when outputs change.
 pub const GENERATOR_VERSION: u32 = 2;
+/// The name of the optional tensor of independent A* proposals.
+pub const PROPOSALS: &str = "proposals";
 /// The dataset splits, in the order they are filled.
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 
@@ -153,6 +156,14 @@ pub enum Corruption {
         /// The shape of `trajectories`.
         trajectories: Vec<usize>,
     },
+    /// A split's optional `proposals` tensor is not shaped like its `trajectories`.
+    #[error("proposals {proposals:?} are not shaped like the trajectories {trajectories:?}")]
+    ProposalShape {
+        /// The shape of `proposals`.
+        proposals: Vec<usize>,
+        /// The shape of `trajectories`.
+        trajectories: Vec<usize>,
+    },
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
@@ -199,6 +210,12 @@ pub struct GenerationConfig {
     /// The shape of the start/goal sets (absent in runs made before families: random).
     #[serde(default)]
     pub family: Family,
+    /// Whether each fleet's independent A* paths (every agent planned alone, before the
+    /// optimizer separates them) are kept as the tensor `proposals`: the conflicting input a
+    /// coordinator feeds the network, for training in coordination mode. (Absent in older
+    /// runs: no.)
+    #[serde(default)]
+    pub proposals: bool,
     /// Fleets per split.
     pub counts: SplitCounts,
     /// The checks every kept fleet passes (continuous).
@@ -242,6 +259,7 @@ impl GenerationConfig {
             duration_s: 32.0,
             seed,
             family: Family::Random,
+            proposals: false,
             counts,
             thresholds,
             sampling: FreeSpaceSpecConfig { clearance_nu: 0.05, min_separation_nu: 0.1, min_start_goal_nu: 0.5 },
@@ -266,6 +284,10 @@ pub struct Instance {
     pub goals: Vec<[f32; 3]>,
     /// Trajectory per agent: T+1 rows `[t_s, x, y, z]`.
     pub trajectories: Vec<Vec<[f32; 4]>>,
+    /// Each agent's independent A* path on the same times, when the dataset keeps them
+    /// ([`GenerationConfig::proposals`]; the file's `proposals` tensor).
+    #[serde(default)]
+    pub proposals: Option<Vec<Vec<[f32; 4]>>>,
 }
 
 impl Instance {
@@ -405,6 +427,7 @@ pub fn attempt(world: &GenerationWorld, cfg: &GenerationConfig, k: u64) -> Outco
     let Some(proposal) = independent else {
         return Outcome::Rejected(Rejection::Search);
     };
+    let kept_proposals = cfg.proposals.then(|| proposal.trajectories.iter().map(Trajectory::to_arrays).collect());
     let mut refined = match optimizer.refine(&proposal, cfg.optimizer_steps) {
         Ok(r) => r,
         Err(_) => return Outcome::Rejected(Rejection::Environment),
@@ -441,6 +464,7 @@ pub fn attempt(world: &GenerationWorld, cfg: &GenerationConfig, k: u64) -> Outco
         starts: starts.iter().map(p).collect(),
         goals: goals.iter().map(p).collect(),
         trajectories: refined.fleet.trajectories.iter().map(Trajectory::to_arrays).collect(),
+        proposals: kept_proposals,
     })
 }
 
@@ -621,7 +645,18 @@ fn to_safetensors(instances: &[Instance], cfg: &GenerationConfig, split: &str) -
     // One metadata entry: safetensors writes its metadata map in hash order, so several
     // entries would make the bytes differ from run to run.
     let info = serde_json::json!({ "scene": cfg.env, "fingerprint": cfg.fingerprint, "split": split, "agents": cfg.agents, "segments": cfg.segments, "seed": cfg.seed, "generator_version": cfg.generator_version });
-    fleets_to_safetensors(instances, cfg.segments + 1, &[], &info)
+    let proposals: Option<Vec<f32>> = instances
+        .iter()
+        .map(|i| i.proposals.as_ref().map(|p| p.iter().flatten().flatten().copied().collect::<Vec<f32>>()))
+        .collect::<Option<Vec<_>>>()
+        .map(|v| v.concat());
+    let extra = match proposals {
+        Some(values) if cfg.proposals => {
+            vec![(PROPOSALS, vec![instances.len(), cfg.agents, cfg.segments + 1, 4], values)]
+        }
+        _ => Vec::new(),
+    };
+    fleets_to_safetensors(instances, cfg.segments + 1, &extra, &info)
 }
 
 /// Fleets in the dataset format (see the module doc), with optional extra float32 tensors
@@ -704,13 +739,25 @@ fn read_safetensors(path: &Path, info_required: bool) -> Result<Split, DatasetEr
         return Err(shapes());
     }
     let w = ts[2];
+    let proposals = match st.tensor(PROPOSALS) {
+        Err(safetensors::SafeTensorError::TensorNotFound(_)) => None,
+        _ => {
+            let (ps, values) = tensor(PROPOSALS)?;
+            if ps != ts {
+                return Err(corrupt(Corruption::ProposalShape { proposals: ps, trajectories: ts }));
+            }
+            Some(values)
+        }
+    };
+    let rows = |values: &[f32], i: usize| -> Vec<Vec<[f32; 4]>> {
+        (0..n).map(|a| (0..w).map(|j| [0, 1, 2, 3].map(|c| values[((i * n + a) * w + j) * 4 + c])).collect()).collect()
+    };
     let instances = (0..m)
         .map(|i| Instance {
             starts: (0..n).map(|a| [0, 1, 2].map(|c| starts[(i * n + a) * 3 + c])).collect(),
             goals: (0..n).map(|a| [0, 1, 2].map(|c| goals[(i * n + a) * 3 + c])).collect(),
-            trajectories: (0..n)
-                .map(|a| (0..w).map(|j| [0, 1, 2, 3].map(|c| trajectories[((i * n + a) * w + j) * 4 + c])).collect())
-                .collect(),
+            trajectories: rows(&trajectories, i),
+            proposals: proposals.as_deref().map(|p| rows(p, i)),
         })
         .collect();
     Ok(Split { instances, info })

@@ -65,11 +65,27 @@ pub struct MedianTimes {
     pub refine_and_gate: Option<f64>,
 }
 
+/// What the network is given for each test fleet.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalInputs {
+    /// The straight lines of eq. (2) from the starts to the goals (planning, Alg. 1).
+    #[default]
+    Lines,
+    /// The split's `proposals`, every agent's independent A* path (coordination mode: the
+    /// conflicting input a coordinator feeds the network).
+    Proposals,
+}
+
 /// The evaluation of one model on one test split.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     /// Fleets evaluated.
     pub fleets: usize,
+    /// What the network was given.
+    pub inputs: EvalInputs,
+    /// The inputs' own metrics (how conflicted the network's input was).
+    pub input: BothMetrics,
     /// The metrics' thresholds (the model's).
     pub thresholds: Thresholds,
     /// Optimizer steps of the refined rows.
@@ -99,25 +115,33 @@ pub struct Evaluation {
     pub valid: Vec<bool>,
 }
 
-/// Evaluates `ntm` on `test` in `exact`'s scene within `bounds`, refining with
-/// `refine_steps` optimizer steps.
+/// Evaluates `ntm` on `test` in `exact`'s scene within `bounds`, given `inputs`, refining
+/// with `refine_steps` optimizer steps. A split without proposals asked for them is
+/// [`NtmError::BadQuery`].
 pub fn evaluate_model(
     ntm: &Ntm,
     exact: &ExactSdf,
     bounds: &Bounds,
     test: &Split,
+    inputs: EvalInputs,
     refine_steps: usize,
 ) -> Result<Evaluation, NtmError> {
     let th = ntm.meta().thresholds;
     let optimizer = Optimizer::new(ntm.grid_sdf(), exact, *bounds, OptimizerConfig::refinement(th));
     let segments = ntm.meta().model.waypoints - 1;
     let started = Instant::now();
-    let (mut raw, mut refined, mut valid) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut given, mut raw, mut refined, mut valid) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut network_s, mut refine_s) = (Vec::new(), Vec::new());
     for inst in &test.instances {
-        let lines = inst.lines(segments, ntm.meta().model.duration_s)?;
-        let p = plan_and_refine(ntm, &optimizer, &lines, refine_steps)?;
-        valid.extend((0..lines.len()).map(|i| p.check.valid(i)));
+        let input = match inputs {
+            EvalInputs::Lines => inst.lines(segments, ntm.meta().model.duration_s)?,
+            EvalInputs::Proposals => Fleet::from_arrays(
+                inst.proposals.as_ref().ok_or_else(|| NtmError::BadQuery("the split has no proposals".into()))?,
+            )?,
+        };
+        let p = plan_and_refine(ntm, &optimizer, &input, refine_steps)?;
+        valid.extend((0..input.len()).map(|i| p.check.valid(i)));
+        given.push(input);
         network_s.push(p.network_s);
         refine_s.push(p.refine_s);
         raw.push(p.raw);
@@ -130,6 +154,7 @@ pub fn evaluate_model(
         continuous: evaluate(fleets, exact, bounds, &th, CheckMode::Continuous, ct),
     };
     let gt = both(&truth, None);
+    let input_m = both(&given, None);
     let raw_m = both(&raw, ct_net);
     let ref_m = both(&refined, ct_net.zip(ct_ref).map(|(a, b)| a + b));
     let mut collisions_among_valid = 0;
@@ -142,6 +167,8 @@ pub fn evaluate_model(
     let gt_td = gt.continuous.td_nu;
     let report = EvalReport {
         fleets: test.instances.len(),
+        inputs,
+        input: input_m,
         thresholds: th,
         refine_steps,
         raw: RawReport { td_over_gt: raw_m.continuous.td_nu / gt_td, metrics: raw_m },

@@ -12,10 +12,12 @@
 //! - `l_dist` (eq. 6): `max(0, d - d̂)`, the predicted length's excess over the ground
 //!   truth's (the paper's "better than the ground truth" read as a penalty on detours).
 //!
-//! Inputs are the straight lines of eq. (2), and for a share of the batches the ground
-//! truth displaced by smooth random offsets (zero at the endpoints), so that the same model
-//! also de-conflicts given trajectories (coordination mode). Agents are dropped at random
-//! (masked) so that one model serves 1 to `N` agents.
+//! Inputs (`InputKind`) are the straight lines of eq. (2); for a share of the batches
+//! the ground truth displaced by smooth random offsets (zero at the endpoints); and for
+//! another (`coordination_share`) what a coordinator feeds the network, drawn per agent:
+//! its line, its independent A* path, its ground truth departing late, or its ground truth
+//! as it is. So the same model also de-conflicts given trajectories (coordination mode).
+//! Agents are dropped at random (masked) so that one model serves 1 to `N` agents.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -130,6 +132,53 @@ fn perturb(rows: &[[f32; 4]], rng: &mut ChaCha8Rng) -> Vec<[f32; 4]> {
         .collect()
 }
 
+/// What a batch's inputs are (the targets are always the ground truth).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum InputKind {
+    /// Every agent's straight line (eq. 2): planning mode.
+    Lines,
+    /// The ground truth displaced by smooth offsets ([`perturb`]).
+    Perturbed,
+    /// A coordinator's proposals, per agent ([`proposal`]).
+    Coordination,
+}
+
+/// The latest departure of a delayed ground truth, as a share of the waypoints.
+const MOST_DELAY_SHARE: f32 = 0.25;
+
+/// One agent's input as a coordinator would propose it, one of four drawn uniformly: its
+/// straight line `line`, its independent A* path `astar` (the line again where the dataset
+/// has none), its ground truth `gt` departing 1 to a quarter of the waypoints late (hovering
+/// at its start until then, then along the same path, faster, arriving on time: a plan made
+/// for an earlier round, in a fleet whose other plans moved), or `gt` as it is. All three
+/// are rows `[t_s, x, y, z]` on the same times.
+fn proposal(line: &[[f32; 4]], astar: Option<&[[f32; 4]]>, gt: &[[f32; 4]], rng: &mut ChaCha8Rng) -> Vec<[f32; 4]> {
+    match rng.gen_range(0..4) {
+        0 => line.to_vec(),
+        1 => astar.unwrap_or(line).to_vec(),
+        2 => {
+            let most = ((gt.len() as f32 * MOST_DELAY_SHARE) as usize).max(1);
+            delayed(gt, rng.gen_range(1..=most))
+        }
+        _ => gt.to_vec(),
+    }
+}
+
+/// `rows` departing `k` waypoints late: rows `0..=k` at the start, then the path of `rows`
+/// re-timed (linearly in the waypoint index) to end at the last row. Times are kept.
+fn delayed(rows: &[[f32; 4]], k: usize) -> Vec<[f32; 4]> {
+    let last = rows.len() - 1;
+    let k = k.min(last.saturating_sub(1));
+    (0..rows.len())
+        .map(|j| {
+            let u = if j <= k { 0.0 } else { (j - k) as f32 * last as f32 / (last - k) as f32 };
+            let (i, f) = ((u.floor() as usize).min(last), u.fract());
+            let (a, b) = (rows[i], rows[(i + 1).min(last)]);
+            [rows[j][0], a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]), a[3] + f * (b[3] - a[3])]
+        })
+        .collect()
+}
+
 struct Batch {
     input: Tensor,
     context: Option<Tensor>,
@@ -142,7 +191,7 @@ fn make_batch(
     instances: &[&Instance],
     cfg: &ModelConfig,
     grid: &GridSdf,
-    perturbed: bool,
+    kind: InputKind,
     dropout: f64,
     rng: &mut ChaCha8Rng,
     dev: &Device,
@@ -152,11 +201,18 @@ fn make_batch(
     let mut input = Vec::with_capacity(b * n * w * 3);
     let mut gt = Vec::with_capacity(b * n * w * 3);
     let mut valid = Vec::with_capacity(b * n);
+    let lines = |inst: &Instance| -> Result<Vec<Vec<[f32; 4]>>, NtmError> {
+        Ok(inst.lines(w - 1, duration_s)?.trajectories.iter().map(Trajectory::to_arrays).collect())
+    };
     for inst in instances {
-        let rows: Vec<Vec<[f32; 4]>> = if perturbed {
-            inst.trajectories.iter().map(|t| perturb(t, rng)).collect()
-        } else {
-            inst.lines(w - 1, duration_s)?.trajectories.iter().map(Trajectory::to_arrays).collect()
+        let rows: Vec<Vec<[f32; 4]>> = match kind {
+            InputKind::Lines => lines(inst)?,
+            InputKind::Perturbed => inst.trajectories.iter().map(|t| perturb(t, rng)).collect(),
+            InputKind::Coordination => {
+                let astar = |a: usize| inst.proposals.as_ref().and_then(|p| p.get(a)).map(Vec::as_slice);
+                let line = lines(inst)?;
+                (0..n).map(|a| proposal(&line[a], astar(a), &inst.trajectories[a], rng)).collect()
+            }
         };
         input.extend(positions(&rows));
         gt.extend(positions(&inst.trajectories));
@@ -234,7 +290,7 @@ pub fn predict(net: &Network, grid: &GridSdf, instances: &[Instance], dev: &Devi
     for chunk in instances.chunks(64) {
         let refs: Vec<&Instance> = chunk.iter().collect();
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        let batch = make_batch(&refs, cfg, grid, false, 0.0, &mut rng, dev)?;
+        let batch = make_batch(&refs, cfg, grid, InputKind::Lines, 0.0, &mut rng, dev)?;
         let flat: Vec<f32> =
             net.forward(&batch.input, batch.context.as_ref(), &batch.valid)?.flatten_all()?.to_vec1()?;
         let n = chunk[0].starts.len();
@@ -310,6 +366,21 @@ pub fn train(
         }
     }
     Ok(trainer.meta)
+}
+
+/// A batch's input kind: perturbed with `perturbed_share`, a coordinator's proposals with
+/// `coordination_share`, else lines. Without coordination batches no second draw is made,
+/// so the stream (and a run) is what it was before they existed.
+fn batch_kind(cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> InputKind {
+    if rng.gen_bool(cfg.perturbed_share) {
+        InputKind::Perturbed
+    } else if cfg.coordination_share > 0.0
+        && rng.gen_bool((cfg.coordination_share / (1.0 - cfg.perturbed_share).max(1e-9)).min(1.0))
+    {
+        InputKind::Coordination
+    } else {
+        InputKind::Lines
+    }
 }
 
 /// The learning rate of optimizer step `step` (counted from 1) of `total_steps`: linear
@@ -406,16 +477,9 @@ impl<'a> Trainer<'a> {
         order.shuffle(&mut rng);
         let mut sum = 0.0;
         for chunk in order.chunks(self.cfg.batch_size) {
-            let perturbed = rng.gen_bool(self.cfg.perturbed_share);
-            let batch = make_batch(
-                chunk,
-                self.model_cfg,
-                self.world.grid,
-                perturbed,
-                self.cfg.agent_dropout,
-                &mut rng,
-                &self.dev,
-            )?;
+            let kind = batch_kind(self.cfg, &mut rng);
+            let batch =
+                make_batch(chunk, self.model_cfg, self.world.grid, kind, self.cfg.agent_dropout, &mut rng, &self.dev)?;
             let l = loss(&self.net, &batch, self.world, self.cfg)?;
             sum += f64::from(l.to_scalar::<f32>()?);
             let lr = learning_rate(self.cfg, self.opt.step + 1, total_steps);
@@ -491,5 +555,57 @@ mod tests {
         assert!(close(lr(700), 2e-3 * (0.05 + 0.95 * 0.5)), "{}", lr(700));
         assert!(close(lr(1_200), 1e-4) && close(lr(5_000), 1e-4), "{} {}", lr(1_200), lr(5_000));
         assert!(lr(201) < lr(200) && lr(1_199) > lr(1_200));
+    }
+
+    /// Rows `[t, x, 0, 0]` with `x = xs[j]`, one second apart.
+    fn rows(xs: &[f32]) -> Vec<[f32; 4]> {
+        xs.iter().enumerate().map(|(j, &x)| [j as f32, x, 0.0, 0.0]).collect()
+    }
+
+    /// Known answers: no delay is the path itself; two waypoints late on a 5-row path the
+    /// agent waits at its start, then covers the path at double the index rate, on time.
+    #[test]
+    fn a_delayed_path_waits_at_its_start_then_arrives_on_time() {
+        let path = rows(&[0.0, 1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(delayed(&path, 0), path);
+        assert_eq!(delayed(&path, 2), rows(&[0.0, 0.0, 0.0, 2.0, 4.0]));
+        // Between rows: three late on 7 rows, the index runs at 6/3 = 2 per waypoint.
+        let path = rows(&[0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]);
+        assert_eq!(delayed(&path, 3), rows(&[0.0, 0.0, 0.0, 0.0, 20.0, 40.0, 60.0]));
+        let odd = delayed(&path, 2);
+        assert_eq!(odd[3], [3.0, 15.0, 0.0, 0.0], "index 1.5: half way between rows 1 and 2");
+        // A delay too long for the path still moves on the last step.
+        assert_eq!(delayed(&path, 99).last(), path.last());
+    }
+
+    /// Each of the four proposals comes up, nothing else does, and a delay is at most a
+    /// quarter of the waypoints; without an A* path its draw is the line.
+    #[test]
+    fn a_coordinators_proposal_is_a_line_an_astar_path_a_late_or_a_kept_plan() {
+        let line = rows(&(0..33).map(|j| j as f32 / 32.0).collect::<Vec<_>>());
+        let astar = rows(&(0..33).map(|j| (j as f32 / 32.0).sqrt()).collect::<Vec<_>>());
+        let gt = rows(&(0..33).map(|j| (j as f32 / 32.0).powi(2)).collect::<Vec<_>>());
+        let most = (33.0 * MOST_DELAY_SHARE) as usize;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut seen = [0usize; 4];
+        for _ in 0..400 {
+            let p = proposal(&line, Some(&astar), &gt, &mut rng);
+            let kind = if p == line {
+                0
+            } else if p == astar {
+                1
+            } else if p == gt {
+                3
+            } else {
+                assert!((1..=most).any(|k| p == delayed(&gt, k)), "{p:?}");
+                2
+            };
+            seen[kind] += 1;
+        }
+        assert!(seen.iter().all(|&n| n > 60), "{seen:?}");
+        for _ in 0..40 {
+            let p = proposal(&line, None, &gt, &mut rng);
+            assert!(p != astar, "no A* path to give");
+        }
     }
 }

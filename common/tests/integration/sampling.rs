@@ -74,6 +74,29 @@ fn conflict_families_keep_the_spec_and_their_straight_lines_meet() {
     assert_eq!(Family::from_name("spiral"), None);
 }
 
+/// A mixed set is the set of the family its first draw names, from the stream after that
+/// draw (so a mixed dataset's fleets are each one family's, seeded), and 60 sets meet every
+/// family.
+#[test]
+fn a_mixed_set_is_one_family_drawn_from_the_sets_own_stream() {
+    use rand::Rng;
+    let s = Scene::builtin("building_forest").expect("scene");
+    let sdf = ExactSdf::new(&s.mesh).expect("sdf");
+    let spec = FreeSpaceSpec { attempts_per_point: 1000, ..FreeSpaceSpec::default() };
+    assert_eq!(Family::from_name("mixed"), Some(Family::Mixed));
+    let mut seen = Vec::new();
+    for seed in 0..60 {
+        let mixed = sample_family(Family::Mixed, &sdf, &s.bounds, 8, &spec, &mut ChaCha8Rng::seed_from_u64(seed));
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let family = FAMILIES[rng.gen_range(0..FAMILIES.len())];
+        assert_eq!(mixed, sample_family(family, &sdf, &s.bounds, 8, &spec, &mut rng), "seed {seed}: {family:?}");
+        if !seen.contains(&family) {
+            seen.push(family);
+        }
+    }
+    assert_eq!(seen.len(), FAMILIES.len(), "{seen:?}");
+}
+
 #[test]
 fn impossible_requests_fail_honestly() {
     let s = Scene::builtin("stonehenge").expect("scene");

@@ -146,6 +146,12 @@ pub struct TrainConfig {
     /// crossing between waypoints meet). (Absent in older files: no.)
     #[serde(default)]
     pub inter_midpoints: bool,
+    /// Share of batches whose inputs are what a coordinator feeds the network, drawn per
+    /// agent: its straight line, its independent A* path (the dataset's `proposals`), its
+    /// ground truth departing late (a plan of an earlier round, shifted in time), or its
+    /// ground truth as it is (an agent whose plan is kept). (Absent in older files: 0.)
+    #[serde(default)]
+    pub coordination_share: f64,
 }
 
 fn one() -> usize {
@@ -168,6 +174,7 @@ impl Default for TrainConfig {
             seed: 0,
             env_samples_per_segment: 3,
             inter_midpoints: true,
+            coordination_share: 0.0,
         }
     }
 }

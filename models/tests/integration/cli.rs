@@ -382,6 +382,8 @@ mod pipeline {
             ("--lambdas", "1,2,3", "four finite weights"),
             ("--lambdas", "1,nan,1,1", "four finite weights"),
             ("--margin-nu", "0.9", "--margin-nu must lie"),
+            ("--coordination-share", "0.8", "--coordination-share must lie"),
+            ("--coordination-share", "0.5", "generated without --proposals"),
         ] {
             let o = ntm(&["train", "--data", path(&data), "--out", path(&model), flag, value]);
             assert_eq!(o.status.code(), Some(1), "{flag} {value}: {}", stderr(&o));
@@ -444,6 +446,81 @@ mod pipeline {
         let raw = ntm_models::dataset::read_split(&out, "raw").expect("raw");
         let refined = ntm_models::dataset::read_split(&out, "refined").expect("refined");
         assert_eq!((raw.instances.len(), refined.instances.len()), (10, 10));
+        assert_eq!(r["inputs"], "lines");
+        let o = ntm(&[
+            "eval",
+            "--env",
+            "stonehenge",
+            "--model",
+            path(&weights),
+            "--data",
+            path(&data),
+            "--inputs",
+            "proposals",
+            "--out",
+            path(&report),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "no proposals in this dataset");
+        assert!(stderr(&o).contains("generated without --proposals"), "{}", stderr(&o));
+
+        // Coordination mode: a mixed dataset with its independent A* paths, training on a
+        // coordinator's proposals, evaluation given those paths.
+        let mixed = dir.path().join("mixed");
+        let o = ntm(&[
+            "generate",
+            "--env",
+            "stonehenge",
+            "--agents",
+            "2",
+            "--count",
+            "40",
+            "--split",
+            "0.5,0.25,0.25",
+            "--seed",
+            "4",
+            "--family",
+            "mixed",
+            "--proposals",
+            "--out",
+            path(&mixed),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let coordinated = dir.path().join("coordinated");
+        let o = ntm(&[
+            "train",
+            "--data",
+            path(&mixed),
+            "--out",
+            path(&coordinated),
+            "--epochs",
+            "1",
+            "--n-max",
+            "4",
+            "--coordination-share",
+            "0.7",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(coordinated.join("model.json")).expect("json")).expect("parse");
+        assert_eq!(info["train"]["coordination_share"], 0.7);
+        let o = ntm(&[
+            "eval",
+            "--env",
+            "stonehenge",
+            "--model",
+            path(&coordinated.join("model.safetensors")),
+            "--data",
+            path(&mixed),
+            "--inputs",
+            "proposals",
+            "--out",
+            path(&report),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).expect("report")).expect("json");
+        assert_eq!((r["inputs"].as_str(), r["fleets"].as_u64()), (Some("proposals"), Some(10)));
+        let input_icr = r["input"]["continuous"]["icr"].as_f64().expect("the inputs' ICR");
+        assert!((0.0..=1.0).contains(&input_icr), "{input_icr}");
 
         let plan = dir.path().join("plan.safetensors");
         let o = ntm(&[
@@ -670,11 +747,25 @@ mod bench {
         assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");
         assert!(report["table6"]["fleets"].as_u64() > Some(0), "conflicting fleets were found");
         assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
+        let clearing = report["clearing"].as_array().expect("the clearing rows");
+        assert_eq!(clearing.len(), 2, "the optimizer alone, the network first");
+        for row in clearing {
+            assert_eq!(row["fleets"], report["table6"]["fleets"], "the same inputs");
+            let steps = &row["steps"];
+            assert!(steps["p50"].as_f64() <= Some(600.0) && steps["n"] == row["fleets"], "{row}");
+        }
         for png in ["trajectories-building_forest.png", "metrics-stonehenge.png", "ct_vs_agents.png"] {
             let bytes = std::fs::read(dir.path().join(png)).expect(png);
             assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"), "{png} is a picture");
         }
-        for heading in ["## Table 3", "## Table 4 — building_forest", "## Table 5", "## Table 6", "## Table 7"] {
+        for heading in [
+            "## Table 3",
+            "## Table 4 — building_forest",
+            "## Table 5",
+            "## Table 6",
+            "### Beside Table 6",
+            "## Table 7",
+        ] {
             assert!(md.contains(heading), "{heading} in report.md");
         }
     }

@@ -136,6 +136,60 @@ fn a_conflict_family_is_de_conflicted_ground_truth_and_part_of_the_arguments() {
     assert!(files(old.path()) == before);
 }
 
+/// `proposals` keeps each agent's independent A* path beside the ground truth (the same
+/// fleets and times; each from its start to its goal, and most not the ground truth the
+/// optimizer made of it); without it the files have no such tensor; a
+/// proposals tensor shaped unlike the trajectories is a corrupt file.
+#[test]
+fn proposals_are_the_independent_paths_beside_an_unchanged_ground_truth() {
+    let (world, plain) = small(10);
+    let plain = GenerationConfig { counts: SplitCounts { train: 12, val: 2, test: 2 }, ..plain };
+    let with = GenerationConfig { proposals: true, ..plain.clone() };
+    let (a, b) = (tempfile::tempdir().expect("tmp"), tempfile::tempdir().expect("tmp"));
+    generate(&world, &plain, a.path(), &|_| {}).expect("generate");
+    generate(&world, &with, b.path(), &|_| {}).expect("generate");
+    let (mut moved, mut agents) = (0, 0);
+    for split in SPLITS {
+        let (pa, pb) = (read_split(a.path(), split).expect("read"), read_split(b.path(), split).expect("read"));
+        assert_eq!(pa.instances.len(), pb.instances.len());
+        for (ia, ib) in pa.instances.iter().zip(&pb.instances) {
+            assert_eq!((&ia.starts, &ia.goals, &ia.trajectories), (&ib.starts, &ib.goals, &ib.trajectories));
+            assert_eq!(ia.proposals, None);
+            let proposals = ib.proposals.as_ref().expect("proposals kept");
+            let fleet = Fleet::from_arrays(proposals).expect("valid rows");
+            for (k, t) in fleet.trajectories.iter().enumerate() {
+                assert_eq!(t.first().position.coords.as_slice(), &ib.starts[k]);
+                assert_eq!(t.last().position.coords.as_slice(), &ib.goals[k]);
+                let times: Vec<f32> = t.waypoints().iter().map(|w| w.t_s).collect();
+                assert_eq!(times, ib.trajectories[k].iter().map(|r| r[0]).collect::<Vec<_>>());
+                moved += usize::from(proposals[k] != ib.trajectories[k]);
+                agents += 1;
+            }
+        }
+    }
+    assert!(moved > agents / 2, "the optimizer changed {moved} of {agents} paths");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(b.path().join("meta.json")).expect("meta")).expect("json");
+    assert_eq!(meta["config"]["proposals"], true);
+
+    let data = read_split(b.path(), "train").expect("read");
+    let (n, w) = (data.instances[0].starts.len(), data.instances[0].trajectories[0].len());
+    let short = vec![0.0; data.instances.len() * n * (w - 1) * 4];
+    let bytes = ntm_models::dataset::fleets_to_safetensors(
+        &data.instances,
+        w,
+        &[("proposals", vec![data.instances.len(), n, w - 1, 4], short)],
+        &data.info,
+    )
+    .expect("bytes");
+    std::fs::write(b.path().join("val.safetensors"), bytes).expect("write");
+    let err = read_split(b.path(), "val").expect_err("misshapen proposals");
+    assert!(
+        matches!(err, DatasetError::Corrupt { source: ntm_models::dataset::Corruption::ProposalShape { .. }, .. }),
+        "{err:?}"
+    );
+}
+
 fn ntm_generate(out: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_ntm"));
     c.args(["generate", "--env", "stonehenge", "--agents", "4", "--count", "1600", "--seed", "11", "--out"]).arg(out);

@@ -33,9 +33,15 @@ pub struct GenerateArgs {
     /// The shape of the start/goal sets: random (the paper's), or one built to conflict:
     /// swap (pairs head on), crossing (two streams at right angles), ring (opposite points
     /// of a ring), centre (mirrored through one point), takeoff (a burst from neighbouring
-    /// pads). FORMATS.md describes each.
+    /// pads); or mixed (each fleet one of those six, drawn from its own stream). FORMATS.md
+    /// describes each.
     #[arg(long, default_value = "random", value_parser = parse_family)]
     family: Family,
+    /// Also store each fleet's independent A* paths (every agent planned alone, the
+    /// generator's first proposal: what a coordinator feeds the network for a drone it
+    /// could not plan) as the tensor `proposals`, for `ntm train --coordination-share`.
+    #[arg(long)]
+    proposals: bool,
     /// Output folder.
     #[arg(long)]
     out: PathBuf,
@@ -43,7 +49,7 @@ pub struct GenerateArgs {
 
 fn parse_family(name: &str) -> Result<Family, String> {
     Family::from_name(name).ok_or_else(|| {
-        let names: Vec<&str> = FAMILIES.iter().map(|f| f.name()).collect();
+        let names: Vec<&str> = FAMILIES.iter().chain(&[Family::Mixed]).map(|f| f.name()).collect();
         format!("no family '{name}'; one of {}", names.join(", "))
     })
 }
@@ -95,7 +101,12 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
             bail!("--agents must be between 1 and 1024, got {agents}");
         }
         let started = Instant::now();
-        let meta = generate_with_progress(&args.env, &scene, agents, counts, args.seed, args.family, &out)?;
+        let cfg = GenerationConfig {
+            family: args.family,
+            proposals: args.proposals,
+            ..GenerationConfig::new(&args.env, &scene, agents, counts, args.seed)
+        };
+        let meta = generate_with_progress(&scene, &cfg, &out)?;
         let secs = started.elapsed().as_secs_f64();
         println!(
             "{} ({}): {} fleets of {agents} agents ({}/{}/{}) in {secs:.1} s ({:.1} fleets/s), {} attempts, rejections {:?} -> {}",
@@ -114,28 +125,24 @@ pub fn run(args: GenerateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Generates (or resumes) the dataset of `agents`-agent fleets of `scene` in `out`, with a
-/// progress bar on stderr.
+/// Generates (or resumes) the dataset `cfg` of `scene` in `out`, with a progress bar on
+/// stderr.
 pub fn generate_with_progress(
-    env: &str,
     scene: &Scene,
-    agents: usize,
-    counts: SplitCounts,
-    seed: u64,
-    family: Family,
+    cfg: &GenerationConfig,
     out: &std::path::Path,
 ) -> anyhow::Result<ntm_models::dataset::DatasetMeta> {
-    let cfg = GenerationConfig { family, ..GenerationConfig::new(env, scene, agents, counts, seed) };
     let started = Instant::now();
-    let world = GenerationWorld::new(scene.clone(), &cfg)?;
-    eprintln!("{env}: maps ready in {:.1} s", started.elapsed().as_secs_f64());
-    let bar = ProgressBar::new(counts.total() as u64);
+    let world = GenerationWorld::new(scene.clone(), cfg)?;
+    eprintln!("{}: maps ready in {:.1} s", cfg.env, started.elapsed().as_secs_f64());
+    let agents = cfg.agents;
+    let bar = ProgressBar::new(cfg.counts.total() as u64);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} fleets, {per_sec}, ETA {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_message(format!("{agents}-agent {}", scene.name));
-    let meta = generate(&world, &cfg, out, &|n| bar.set_position(n as u64))?;
+    let meta = generate(&world, cfg, out, &|n| bar.set_position(n as u64))?;
     bar.finish();
     Ok(meta)
 }

@@ -10,7 +10,7 @@ use ntm_common::metrics::{CheckMode, evaluate};
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{Fleet, Point, Scene, Trajectory};
 use ntm_models::dataset::{DatasetMeta, Instance, Split, fleets_to_safetensors, read_split};
-use ntm_models::eval::{Evaluation, evaluate_model};
+use ntm_models::eval::{EvalInputs, Evaluation, evaluate_model};
 use ntm_models::train::{TrainWorld, train};
 use ntm_network::model::ModelConfig;
 use ntm_network::sdf_tensor::SdfTensor;
@@ -54,6 +54,12 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = TrainConfig::default().env_samples_per_segment as u64,
           value_parser = clap::value_parser!(u64).range(1..=32))]
     env_samples: u64,
+    /// Share of batches whose inputs are a coordinator's proposals instead of lines, drawn
+    /// per agent: straight lines, independent A* paths (needs a dataset generated with
+    /// `--proposals`), the ground truth departing late, the ground truth as it is. At most
+    /// 1 - 0.3 (the share of perturbed ground truth).
+    #[arg(long, default_value_t = TrainConfig::default().coordination_share)]
+    coordination_share: f64,
 }
 
 fn load_meta(data: &Path) -> anyhow::Result<DatasetMeta> {
@@ -129,13 +135,25 @@ pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyho
     if !(args.margin_nu.is_finite() && (0.0..=0.5).contains(&args.margin_nu)) {
         bail!("--margin-nu must lie in [0, 0.5] nu, got {}", args.margin_nu);
     }
+    let defaults = TrainConfig::default();
+    let most = 1.0 - defaults.perturbed_share;
+    if !(args.coordination_share.is_finite() && (0.0..=most).contains(&args.coordination_share)) {
+        bail!("--coordination-share must lie in [0, {most}], got {}", args.coordination_share);
+    }
+    if args.coordination_share > 0.0 && !dm.config.proposals {
+        bail!(
+            "--coordination-share needs the dataset's independent A* paths: {} was generated without --proposals",
+            args.data.display()
+        );
+    }
     let cfg = TrainConfig {
         epochs: args.epochs,
         seed: args.seed,
         lambdas,
         margin_nu: args.margin_nu,
         env_samples_per_segment: args.env_samples as usize,
-        ..TrainConfig::default()
+        coordination_share: args.coordination_share,
+        ..defaults
     };
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT,
@@ -180,6 +198,7 @@ fn instance_of(starts: &[Point], goals: &[Point], fleet: &Fleet) -> Instance {
         starts: starts.iter().map(p).collect(),
         goals: goals.iter().map(p).collect(),
         trajectories: fleet.trajectories.iter().map(Trajectory::to_arrays).collect(),
+        proposals: None,
     }
 }
 
@@ -304,6 +323,7 @@ pub fn coordinate_cmd(args: CoordinateArgs) -> anyhow::Result<()> {
             starts: i.starts.clone(),
             goals: i.goals.clone(),
             trajectories: p.refined.trajectories.iter().map(Trajectory::to_arrays).collect(),
+            proposals: None,
         })
         .collect();
     let valid: Vec<f32> = planned.iter().flat_map(|p| (0..n).map(|a| f32::from(u8::from(p.check.valid(a))))).collect();
@@ -347,6 +367,11 @@ pub struct EvalArgs {
     /// Refinement steps for the refined rows.
     #[arg(long, default_value_t = 10)]
     refine: usize,
+    /// What the network is given: `lines` (straight lines to the goals, planning) or
+    /// `proposals` (the split's independent A* paths, coordination mode; a dataset
+    /// generated with `--proposals`).
+    #[arg(long, default_value = "lines", value_parser = ["lines", "proposals"])]
+    inputs: String,
     /// The JSON report.
     #[arg(long)]
     out: PathBuf,
@@ -362,8 +387,11 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
     let (gt_td, ok, total) =
         (r.ground_truth.continuous.td_nu, eval.valid.iter().filter(|&&v| v).count(), eval.valid.len());
     println!(
-        "{}: raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
+        "{} ({} in: ECR {:.4} ICR {:.4}): raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
         args.env,
+        args.inputs,
+        r.input.continuous.ecr,
+        r.input.continuous.icr,
         r.raw.metrics.continuous.ecr,
         r.raw.metrics.continuous.icr,
         r.raw.metrics.continuous.td_nu / gt_td,
@@ -386,6 +414,7 @@ impl EvalArgs {
             model: Some(model.to_owned()),
             data: data.to_owned(),
             refine,
+            inputs: "lines".to_owned(),
             out: out.to_owned(),
             write_trajectories: None,
         }
@@ -402,7 +431,14 @@ pub fn eval_run(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let ntm = load_model(args.model.as_deref(), &args.env, &scene, dm.config.agents)?;
     let exact = exact_sdf(&scene)?;
     let test = read_split(&args.data, "test")?;
-    let eval = evaluate_model(&ntm, &exact, &scene.bounds, &test, args.refine)?;
+    let inputs = match args.inputs.as_str() {
+        "proposals" if !dm.config.proposals => {
+            bail!("--inputs proposals: {} was generated without --proposals", args.data.display())
+        }
+        "proposals" => EvalInputs::Proposals,
+        _ => EvalInputs::Lines,
+    };
+    let eval = evaluate_model(&ntm, &exact, &scene.bounds, &test, inputs, args.refine)?;
     let r = &eval.report;
     let mut report = serde_json::json!({
         "env": args.env, "fingerprint": scene.fingerprint(), "model": ntm.meta().env, "variant": ntm.meta().model.variant,
@@ -438,6 +474,7 @@ fn write_trajectories(
                 starts: i.starts.clone(),
                 goals: i.goals.clone(),
                 trajectories: f.trajectories.iter().map(Trajectory::to_arrays).collect(),
+                proposals: None,
             })
             .collect()
     };

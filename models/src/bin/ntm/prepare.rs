@@ -14,7 +14,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use ntm_common::Scene;
-use ntm_common::sampling::{Family, FreeSpaceSpec, sample_start_goal_sets};
+use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::scene::SceneSource;
 use ntm_models::dataset::{GenerationConfig, SplitCounts};
 use ntm_network::EpochLog;
@@ -74,7 +74,8 @@ pub fn run(args: PrepareArgs) -> anyhow::Result<()> {
     let val = (args.fleets / 20).max(1);
     let counts = SplitCounts { train: args.fleets - 2 * val, val, test: val };
     let data = out.join("data");
-    let dm = generate_with_progress(&env, &scene, args.agents, counts, args.seed, Family::Random, &data)?;
+    let dm =
+        generate_with_progress(&scene, &GenerationConfig::new(&env, &scene, args.agents, counts, args.seed), &data)?;
     let generate_s = started.elapsed().as_secs_f64();
 
     let started = Instant::now();
