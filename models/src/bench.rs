@@ -208,12 +208,22 @@ const REFINE_STEPS: usize = 10;
 pub const CLEAR_STEPS: usize = 600;
 /// File-name suffix of a bundled paper-faithful (full-attention) checkpoint.
 const FULL_ATTENTION: &str = "full_attention";
+/// File-name suffix of a bundled model trained for coordination (`ntm train
+/// --coordination-share`), which Table 6 measures beside the default one.
+const COORDINATION: &str = "coordination";
 
 /// The bundled model of `env` for `agents` agents, loaded for `world`'s scene.
 fn bundled_model(env: &str, agents: usize, world: &GenerationWorld) -> Result<Ntm, BenchError> {
     let path =
         bundled_weights(env, agents).ok_or_else(|| BenchError::NoBundledModel { env: env.to_owned(), agents })?;
     Ok(Ntm::load(&path, &world.scene)?)
+}
+
+/// The bundled `{env}-agents8-{suffix}` model, if there is one.
+fn bundled_variant(env: &str, suffix: &str, world: &GenerationWorld) -> Result<Option<Ntm>, BenchError> {
+    let path =
+        weights_dirs().into_iter().map(|d| d.join(format!("{env}-agents8-{suffix}.safetensors"))).find(|p| p.exists());
+    Ok(path.map(|p| Ntm::load(&p, &world.scene)).transpose()?)
 }
 
 fn world_for(
@@ -424,31 +434,39 @@ pub fn table6(config: &BenchConfig) -> Result<(SceneTable, Vec<ClearingRow>), Be
         .collect();
     let qs: Vec<Query> = inputs.iter().map(|(qr, _)| qr.clone()).collect();
     let input_of = |s: &[Point]| inputs.iter().find(|(qr, _)| qr.0.as_slice() == s).map(|(_, f)| f.clone());
-    let methods: Vec<(String, Method)> = vec![
-        ("before: independent A* paths".into(), Box::new(|s, _| input_of(s))),
-        ("after: NTM coordination (raw)".into(), Box::new(|s, _| ntm.coordinate(&input_of(s)?).ok())),
-        (
-            format!("after: NTM coordination + {REFINE_STEPS} refinement steps"),
-            Box::new(|s, _| plan_and_refine(&ntm, &refiner, &input_of(s)?, REFINE_STEPS).ok().map(|p| p.refined)),
-        ),
-    ];
+    let coordination = bundled_variant(env, COORDINATION, &world)?;
+    let models: Vec<(&str, &Ntm)> = std::iter::once(("NTM", &ntm))
+        .chain(coordination.as_ref().map(|m| ("NTM trained for coordination", m)))
+        .collect();
+    let mut methods: Vec<(String, Method)> =
+        vec![("before: independent A* paths".into(), Box::new(|s: &[Point], _: &[Point]| input_of(s)))];
+    let (refiner_ref, input_ref) = (&refiner, &input_of);
+    for &(name, model) in &models {
+        methods.push((format!("after: {name} (raw)"), Box::new(move |s, _| model.coordinate(&input_ref(s)?).ok())));
+        methods.push((
+            format!("after: {name} + {REFINE_STEPS} refinement steps"),
+            Box::new(move |s, _| {
+                plan_and_refine(model, refiner_ref, &input_ref(s)?, REFINE_STEPS).ok().map(|p| p.refined)
+            }),
+        ));
+    }
     let (rows, examples) = measure(&world, &th, &qs, 8, &methods);
     let given: Vec<Fleet> = inputs.iter().map(|(_, f)| f.clone()).collect();
-    let clearing = vec![
-        clearing("optimizer alone", &given, |f| refiner.refine(f, CLEAR_STEPS).ok()),
-        clearing("NTM coordination, then the optimizer", &given, |f| {
-            plan_and_refine(&ntm, &refiner, f, CLEAR_STEPS).ok().map(|p| Refined {
+    let mut clearing = vec![clearing_row("optimizer alone", &given, |f| refiner.refine(f, CLEAR_STEPS).ok())];
+    for &(name, model) in &models {
+        clearing.push(clearing_row(&format!("{name}, then the optimizer"), &given, |f| {
+            plan_and_refine(model, &refiner, f, CLEAR_STEPS).ok().map(|p| Refined {
                 fleet: p.refined,
                 check: p.check,
                 steps: p.steps,
             })
-        }),
-    ];
+        }));
+    }
     Ok((SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples }, clearing))
 }
 
 /// One clearing row: `method` on every input (one warm-up first), its steps and wall time.
-fn clearing(method: &str, inputs: &[Fleet], run: impl Fn(&Fleet) -> Option<Refined>) -> ClearingRow {
+fn clearing_row(method: &str, inputs: &[Fleet], run: impl Fn(&Fleet) -> Option<Refined>) -> ClearingRow {
     if let Some(f) = inputs.first() {
         let _ = run(f);
     }
@@ -478,12 +496,7 @@ pub fn table7(config: &BenchConfig) -> Result<SceneTable, BenchError> {
     let qs = queries(&world, &cfg, config.fleets)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     // The paper-faithful network (one token per waypoint, full attention), when bundled.
-    let full = weights_dirs()
-        .into_iter()
-        .map(|d| d.join(format!("{env}-agents8-{FULL_ATTENTION}.safetensors")))
-        .find(|p| p.exists())
-        .map(|p| Ntm::load(&p, &world.scene))
-        .transpose()?;
+    let full = bundled_variant(env, FULL_ATTENTION, &world)?;
     let mut methods: Vec<(String, Method)> = [0, 5, 10]
         .into_iter()
         .map(|k| (format!("NTM + {k} refinement steps"), ntm_refined(&ntm, &refiner, k)))
@@ -685,15 +698,19 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
             wl.map_or("—".into(), |s| format!("{:.1}", s.p90 * 1e3)),
         );
     }
-    if let [alone, net] = &r.clearing[..]
-        && let (Some(a), Some(n), Some(aw), Some(nw)) = (alone.steps, net.steps, alone.wall_s, net.wall_s)
-    {
-        let _ = writeln!(
-            out,
-            "\nThe network first: {:.1}x fewer steps and {:.1}x less wall time at the median (a median of 0 steps counted as 1; the issue's bar: 5x and 3x).\n",
-            a.p50 / n.p50.max(1.0),
-            aw.p50 / nw.p50.max(1e-9)
-        );
+    if let Some((alone, nets)) = r.clearing.split_first() {
+        let _ = writeln!(out);
+        for net in nets {
+            if let (Some(a), Some(n), Some(aw), Some(nw)) = (alone.steps, net.steps, alone.wall_s, net.wall_s) {
+                let _ = writeln!(
+                    out,
+                    "{}: {:.1}x fewer steps and {:.1}x less wall time than the optimizer alone at the median (a median of 0 steps counted as 1; the issue's bar: 5x and 3x).\n",
+                    net.method,
+                    a.p50 / n.p50.max(1.0),
+                    aw.p50 / nw.p50.max(1e-9)
+                );
+            }
+        }
     }
     let _ =
         writeln!(out, "## Table 7 — refinement ablation, {} ({} fleets of 8 agents)\n", r.table7.env, r.table7.fleets);

@@ -744,11 +744,13 @@ mod bench {
         assert!(names.len() > 4, "the full-attention rows are missing: {names:?}");
         assert!(names[4..].iter().all(|n| n.starts_with("full attention")), "{names:?}");
         let coordination = report["table6"]["rows"].as_array().expect("table 6");
-        assert_eq!(coordination.len(), 4, "ground truth, before, after raw, after refined");
+        // The coordination model is bundled (models/weights/building_forest-agents8-coordination.*),
+        // so its two rows follow the default model's.
+        assert_eq!(coordination.len(), 6, "ground truth, before, after raw and refined for each model");
         assert!(report["table6"]["fleets"].as_u64() > Some(0), "conflicting fleets were found");
         assert!(coordination[1]["continuous"]["icr"].as_f64().expect("icr") > 0.0, "the inputs conflict");
         let clearing = report["clearing"].as_array().expect("the clearing rows");
-        assert_eq!(clearing.len(), 2, "the optimizer alone, the network first");
+        assert_eq!(clearing.len(), 3, "the optimizer alone, each network first");
         for row in clearing {
             assert_eq!(row["fleets"], report["table6"]["fleets"], "the same inputs");
             let steps = &row["steps"];
