@@ -167,6 +167,9 @@ fn proposal(line: &[[f32; 4]], astar: Option<&[[f32; 4]]>, gt: &[[f32; 4]], rng:
 /// `rows` departing `k` waypoints late: rows `0..=k` at the start, then the path of `rows`
 /// re-timed (linearly in the waypoint index) to end at the last row. Times are kept.
 fn delayed(rows: &[[f32; 4]], k: usize) -> Vec<[f32; 4]> {
+    if rows.len() < 3 {
+        return rows.to_vec(); // no waypoint between the ends to wait at
+    }
     let last = rows.len() - 1;
     let k = k.min(last.saturating_sub(1));
     (0..rows.len())
@@ -576,6 +579,10 @@ mod tests {
         assert_eq!(odd[3], [3.0, 15.0, 0.0, 0.0], "index 1.5: half way between rows 1 and 2");
         // A delay too long for the path still moves on the last step.
         assert_eq!(delayed(&path, 99).last(), path.last());
+        // Nothing to wait at on a path of one segment (or a malformed file's fewer rows).
+        for short in [rows(&[0.0, 1.0]), rows(&[0.0]), Vec::new()] {
+            assert_eq!(delayed(&short, 1), short);
+        }
     }
 
     /// Each of the four proposals comes up, nothing else does, and a delay is at most a
