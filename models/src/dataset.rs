@@ -15,8 +15,9 @@
 //! `DIR/{train,val,test}.safetensors` with float32 tensors `starts` `[M, N, 3]`, `goals`
 //! `[M, N, 3]`, `trajectories` `[M, N, T+1, 4]` (`[t_s, x, y, z]`, scene frame, nu),
 //! with [`GenerationConfig::proposals`] also `proposals` (the same shape: every agent's
-//! independent A* path, the generator's first proposal), and one metadata entry `ntm` (JSON: scene, fingerprint, split); `DIR/meta.json` holds the
-//! whole configuration, counts and rejection counts.
+//! independent A* path, the generator's first proposal), and one metadata entry `ntm`
+//! (JSON: scene, fingerprint, split); `DIR/meta.json` holds the whole configuration,
+//! counts and rejection counts.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
