@@ -646,16 +646,14 @@ fn to_safetensors(instances: &[Instance], cfg: &GenerationConfig, split: &str) -
     // One metadata entry: safetensors writes its metadata map in hash order, so several
     // entries would make the bytes differ from run to run.
     let info = serde_json::json!({ "scene": cfg.env, "fingerprint": cfg.fingerprint, "split": split, "agents": cfg.agents, "segments": cfg.segments, "seed": cfg.seed, "generator_version": cfg.generator_version });
-    let proposals: Option<Vec<f32>> = instances
-        .iter()
-        .map(|i| i.proposals.as_ref().map(|p| p.iter().flatten().flatten().copied().collect::<Vec<f32>>()))
-        .collect::<Option<Vec<_>>>()
-        .map(|v| v.concat());
-    let extra = match proposals {
-        Some(values) if cfg.proposals => {
-            vec![(PROPOSALS, vec![instances.len(), cfg.agents, cfg.segments + 1, 4], values)]
+    // Every accepted fleet of such a run has its proposals; one without would make the
+    // tensor too short, a layout error rather than a silently missing tensor.
+    let extra = match cfg.proposals {
+        true => {
+            let values = instances.iter().flat_map(|i| i.proposals.iter().flatten().flatten().flatten().copied());
+            vec![(PROPOSALS, vec![instances.len(), cfg.agents, cfg.segments + 1, 4], values.collect())]
         }
-        _ => Vec::new(),
+        false => Vec::new(),
     };
     fleets_to_safetensors(instances, cfg.segments + 1, &extra, &info)
 }
@@ -740,15 +738,15 @@ fn read_safetensors(path: &Path, info_required: bool) -> Result<Split, DatasetEr
         return Err(shapes());
     }
     let w = ts[2];
-    let proposals = match st.tensor(PROPOSALS) {
-        Err(safetensors::SafeTensorError::TensorNotFound(_)) => None,
-        _ => {
+    let proposals = match st.names().contains(&PROPOSALS) {
+        true => {
             let (ps, values) = tensor(PROPOSALS)?;
             if ps != ts {
                 return Err(corrupt(Corruption::ProposalShape { proposals: ps, trajectories: ts }));
             }
             Some(values)
         }
+        false => None,
     };
     let rows = |values: &[f32], i: usize| -> Vec<Vec<[f32; 4]>> {
         (0..n).map(|a| (0..w).map(|j| [0, 1, 2, 3].map(|c| values[((i * n + a) * w + j) * 4 + c])).collect()).collect()
