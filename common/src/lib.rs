@@ -15,6 +15,8 @@
 //!   [`grid_sdf::GridSdf::for_scene`], the one grid every tool builds of a scene.
 //! - [`sampling`]: seeded free-space sampling of start/goal sets with clearance.
 //! - [`trajectory`]: 4D waypoints, trajectories, fleets, line proposals (eq. 2), resampling.
+//! - [`kinematics`]: what a flier with speed and acceleration limits makes of a
+//!   trajectory: its corners, their blends, the profile the gate checks and the tables report.
 //! - [`metrics`]: ECR, ICR, TD, CT at waypoints (the paper) and in continuous time.
 //! - [`broad_phase`]: which pairs of moving agents can come close (time-windowed boxes,
 //!   sweep and prune): the pair checks look at those alone.
@@ -31,6 +33,7 @@ pub mod cli;
 pub mod file;
 pub mod frame;
 pub mod grid_sdf;
+pub mod kinematics;
 pub mod metrics;
 pub mod sampling;
 pub mod scene;

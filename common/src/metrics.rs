@@ -11,6 +11,11 @@
 //!   colliding pairs are reported too.)
 //! - **TD**: mean travel distance (nu). **CT**: mean calculation time (s), measured by
 //!   the caller and passed through.
+//! - **Flyability** (not the paper's): what flying the trajectories from rest asks of a
+//!   flier with an acceleration limit ([`crate::kinematics`]): the largest corner
+//!   acceleration of each trajectory (median and worst over the set), the largest corner
+//!   cut, and the mean smoothness figure (RMS jerk). Times are the trajectories' own (a
+//!   dataset's clock is one second per segment).
 //!
 //! [`CheckMode::Waypoints`] checks only at waypoints, as the paper does; it misses
 //! collisions between sparse waypoints. [`CheckMode::Continuous`] assumes linear motion
@@ -22,8 +27,10 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::frame::{Bounds, Point};
+use crate::frame::{Bounds, Point, Vector};
+use crate::kinematics::{Profile, profile};
 use crate::sdf::ExactSdf;
+use crate::stats::Spread;
 use crate::trajectory::{Fleet, Trajectory};
 
 /// The thresholds of the metrics.
@@ -225,6 +232,38 @@ pub struct Metrics {
     pub td_nu: f64,
     /// Mean calculation time (s), if the caller measured one.
     pub ct_s: Option<f64>,
+    /// How hard the trajectories are to fly (absent in older reports: zeros).
+    #[serde(default)]
+    pub flyability: Flyability,
+}
+
+/// What flying a set of trajectories from rest asks of a flier (see the module doc).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Flyability {
+    /// Median over the trajectories of each one's largest corner acceleration (nu/s²).
+    pub max_acceleration_p50_nu_per_s2: f64,
+    /// The largest corner acceleration of any trajectory (nu/s²).
+    pub max_acceleration_worst_nu_per_s2: f64,
+    /// The largest corner cut of any trajectory (nu).
+    pub max_corner_cut_worst_nu: f64,
+    /// Mean over the trajectories of their RMS jerk (nu/s³): the smoothness figure.
+    pub rms_jerk_mean_nu_per_s3: f64,
+}
+
+impl Flyability {
+    /// The figures of `trajectories`, each flown from rest.
+    pub fn of<'a>(trajectories: impl IntoIterator<Item = &'a Trajectory>) -> Self {
+        let profiles: Vec<Profile> = trajectories.into_iter().map(|t| profile(t, Vector::zeros())).collect();
+        let accelerations: Vec<f64> = profiles.iter().map(|p| f64::from(p.max_acceleration_nu_per_s2)).collect();
+        let worst = |f: fn(&Profile) -> f32| profiles.iter().map(|p| f64::from(f(p))).fold(0.0, f64::max);
+        let jerk: f64 = profiles.iter().map(|p| f64::from(p.rms_jerk_nu_per_s3)).sum();
+        Self {
+            max_acceleration_p50_nu_per_s2: Spread::of(&accelerations).map_or(0.0, |s| s.p50),
+            max_acceleration_worst_nu_per_s2: worst(|p| p.max_acceleration_nu_per_s2),
+            max_corner_cut_worst_nu: worst(|p| p.max_corner_cut_nu),
+            rms_jerk_mean_nu_per_s3: if profiles.is_empty() { 0.0 } else { jerk / profiles.len() as f64 },
+        }
+    }
 }
 
 /// Computes [`Metrics`] over `fleets` (in parallel); `ct_s` is passed through.
@@ -253,5 +292,6 @@ pub fn evaluate(
         colliding_pairs: count(&|c| c.pairs.len()),
         td_nu: if trajectories == 0 { 0.0 } else { length / trajectories as f64 },
         ct_s,
+        flyability: Flyability::of(fleets.iter().flat_map(|f| &f.trajectories)),
     }
 }

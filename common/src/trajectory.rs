@@ -115,6 +115,21 @@ impl Trajectory {
     /// and in time from `t0_s` to `t0_s + duration_s` (constant speed): how a search
     /// path becomes a trajectory.
     pub fn along_path(path: &[Point], segments: usize, t0_s: f32, duration_s: f32) -> Result<Self, TrajectoryError> {
+        Self::along_path_timed(path, segments, t0_s, duration_s, |u| u)
+    }
+
+    /// [`Self::along_path`] at the pace `progress`: waypoint `j`, at time `t0_s +
+    /// duration_s · j / segments`, lies at the share `progress(j / segments)` of the
+    /// path's length. `progress` must rise from 0 at 0 to 1 at 1 (for instance
+    /// [`crate::kinematics::ramped_progress`]: speeding up from an entry speed and slowing
+    /// to rest).
+    pub fn along_path_timed(
+        path: &[Point],
+        segments: usize,
+        t0_s: f32,
+        duration_s: f32,
+        progress: impl Fn(f64) -> f64,
+    ) -> Result<Self, TrajectoryError> {
         if path.len() < 2 || segments == 0 {
             return Err(TrajectoryError::TooShort { len: path.len().min(segments + 1) });
         }
@@ -129,7 +144,7 @@ impl Trajectory {
         let waypoints = (0..=segments)
             .map(|j| {
                 let f = j as f64 / segments as f64;
-                let s = total * f;
+                let s = total * progress(f).clamp(0.0, 1.0);
                 while seg + 2 < path.len() && cumulative[seg + 1] < s {
                     seg += 1;
                 }
@@ -193,6 +208,20 @@ impl Trajectory {
         let (a, b) = (&w[k - 1], &w[k]);
         let u = (t_s - a.t_s) / (b.t_s - a.t_s);
         a.position + (b.position - a.position) * u
+    }
+
+    /// Velocity at time `t_s` (nu/s): the velocity of the segment that `t_s` lies in (the
+    /// one it starts, at a waypoint's time); zero outside the trajectory's time span,
+    /// where it is held at its ends.
+    pub fn velocity_at(&self, t_s: f32) -> crate::frame::Vector {
+        let w = &self.waypoints;
+        // First waypoint after t_s.
+        let k = w.partition_point(|p| p.t_s <= t_s);
+        if k == 0 || k >= w.len() {
+            return crate::frame::Vector::zeros();
+        }
+        let (a, b) = (&w[k - 1], &w[k]);
+        (b.position - a.position) / (b.t_s - a.t_s)
     }
 
     /// The same motion sampled at `segments + 1` equally spaced times over the same span.

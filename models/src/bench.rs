@@ -753,15 +753,19 @@ const PAPER_TABLE6: &str = "Paper (Building Forest, 61 conflicting batches): bef
 const PAPER_TABLE7: &str = "Paper (Building Forest): before optimization ICR 0.024, ECR 0.012, TD 0.994, CT 0.0025 s; \
      five steps 0.021 / 0.009 / 0.962 / 0.1652 s; ten steps 0.018 / 0.005 / 0.943 / 0.3207 s.";
 
-/// One method table (ICR and ECR in both modes, TD, failures, CT), then the paper's numbers.
+/// One method table (ICR and ECR in both modes, TD, flyability, failures, CT), then the
+/// paper's numbers.
 fn method_table(out: &mut String, t: &SceneTable, paper: &str) {
     use std::fmt::Write as _;
-    let _ = writeln!(out, "| method | ICR wp | ECR wp | ICR cont | ECR cont | TD nu | TD / GT | failures | CT ms |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "| method | ICR wp | ECR wp | ICR cont | ECR cont | TD nu | TD / GT | max acc p50 / worst nu/s² | cut worst nu | jerk nu/s³ | failures | CT ms |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for m in &t.rows {
         let _ = writeln!(
             out,
-            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} |",
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} / {:.3} | {:.4} | {:.3} | {} | {} |",
             m.method,
             m.waypoints.icr,
             m.waypoints.ecr,
@@ -769,13 +773,19 @@ fn method_table(out: &mut String, t: &SceneTable, paper: &str) {
             m.continuous.ecr,
             m.continuous.td_nu,
             m.td_over_gt,
+            m.continuous.flyability.max_acceleration_p50_nu_per_s2,
+            m.continuous.flyability.max_acceleration_worst_nu_per_s2,
+            m.continuous.flyability.max_corner_cut_worst_nu,
+            m.continuous.flyability.rms_jerk_mean_nu_per_s3,
             m.failures,
             ms(&m.ct_s)
         );
     }
     let _ = writeln!(
         out,
-        "\n{paper} (The scenes here are procedural reconstructions in normalized units: compare rates and ratios, not distances.)\n"
+        "\n{paper} (The scenes here are procedural reconstructions in normalized units: compare rates and ratios, not distances. \
+         Flyability, not in the paper: each trajectory flown from rest on its own clock, one second per segment; \
+         `max acc` its largest corner acceleration, `cut` how far a blended corner passes from its waypoint, `jerk` the mean RMS jerk (ntm_common::kinematics).)\n"
     );
 }
 

@@ -11,6 +11,9 @@
 //!   (and segment midpoints, with `inter_midpoints`).
 //! - `l_dist` (eq. 6): `max(0, d - d̂)`, the predicted length's excess over the ground
 //!   truth's (the paper's "better than the ground truth" read as a penalty on detours).
+//! - `l_kin` (not the paper's; only with `lambda_kin > 0`, added with that weight):
+//!   `max(0, |p_{k+1} - 2 p_k + p_{k-1}| - smooth_bound_nu)²` at every interior waypoint,
+//!   the zig-zags a flier with an acceleration limit cannot follow (`ntm_common::kinematics`).
 //!
 //! Inputs (`InputKind`) are the straight lines of eq. (2); for a share of the batches
 //! the ground truth displaced by smooth random offsets (zero at the endpoints); and for
@@ -282,7 +285,23 @@ fn loss(net: &Network, batch: &Batch, world: &TrainWorld, cfg: &TrainConfig) -> 
     let excess = (seg_len(&pred)? - seg_len(&batch.gt)?)?.relu()?;
     let l_dist = (excess.broadcast_mul(&batch.valid)?.sum_all()? / agents)?;
     let [a, e, i, d] = cfg.lambdas;
-    (((l_gt * a)? + ((l_env + l_bounds)? * e)?)? + (l_inter * i)?)? + (l_dist * d)?
+    let total = ((((l_gt * a)? + ((l_env + l_bounds)? * e)?)? + (l_inter * i)?)? + (l_dist * d)?)?;
+    if cfg.lambda_kin == 0.0 || w < 3 {
+        return Ok(total); // no extra op: older runs replay to the bit
+    }
+    total + (smoothness_loss(&pred, &batch.valid, cfg.smooth_bound_nu)? * cfg.lambda_kin)?
+}
+
+/// `l_kin` of positions `pred` `[B, N, W ≥ 3, 3]` (nu) whose agents are masked by
+/// `valid` `[B, N]` (1 or 0): the mean over valid agents' interior waypoints of `max(0,
+/// |p_{k+1} - 2 p_k + p_{k-1}| - bound_nu)²` (nu²).
+fn smoothness_loss(pred: &Tensor, valid: &Tensor, bound_nu: f32) -> candle_core::Result<Tensor> {
+    let (b, n, w, _) = pred.dims4()?;
+    let agents = valid.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+    let second = ((pred.narrow(2, 2, w - 2)? - (pred.narrow(2, 1, w - 2)? * 2.0)?)? + pred.narrow(2, 0, w - 2)?)?;
+    let bend = (second.sqr()?.sum(D::Minus1)? + 1e-12)?.sqrt()?;
+    let over = (bend - f64::from(bound_nu))?.relu()?.sqr()?;
+    over.broadcast_mul(&valid.reshape((b, n, 1))?)?.sum_all()? / (agents * (w - 2) as f64)
 }
 
 /// Runs the network on every fleet of `instances` (lines in) and returns the raw outputs.
@@ -558,6 +577,26 @@ mod tests {
         assert!(close(lr(700), 2e-3 * (0.05 + 0.95 * 0.5)), "{}", lr(700));
         assert!(close(lr(1_200), 1e-4) && close(lr(5_000), 1e-4), "{} {}", lr(1_200), lr(5_000));
         assert!(lr(201) < lr(200) && lr(1_199) > lr(1_200));
+    }
+
+    /// Known answers: a straight line at constant speed has no bends; a zig-zag of 0.01 nu
+    /// bends 0.04 nu at every interior waypoint, 0.035 over a bound of 0.005; a masked
+    /// agent counts for nothing.
+    #[test]
+    fn the_smoothness_loss_is_the_bends_over_the_bound() {
+        let dev = Device::Cpu;
+        let line: Vec<f32> = (0..5).flat_map(|j| [0.1 * j as f32, 0.0, 0.5]).collect();
+        let zig: Vec<f32> = (0..5).flat_map(|j| [0.1 * j as f32, if j % 2 == 1 { 0.01 } else { -0.01 }, 0.5]).collect();
+        let pred = Tensor::from_vec([line.clone(), zig.clone(), zig].concat(), (1, 3, 5, 3), &dev).expect("fixture");
+        let value = |valid: Vec<f32>| {
+            let valid = Tensor::from_vec(valid, (1, 3), &dev).expect("fixture");
+            smoothness_loss(&pred, &valid, 0.005).expect("fixture").to_scalar::<f32>().expect("fixture")
+        };
+        assert!(value(vec![1.0, 0.0, 0.0]) < 1e-10, "a straight line");
+        let zig_zag = 0.035f32 * 0.035;
+        assert!((value(vec![0.0, 1.0, 0.0]) - zig_zag).abs() < 1e-7, "{}", value(vec![0.0, 1.0, 0.0]));
+        assert!((value(vec![1.0, 1.0, 0.0]) - zig_zag / 2.0).abs() < 1e-7, "the mean over the valid agents");
+        assert!((value(vec![1.0, 1.0, 1.0]) - zig_zag * 2.0 / 3.0).abs() < 1e-7);
     }
 
     /// Rows `[t, x, 0, 0]` with `x = xs[j]`, one second apart.

@@ -152,6 +152,21 @@ pub struct TrainConfig {
     /// ground truth as it is (an agent whose plan is kept). (Absent in older files: 0.)
     #[serde(default)]
     pub coordination_share: f64,
+    /// λ_kin: the weight of the smoothness hinge on the output's interior corners, `Σ
+    /// max(0, |p_{k+1} - 2 p_k + p_{k-1}| - smooth_bound_nu)²` (the velocity change at a
+    /// corner times the segment's duration, so a bound in nu whatever the plan's clock:
+    /// on a coordinator's grid of `dt` s it is `a_max dt²` for the acceleration limit and
+    /// 8 × the corner cut). The ends are left to the coordinator's pacing. (Absent in older
+    /// files: 0, no term.)
+    #[serde(default)]
+    pub lambda_kin: f64,
+    /// The bound of the smoothness hinge (nu). (Absent in older files: 0.005.)
+    #[serde(default = "default_smooth_bound_nu")]
+    pub smooth_bound_nu: f32,
+}
+
+fn default_smooth_bound_nu() -> f32 {
+    0.005
 }
 
 fn one() -> usize {
@@ -175,6 +190,8 @@ impl Default for TrainConfig {
             env_samples_per_segment: 3,
             inter_midpoints: true,
             coordination_share: 0.0,
+            lambda_kin: 0.0,
+            smooth_bound_nu: default_smooth_bound_nu(),
         }
     }
 }

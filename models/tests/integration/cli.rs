@@ -384,6 +384,8 @@ mod pipeline {
             ("--margin-nu", "0.9", "--margin-nu must lie"),
             ("--coordination-share", "0.8", "--coordination-share must lie"),
             ("--coordination-share", "0.5", "generated without --proposals"),
+            ("--lambda-kin", "nan", "--lambda-kin must be"),
+            ("--smooth-bound-nu", "0", "--smooth-bound-nu must be"),
         ] {
             let o = ntm(&["train", "--data", path(&data), "--out", path(&model), flag, value]);
             assert_eq!(o.status.code(), Some(1), "{flag} {value}: {}", stderr(&o));
@@ -498,11 +500,14 @@ mod pipeline {
             "4",
             "--coordination-share",
             "0.7",
+            "--lambda-kin",
+            "5",
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
         let info: serde_json::Value =
             serde_json::from_slice(&std::fs::read(coordinated.join("model.json")).expect("json")).expect("parse");
         assert_eq!(info["train"]["coordination_share"], 0.7);
+        assert_eq!(info["train"]["lambda_kin"], 5.0);
         let o = ntm(&[
             "eval",
             "--env",

@@ -60,6 +60,12 @@ pub struct TrainArgs {
     /// 1 - 0.3 (the share of perturbed ground truth).
     #[arg(long, default_value_t = TrainConfig::default().coordination_share)]
     coordination_share: f64,
+    /// Weight of the smoothness hinge on the output's interior corners (0: none).
+    #[arg(long, default_value_t = TrainConfig::default().lambda_kin)]
+    lambda_kin: f64,
+    /// The smoothness hinge's bound on a corner's second difference (nu).
+    #[arg(long, default_value_t = TrainConfig::default().smooth_bound_nu)]
+    smooth_bound_nu: f32,
 }
 
 fn load_meta(data: &Path) -> anyhow::Result<DatasetMeta> {
@@ -146,6 +152,12 @@ pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyho
             args.data.display()
         );
     }
+    if !(args.lambda_kin.is_finite() && args.lambda_kin >= 0.0) {
+        bail!("--lambda-kin must be a finite weight >= 0, got {}", args.lambda_kin);
+    }
+    if !(args.smooth_bound_nu.is_finite() && args.smooth_bound_nu > 0.0) {
+        bail!("--smooth-bound-nu must be a positive distance, got {}", args.smooth_bound_nu);
+    }
     let cfg = TrainConfig {
         epochs: args.epochs,
         seed: args.seed,
@@ -153,6 +165,8 @@ pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyho
         margin_nu: args.margin_nu,
         env_samples_per_segment: args.env_samples as usize,
         coordination_share: args.coordination_share,
+        lambda_kin: args.lambda_kin,
+        smooth_bound_nu: args.smooth_bound_nu,
         ..defaults
     };
     let meta = CheckpointMeta {
@@ -387,7 +401,7 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
     let (gt_td, ok, total) =
         (r.ground_truth.continuous.td_nu, eval.valid.iter().filter(|&&v| v).count(), eval.valid.len());
     println!(
-        "{} ({} in: ECR {:.4} ICR {:.4}): raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | network {:.2} ms median -> {}",
+        "{} ({} in: ECR {:.4} ICR {:.4}): raw ECR {:.4} ICR {:.4} TD {:.3}x GT | refined({}) ECR {:.4} ICR {:.4} TD {:.3}x, valid {ok}/{total}, collisions among valid (sampled recount) {} | max acceleration p50 raw {:.3} refined {:.3} GT {:.3} nu/s² | network {:.2} ms median -> {}",
         args.env,
         args.inputs,
         r.input.continuous.ecr,
@@ -400,6 +414,9 @@ pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
         r.refined.metrics.continuous.icr,
         r.refined.metrics.continuous.td_nu / gt_td,
         r.refined.collisions_among_valid,
+        r.raw.metrics.continuous.flyability.max_acceleration_p50_nu_per_s2,
+        r.refined.metrics.continuous.flyability.max_acceleration_p50_nu_per_s2,
+        r.ground_truth.continuous.flyability.max_acceleration_p50_nu_per_s2,
         1e3 * r.ct_s_median.network.unwrap_or(0.0),
         args.out.display()
     );
