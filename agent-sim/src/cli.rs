@@ -10,6 +10,7 @@ use ntm_common::metrics::Thresholds;
 use ntm_net::ZenohArgs;
 use ntm_wire::{DEFAULT_FLEET, Id};
 
+use crate::drone::Airframe;
 use crate::monitor::MonitorConfig;
 use crate::ros_bridge::BridgeConfig;
 use crate::swarm::SwarmConfig;
@@ -132,6 +133,9 @@ pub struct SwarmArgs {
     /// The drones' speed limit (nu/s).
     #[arg(long, default_value_t = 0.25)]
     pub max_speed: f32,
+    /// The drones' acceleration limit (nu/s²): the coordinator's `--max-acceleration`.
+    #[arg(long, default_value_t = ntm_common::kinematics::DEFAULT_MAX_ACCELERATION_NU_PER_S2)]
+    pub max_acceleration: f32,
     /// Wall ms between two unprompted intents of a drone.
     #[arg(long, default_value_t = 1000)]
     pub intent_period_ms: u64,
@@ -242,7 +246,10 @@ impl SwarmArgs {
             speedup: positive("speedup", self.speedup)?,
             state_rate_hz: positive("rate", self.rate)?,
             intent_period: Duration::from_millis(positive("intent-period-ms", self.intent_period_ms as f64)? as u64),
-            max_speed_nu_per_s: positive("max-speed", self.max_speed.into())? as f32,
+            airframe: Airframe {
+                max_speed_nu_per_s: positive("max-speed", self.max_speed.into())? as f32,
+                max_acceleration_nu_per_s2: positive("max-acceleration", self.max_acceleration.into())? as f32,
+            },
             max_step_s: 0.02,
             thresholds: Thresholds::default(),
             timeout: Duration::from_secs_f64(positive("timeout-s", self.timeout_s)?),

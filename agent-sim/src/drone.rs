@@ -28,22 +28,61 @@
 //!   against it, could meet the drone where it stopped.
 //! - It follows only the highest coordinator term it has seen in a plan: a plan of a
 //!   lower term (a coordinator another one replaced) is ignored.
-//! - Kinematics: each step it moves toward where its trajectory says it should be, at
-//!   most `max_speed · dt` (a first-order kinematic model with a speed limit).
-//! - It *arrives* when its plan is over and it is at its goal; then it lands and leaves
-//!   the airspace (and the fleet).
+//! - Kinematics: a point mass with a speed and an acceleration limit ([`Airframe`]). It
+//!   tracks the curve its motion asks for — the plan with every corner blended
+//!   ([`ntm_common::kinematics::Blended`], from the velocity its previous motion had when
+//!   the plan took over), or a hover — with the curve's acceleration as feedforward and a
+//!   critically damped correction of its position and velocity errors, the command
+//!   clipped to the acceleration limit and the speed to the speed limit. A plan the
+//!   coordinator gated (within the limits) is flown to within its corner cuts; a plan over
+//!   the limits is still flown as well as the airframe can, and counted
+//!   ([`Drone::over_limit_plans`]), as are the time spent at the acceleration limit and
+//!   the largest distance from the plan's polyline.
+//! - It *arrives* when its plan is over and it has stopped at its goal; then it lands and
+//!   leaves the airspace (and the fleet).
 
+use ntm_common::kinematics::{Blended, Limits, State, profile};
 use ntm_common::{Point, TimedTrajectory, Vector};
 use ntm_wire::{AgentIntent, AgentMode, AgentState, Id, Plan, PlanAction, WIRE_VERSION, from_point, to_rows};
 
 /// Distance to the goal under which a drone whose plan is over has arrived (nu).
 pub const ARRIVAL_TOLERANCE_NU: f32 = 2e-3;
+/// Speed under which a drone at its goal has stopped there (nu/s): one that passes
+/// through it faster has not arrived.
+pub const ARRIVAL_SPEED_NU_PER_S: f32 = 5e-3;
 /// Distance under which a plan's first row is where the drone will be (nu): the
 /// coordinator starts plans exactly on the motion the drone declared.
 const PLAN_START_TOLERANCE_NU: f32 = 1e-4;
 /// Length of the hover trajectory a hovering drone declares (s); the coordinator holds
 /// the last position beyond it.
 const HOVER_DECLARED_S: f32 = 1.0;
+/// Gain of the tracking controller's velocity loop (1/s): a velocity error closes with
+/// this rate while the acceleration limit allows (stable with steps up to 0.1 s).
+const VELOCITY_GAIN_PER_S: f32 = 10.0;
+/// Gain of its position loop (1/s), a quarter of the velocity loop's (no overshoot).
+const POSITION_GAIN_PER_S: f32 = 2.5;
+
+/// What the airframe can do.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Airframe {
+    /// Its speed limit (nu/s).
+    pub max_speed_nu_per_s: f32,
+    /// Its acceleration limit (nu/s²).
+    pub max_acceleration_nu_per_s2: f32,
+}
+
+impl Airframe {
+    /// Whether a plan's curve, entered at `entry_nu_per_s`, is within what it can fly.
+    fn can_fly(&self, t: &TimedTrajectory, entry_nu_per_s: Vector) -> bool {
+        let limits = Limits {
+            max_speed_nu_per_s: self.max_speed_nu_per_s,
+            max_acceleration_nu_per_s2: self.max_acceleration_nu_per_s2,
+            // The cut is the coordinator's margin to judge; the airframe flies any.
+            max_corner_cut_nu: f32::INFINITY,
+        };
+        limits.admits(&profile(&t.trajectory, entry_nu_per_s))
+    }
+}
 
 /// What the drone is flying.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,11 +102,49 @@ impl Motion {
         }
     }
 
+    /// The velocity of its polyline at `t_s` (nu/s): the segment's there, zero in a hover
+    /// and outside the plan's span.
+    fn velocity_at(&self, t_s: f64) -> Vector {
+        match self {
+            Motion::Hover(_) => Vector::zeros(),
+            Motion::Plan(_, t) => t.trajectory.velocity_at((t_s - t.time_base_s) as f32),
+        }
+    }
+
     /// What the drone flies once `pending` takes effect after this motion.
     fn then(&self, pending: &Pending) -> Motion {
         match &pending.motion {
             Some((seq, t)) => Motion::Plan(*seq, t.clone()),
             None => Motion::Hover(self.at(pending.from_s)),
+        }
+    }
+}
+
+/// The curve the drone tracks: its motion with the corners blended.
+#[derive(Clone, Debug, PartialEq)]
+enum Reference {
+    /// Hovering at a point.
+    Hover(Point),
+    /// A plan's blended curve and its time base (mission s).
+    Plan(f64, Blended),
+}
+
+impl Reference {
+    /// The curve of `motion`, entered at `entry_nu_per_s`.
+    fn of(motion: &Motion, entry_nu_per_s: Vector) -> Self {
+        match motion {
+            Motion::Hover(p) => Self::Hover(*p),
+            Motion::Plan(_, t) => Self::Plan(t.time_base_s, Blended::new(&t.trajectory, entry_nu_per_s)),
+        }
+    }
+
+    /// Where, how fast and how accelerating it wants the drone at `t_s` (mission s).
+    fn state_at(&self, t_s: f64) -> State {
+        match self {
+            Self::Hover(p) => {
+                State { position: *p, velocity_nu_per_s: Vector::zeros(), acceleration_nu_per_s2: Vector::zeros() }
+            }
+            Self::Plan(base_s, b) => b.state_at((t_s - base_s) as f32),
         }
     }
 }
@@ -101,13 +178,24 @@ pub struct Drone {
     pub goal: Point,
     /// Where it is (nu).
     pub position: Point,
-    /// Its velocity over the last step (nu/s).
+    /// Its velocity (nu/s).
     pub velocity: Vector,
     /// Its mode.
     pub mode: AgentMode,
-    /// Its speed limit (nu/s).
-    pub max_speed_nu_per_s: f32,
+    /// What it can fly.
+    pub airframe: Airframe,
     motion: Motion,
+    /// The curve it tracks (its motion's, blended).
+    reference: Reference,
+    /// Plans that took effect asking more than the airframe can (over its speed or
+    /// acceleration limit, from the velocity it had): flown as well as it can, counted as
+    /// a failure of whoever planned them.
+    pub over_limit_plans: u64,
+    /// Time spent at the acceleration limit (mission s).
+    pub saturated_s: f64,
+    /// The largest distance from the polyline of its motion seen after a step (nu): the
+    /// corner cuts and whatever the limits cost beyond them.
+    pub max_tracking_error_nu: f32,
     /// Plans taken in and not yet in effect, in order of `from_s`.
     pending: Vec<Pending>,
     /// The `seq` of the last plan taken in (0: none from this coordinator).
@@ -137,7 +225,7 @@ pub struct Drone {
 
 impl Drone {
     /// A drone waiting at `start` with `goal`.
-    pub fn new(id: Id, start: Point, goal: Point, max_speed_nu_per_s: f32) -> Self {
+    pub fn new(id: Id, start: Point, goal: Point, airframe: Airframe) -> Self {
         Self {
             id,
             start,
@@ -145,8 +233,12 @@ impl Drone {
             position: start,
             velocity: Vector::zeros(),
             mode: AgentMode::Waiting,
-            max_speed_nu_per_s,
+            airframe,
             motion: Motion::Hover(start),
+            reference: Reference::Hover(start),
+            over_limit_plans: 0,
+            saturated_s: 0.0,
+            max_tracking_error_nu: 0.0,
             pending: Vec::new(),
             last_plan_seq: 0,
             plan_gaps: 0,
@@ -257,7 +349,7 @@ impl Drone {
         due.fold(self.motion.clone(), |m, p| m.then(p)).at(t_s)
     }
 
-    /// Where the drone's trajectory wants it at `t_s`.
+    /// Where the polyline of its motion is at `t_s` (what the coordinator committed).
     fn target(&self, t_s: f64) -> Point {
         self.motion.at(t_s)
     }
@@ -271,7 +363,14 @@ impl Drone {
         }
         let due = self.pending.iter().take_while(|p| p.from_s <= t1_s).count();
         for p in self.pending.drain(..due) {
+            // It enters the new motion with the velocity its old one has there.
+            let entry = self.motion.velocity_at(p.from_s);
             self.motion = self.motion.then(&p);
+            self.reference = Reference::of(&self.motion, entry);
+            match &self.motion {
+                Motion::Plan(_, t) if !self.airframe.can_fly(t, entry) => self.over_limit_plans += 1,
+                _ => {}
+            }
             match p.motion {
                 Some(_) => self.mode = AgentMode::Flying,
                 None if self.mode != AgentMode::Waiting => self.mode = AgentMode::Holding,
@@ -282,20 +381,48 @@ impl Drone {
             // On its pad: not in the airspace until its first plan takes it up.
             return None;
         }
-        let dt = (t1_s - t0_s) as f32;
         let from = self.position;
-        let want = self.target(t1_s) - from;
-        let reach = self.max_speed_nu_per_s * dt;
-        let step = if want.norm() > reach { want * (reach / want.norm()) } else { want };
-        self.position = from + step;
-        self.velocity = if dt > 0.0 { step / dt } else { Vector::zeros() };
+        self.track(t0_s, t1_s);
+        self.max_tracking_error_nu = self.max_tracking_error_nu.max((self.position - self.target(t1_s)).norm());
         if let Motion::Plan(_, t) = &self.motion
             && t1_s >= t.end_s()
             && (self.position - self.goal).norm() <= ARRIVAL_TOLERANCE_NU
+            && self.velocity.norm() <= ARRIVAL_SPEED_NU_PER_S
         {
             self.mode = AgentMode::Arrived;
         }
         Some((from, self.position))
+    }
+
+    /// One step of the tracking controller from `t0_s` to `t1_s` (see the module doc):
+    /// a cascade of a position loop (a square-root controller: the correcting velocity is
+    /// proportional to a small error and grows as the square root of a large one, so that
+    /// it can always be braked within half the acceleration limit: no overshoot when
+    /// saturated) and a velocity loop, the curve's velocity and acceleration fed forward;
+    /// a constant acceleration over the step, the velocity's mean moving the position.
+    fn track(&mut self, t0_s: f64, t1_s: f64) {
+        let dt = (t1_s - t0_s) as f32;
+        if dt <= 0.0 {
+            return;
+        }
+        let (r0, r1) = (self.reference.state_at(t0_s), self.reference.state_at(t1_s));
+        let limit = self.airframe.max_acceleration_nu_per_s2;
+        let correction = sqrt_controller(r0.position - self.position, POSITION_GAIN_PER_S, limit / 2.0);
+        // The curve's mean acceleration over the step, then the velocity loop.
+        let want = (r1.velocity_nu_per_s - r0.velocity_nu_per_s) / dt
+            + (r0.velocity_nu_per_s + correction - self.velocity) * VELOCITY_GAIN_PER_S;
+        let a = if want.norm() > limit {
+            self.saturated_s += f64::from(dt);
+            want * (limit / want.norm())
+        } else {
+            want
+        };
+        let mut v1 = self.velocity + a * dt;
+        if v1.norm() > self.airframe.max_speed_nu_per_s {
+            v1 *= self.airframe.max_speed_nu_per_s / v1.norm();
+        }
+        self.position += (self.velocity + v1) * (dt / 2.0);
+        self.velocity = v1;
     }
 
     /// Its intent at mission time `now_s`: what it will fly from its time base on.
@@ -338,6 +465,18 @@ impl Drone {
             clock_rate: None,
         }
     }
+}
+
+/// The velocity (nu/s) that corrects a position error `error` (nu): `gain · e` while the
+/// error is small, `sqrt(2 a (|e| - a / 2 gain²))` beyond `a / gain²` (ArduPilot's square
+/// root controller), so that braking at `acceleration` (nu/s²) stops it at the target.
+fn sqrt_controller(error: Vector, gain: f32, acceleration: f32) -> Vector {
+    let e = error.norm();
+    let linear = acceleration / (gain * gain);
+    if e <= linear {
+        return error * gain;
+    }
+    error * ((2.0 * acceleration * (e - linear / 2.0)).sqrt() / e)
 }
 
 fn hover_rows(t0_s: f64, p: Point) -> (f64, Vec<[f64; 4]>) {

@@ -71,6 +71,11 @@ pub fn report_text(r: &SwarmReport) -> String {
         "plans               {} received, {} lost (seq gaps), {} holds, {} refused as late, {} as stale",
         r.plans_received, r.plan_gaps, r.holds, r.late_refused, r.stale_refused
     );
+    let _ = writeln!(
+        out,
+        "flight              {} plans over the airframe's limits, {:.1} drone-s at the acceleration limit, tracking error ≤ {:.4} nu",
+        r.over_limit_plans, r.saturated_s, r.max_tracking_error_nu
+    );
     let _ = writeln!(out, "round latency ms    {}", spread(&r.round_latency_ms));
     let _ = writeln!(out, "intent→plan ms      {}", spread(&r.intent_to_plan_ms));
     let _ = writeln!(out, "first plan ms       {}", spread(&r.first_plan_ms));

@@ -26,7 +26,7 @@ use tokio_util::sync::CancellationToken;
 use zenoh::sample::SampleKind;
 
 use crate::SimError;
-use crate::drone::{Drone, Reaction};
+use crate::drone::{Airframe, Drone, Reaction};
 use crate::scenario::Mission;
 use crate::world::{Collision, CollisionMonitor};
 
@@ -67,8 +67,8 @@ pub struct SwarmConfig {
     pub state_rate_hz: f64,
     /// Wall time between two unprompted intents of a drone.
     pub intent_period: Duration,
-    /// The drones' speed limit (nu/s).
-    pub max_speed_nu_per_s: f32,
+    /// What the drones can fly: their speed and acceleration limits.
+    pub airframe: Airframe,
     /// Longest simulation step (mission s): the world model checks each step.
     pub max_step_s: f64,
     /// The collision thresholds the world model uses.
@@ -108,6 +108,15 @@ pub struct SwarmReport {
     pub stale_refused: u64,
     /// Plans that failed to decode (never expected).
     pub bad_plans: u64,
+    /// Plans that took effect asking more than the airframe can (over its speed or
+    /// acceleration limit): flown as well as it could, each a planning failure.
+    pub over_limit_plans: u64,
+    /// Drone-seconds spent at the acceleration limit (mission s).
+    pub saturated_s: f64,
+    /// The largest distance of any drone from the polyline of what it was committed to
+    /// fly (nu): the corner cuts, which the coordinator's tracking margin must cover, and
+    /// whatever the limits cost beyond them.
+    pub max_tracking_error_nu: f32,
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
     /// plan that answers it (wall ms).
     pub intent_to_plan_ms: Option<Spread>,
@@ -362,7 +371,7 @@ async fn connect<'a>(
 ) -> Result<Vec<SimDrone<'a>>, SimError> {
     let mut drones = Vec::with_capacity(sessions.len());
     for (i, (session, m)) in sessions.iter().zip(&config.missions).enumerate() {
-        let drone = Drone::new(m.id.clone(), m.start, m.goal, config.max_speed_nu_per_s);
+        let drone = Drone::new(m.id.clone(), m.start, m.goal, config.airframe);
         let to_loop = tx.clone();
         let plans = session
             .declare_subscriber(keys.plan(&drone.id))
@@ -715,6 +724,9 @@ impl<'a> Swarm<'a> {
             late_refused: sum(|d| d.late_refused),
             stale_refused: sum(|d| d.stale_refused),
             bad_plans: self.bad_plans,
+            over_limit_plans: sum(|d| d.over_limit_plans),
+            saturated_s: drones.iter().map(|d| d.drone.saturated_s).sum(),
+            max_tracking_error_nu: drones.iter().map(|d| d.drone.max_tracking_error_nu).fold(0.0, f32::max),
             intent_to_plan_ms: Spread::of(&self.latencies_ms),
             first_plan_ms: Spread::of(&self.first_plan_ms),
             round_latency_ms: Spread::of(&self.round_ms),

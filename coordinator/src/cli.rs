@@ -146,8 +146,12 @@ pub struct RunArgs {
     /// Speed no plan may demand (nu/s): the drones' limit.
     #[arg(long, default_value_t = 0.25)]
     pub max_speed: f32,
+    /// Acceleration no plan may demand (nu/s²): the drones' limit, at every corner of the
+    /// curve they fly, from the velocity they have when the plan takes over.
+    #[arg(long, default_value_t = ntm_common::kinematics::DEFAULT_MAX_ACCELERATION_NU_PER_S2)]
+    pub max_acceleration: f32,
     /// Distance plans keep beyond the safety distances for the drones' tracking error (nu;
-    /// twice between agents).
+    /// twice between agents); also the most a drone may cut a plan's corner by.
     #[arg(long, default_value_t = 0.0025)]
     pub tracking_margin_nu: f32,
     /// Shortest planning horizon (mission s).
@@ -177,15 +181,15 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
         let env = a.env.clone().ok_or_else(|| InvalidArg { flag: "env", detail: "is required".into() })?;
         positive("cruise-speed", a.cruise_speed.into())?;
         positive("max-speed", a.max_speed.into())?;
+        positive("max-acceleration", a.max_acceleration.into())?;
         positive("min-horizon-s", a.min_horizon_s.into())?;
         positive("period-ms", a.period_ms as f64)?;
         if !(a.lead_s.is_finite() && a.lead_s >= 0.0) {
             return Err(InvalidArg { flag: "lead-s", detail: format!("{} is not a non-negative number", a.lead_s) });
         }
-        if !(a.tracking_margin_nu.is_finite() && a.tracking_margin_nu >= 0.0) {
-            let detail = format!("{} is not a non-negative number", a.tracking_margin_nu);
-            return Err(InvalidArg { flag: "tracking-margin-nu", detail });
-        }
+        // Positive: a drone with an acceleration limit cuts every corner a little, the
+        // stop at its goal included; with no margin for it no plan could pass.
+        positive("tracking-margin-nu", a.tracking_margin_nu.into())?;
         if a.cruise_speed > a.max_speed {
             return Err(InvalidArg {
                 flag: "cruise-speed",
@@ -220,6 +224,7 @@ impl TryFrom<&RunArgs> for CoordinatorConfig {
                 fallback_steps: a.fallback_steps.max(a.refine_steps.unwrap_or(default_steps)),
                 cruise_speed_nu_per_s: a.cruise_speed,
                 max_speed_nu_per_s: a.max_speed,
+                max_acceleration_nu_per_s2: a.max_acceleration,
                 min_horizon_s: a.min_horizon_s,
                 segments: 32,
                 tracking_margin_nu: a.tracking_margin_nu,

@@ -9,13 +9,18 @@
 //! 3. Proposals on one time grid over a common horizon (`segments + 1` waypoints from
 //!    `t0`): the replanned agents' declared paths (or lines to their goals; an A* path
 //!    for an agent that an earlier round could not plan, the searches in parallel and none
-//!    after the deadline), the fixed agents' truths sampled on the grid.
+//!    after the deadline), paced to be flyable (from the agent's entry velocity, speeding
+//!    up evenly, slowing evenly to rest at the end: [`ramped_progress`]), the fixed
+//!    agents' truths sampled on the grid.
 //! 4. Per cluster ([`Grouping`]: replanned agents whose proposals come within reach of
 //!    each other, with the fixed agents near them), the clusters in parallel: NTM
-//!    de-conflict (Alg. 1, the proposals in place of lines), then the optimizer (Alg. 2)
-//!    moving only the cluster's replanned agents (`refine_steps`, or `fallback_steps` when
-//!    an A* proposal is in the cluster). A quiet part of the fleet costs nothing here.
-//! 5. The safety gate ([`Planner::safety_gate`]): continuous environment check, speed limit, and continuous
+//!    de-conflict (Alg. 1, the proposals in place of lines), then the optimizer (Alg. 2,
+//!    with the drones' kinematic limits as a term) moving only the cluster's replanned
+//!    agents (`refine_steps`, or `fallback_steps` when an A* proposal is in the cluster).
+//!    A quiet part of the fleet costs nothing here.
+//! 5. The safety gate ([`Planner::safety_gate`]): continuous environment check, the
+//!    kinematic limits ([`PlannerSettings::limits`]: speed, acceleration and corner cut
+//!    of the curve a drone flies, from the velocity it has at `t0`), and continuous
 //!    inter-agent checks against every other agent's committed motion (fixed agents'
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
 //!    not yet answered its latest plan). Agents taking off from their pads are dropped
@@ -35,11 +40,13 @@ use std::time::Instant;
 
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
+use ntm_common::kinematics::{Limits, Profile, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, env_collides, pair_collides};
-use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Waypoint};
+use ntm_common::trajectory::TrajectoryError;
+use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Vector, Waypoint};
 use ntm_network::Ntm;
 use ntm_planning::grid::OccupancyGrid;
-use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
+use ntm_planning::optimizer::{KinematicTerm, Optimizer, OptimizerConfig};
 use ntm_planning::search::astar::{PathQuery, plan_path};
 use ntm_planning::{MapSpec, SceneMaps};
 use ntm_wire::{Id, PlannerKind};
@@ -51,6 +58,9 @@ const AT_GOAL_NU: f32 = 1e-3;
 const SEARCH_SLACK_NU: f32 = 0.03;
 /// The fallback search's expansion budget per agent.
 const SEARCH_EXPANSIONS: usize = 400_000;
+/// Share of the acceleration limit a proposal's ramps ask for (the optimizer's term aims
+/// under 80 % of it).
+const PROPOSAL_ACCELERATION_SHARE: f64 = 0.7;
 
 /// Why the planner could not be built or could not run.
 #[derive(Debug, thiserror::Error)]
@@ -83,6 +93,8 @@ pub struct PlannerSettings {
     pub cruise_speed_nu_per_s: f32,
     /// Speed no plan segment may exceed (nu/s): the drones' limit.
     pub max_speed_nu_per_s: f32,
+    /// Acceleration no corner of a plan may ask for (nu/s²): the drones' limit.
+    pub max_acceleration_nu_per_s2: f32,
     /// Shortest planning horizon (s).
     pub min_horizon_s: f32,
     /// Optimizer steps when a round replans an agent that failed before (its proposal is
@@ -93,7 +105,9 @@ pub struct PlannerSettings {
     /// Distance the planner keeps beyond the safety distances (nu; beyond the distance to
     /// obstacles once, beyond the distance between agents twice): how far a drone may
     /// stray from its plan while tracking it. agent-sim's drones cut a corner by at most
-    /// their speed × step / 2 (0.25 nu/s × 0.02 s / 2 = 0.0025 nu).
+    /// their speed × step / 2 (0.25 nu/s × 0.02 s / 2 = 0.0025 nu). Also the largest
+    /// corner cut a plan may ask for ([`PlannerSettings::limits`]): a drone that blends
+    /// its corners strays that far from the waypoints.
     pub tracking_margin_nu: f32,
     /// How the optimizer and the gate find the pairs of agents to check (the broad phase;
     /// all pairs as the benchmarks' baseline).
@@ -133,8 +147,9 @@ impl Default for Grouping {
 
 impl Default for PlannerSettings {
     /// The coordinator's defaults (its flags' defaults): 10 refinement steps, 150 fallback
-    /// steps, cruise 0.1 nu/s, limit 0.25 nu/s, horizon at least 4 s, 32 segments, a
-    /// tracking margin of 0.0025 nu, the broad phase and clusters.
+    /// steps, cruise 0.1 nu/s, limits 0.25 nu/s and 0.05 nu/s² (5 m/s² in Building Forest,
+    /// 100 m per nu), horizon at least 4 s, 32 segments, a tracking margin of 0.0025 nu,
+    /// the broad phase and clusters.
     fn default() -> Self {
         Self {
             thresholds: Thresholds::default(),
@@ -142,11 +157,24 @@ impl Default for PlannerSettings {
             fallback_steps: 150,
             cruise_speed_nu_per_s: 0.1,
             max_speed_nu_per_s: 0.25,
+            max_acceleration_nu_per_s2: ntm_common::kinematics::DEFAULT_MAX_ACCELERATION_NU_PER_S2,
             min_horizon_s: 4.0,
             segments: 32,
             tracking_margin_nu: 0.0025,
             pairs: PairSearch::default(),
             grouping: Grouping::default(),
+        }
+    }
+}
+
+impl PlannerSettings {
+    /// The kinematic limits every plan keeps: the speed and acceleration limits, and a
+    /// corner cut of at most the tracking margin.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_speed_nu_per_s: self.max_speed_nu_per_s,
+            max_acceleration_nu_per_s2: self.max_acceleration_nu_per_s2,
+            max_corner_cut_nu: self.tracking_margin_nu,
         }
     }
 }
@@ -271,6 +299,10 @@ pub struct GateAgent<'a> {
     /// Motion it may still fly instead of `fallback` (it has not answered its latest plan):
     /// every other candidate keeps clear of it too.
     pub prior: Option<&'a Trajectory>,
+    /// Its velocity when the candidate would take over at `t0` (nu/s): what its committed
+    /// motion flies then (zero on a pad or in a hover). The candidate's first corner
+    /// starts from it.
+    pub entry_nu_per_s: Vector,
 }
 
 /// The safety gate's verdict on one agent.
@@ -280,7 +312,7 @@ pub enum GateVerdict {
     Fixed,
     /// Its candidate passed every check: it may follow it.
     Passed,
-    /// Its candidate fails on its own: the environment check or the speed limit.
+    /// Its candidate fails on its own: the environment check or the kinematic limits.
     Unsafe,
     /// Its candidate comes too close to another agent's committed motion or prior.
     Conflicts,
@@ -375,7 +407,8 @@ impl Planner {
             Some(_) => OptimizerConfig::refinement(th),
             None => OptimizerConfig { thresholds: th, check_every: 5, ..OptimizerConfig::default() },
         };
-        let cfg = OptimizerConfig { pairs: self.settings.pairs, ..cfg };
+        let kinematics = Some(KinematicTerm::for_limits(self.settings.limits()));
+        let cfg = OptimizerConfig { pairs: self.settings.pairs, kinematics, ..cfg };
         Optimizer::new(&self.grid, &self.exact, self.scene.bounds, cfg)
     }
 
@@ -395,8 +428,9 @@ impl Planner {
         if !replan.contains(&true) {
             return Ok(outcome);
         }
-        let proposals = self.proposals(agents, &replan, &mut truths, deadline)?;
-        let candidates = self.refine(&proposals, &replan, deadline, &mut outcome)?;
+        let entries: Vec<Vector> = truths.trajectories.iter().map(entry_velocity_nu_per_s).collect();
+        let proposals = self.proposals(agents, &replan, &entries, &mut truths, deadline)?;
+        let candidates = self.refine(&proposals, &replan, &entries, deadline, &mut outcome)?;
         // Step 5: the gate, against the fixed agents' truths, the fallbacks and the priors.
         let span_s = (truths.until_s - t0_s) as f32;
         let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
@@ -410,10 +444,11 @@ impl Planner {
                 fallback: fallbacks[i].as_ref().map_or(&truths.trajectories[i], |f| &f.motion),
                 grounded: grounded[i],
                 prior: priors[i].as_ref(),
+                entry_nu_per_s: entries[i],
             })
             .collect();
         let gated = self.safety_gate(&gate_agents);
-        log_refusals(agents, &candidates, &gated.verdicts);
+        log_refusals(agents, &candidates, &entries, &gated.verdicts);
         outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, t0_s);
         outcome.record_after(&self.check(&gated.committed, &gated.stays_down));
         Ok(outcome)
@@ -439,11 +474,13 @@ impl Planner {
 
     /// Step 3: proposals on one grid over a common horizon (the truths are extended to
     /// cover it); an agent that failed before searches for its path, unless `deadline`
-    /// has passed.
+    /// has passed. A replanned agent's path is paced from its entry velocity `entries[i]`
+    /// (nu/s) to rest at the end.
     fn proposals(
         &self,
         agents: &[RoundAgent],
         replan: &[bool],
+        entries: &[Vector],
         truths: &mut Truths,
         deadline: Option<Instant>,
     ) -> Result<Proposals, PlannerError> {
@@ -472,8 +509,9 @@ impl Planner {
         let trajectories = paths
             .iter()
             .zip(&truths.trajectories)
-            .map(|(path, truth)| match path {
-                Some(path) => Trajectory::along_path(path, segments, 0.0, horizon_s),
+            .zip(entries)
+            .map(|((path, truth), entry)| match path {
+                Some(path) => self.paced(path, *entry, horizon_s),
                 None => sampled(truth, segments, horizon_s),
             })
             .collect::<Result<_, _>>()?;
@@ -489,6 +527,7 @@ impl Planner {
         &self,
         proposals: &Proposals,
         replan: &[bool],
+        entries: &[Vector],
         deadline: Option<Instant>,
         outcome: &mut RoundOutcome,
     ) -> Result<Vec<Trajectory>, PlannerError> {
@@ -499,7 +538,7 @@ impl Planner {
             Grouping::WholeFleet => vec![(0..replan.len()).collect()],
         };
         let refined: Vec<Result<GroupRefined, PlannerError>> =
-            groups.par_iter().map(|members| self.refine_group(proposals, replan, members, deadline)).collect();
+            groups.par_iter().map(|members| self.refine_group(proposals, replan, entries, members, deadline)).collect();
         let mut candidates = proposals.fleet.trajectories.clone();
         for (members, group) in groups.iter().zip(refined) {
             let group = group?;
@@ -518,11 +557,13 @@ impl Planner {
     /// Step 4 for the agents `members` (indices into the round, ascending): the network on
     /// them (when a model is loaded and they are within its agent limit), its output in
     /// place of the replanned agents' line proposals, then the optimizer moving only the
-    /// replanned ones (`refine_steps`, or `fallback_steps` when one has an A* proposal).
+    /// replanned ones (`refine_steps`, or `fallback_steps` when one has an A* proposal),
+    /// each from its entry velocity (`entries`, per agent of the round).
     fn refine_group(
         &self,
         proposals: &Proposals,
         replan: &[bool],
+        entries: &[Vector],
         members: &[usize],
         deadline: Option<Instant>,
     ) -> Result<GroupRefined, PlannerError> {
@@ -538,7 +579,9 @@ impl Planner {
             used_network = true;
             for (k, trajectory) in raw.trajectories.into_iter().enumerate() {
                 if movable[k] && !escalated[k] {
-                    input.trajectories[k] = trajectory;
+                    // The first segment stays the proposal's: it continues the agent's
+                    // velocity, which the network does not know.
+                    input.trajectories[k] = with_second_row_of(trajectory, &fleet.trajectories[k])?;
                 }
             }
         }
@@ -546,7 +589,8 @@ impl Planner {
             true => self.settings.fallback_steps,
             false => self.settings.refine_steps,
         };
-        let refined = self.optimizer().refine_until(&input, &movable, steps, deadline)?;
+        let entries: Vec<Vector> = members.iter().map(|&i| entries[i]).collect();
+        let refined = self.optimizer().refine_from(&input, &movable, &entries, steps, deadline)?;
         Ok(GroupRefined { trajectories: refined.fleet.trajectories, network_s, used_network, steps: refined.steps })
     }
 
@@ -554,7 +598,8 @@ impl Planner {
     ///
     /// # Behaviour
     /// A candidate passes when it keeps the safety distance plus the tracking margin from
-    /// obstacles and stays in bounds (continuous check), stays under the speed limit, and
+    /// obstacles and stays in bounds (continuous check), keeps the kinematic limits from
+    /// its agent's entry velocity ([`PlannerSettings::limits`]), and
     /// keeps the inter-agent distance (continuous check) from every other agent's
     /// committed motion and from every other agent's prior. An agent that stays on its pad
     /// (grounded, and not sent up) is no obstacle. A candidate that fails is replaced by
@@ -574,7 +619,7 @@ impl Planner {
             .iter()
             .map(|a| match a.candidate {
                 None => GateVerdict::Fixed,
-                Some(c) if self.passes_alone(c) => GateVerdict::Passed,
+                Some(c) if self.passes_alone(c, a.entry_nu_per_s) => GateVerdict::Passed,
                 Some(_) => GateVerdict::Unsafe,
             })
             .collect();
@@ -634,16 +679,49 @@ impl Planner {
         Gated { verdicts, committed, stays_down }
     }
 
-    /// Whether `t` passes the checks that need no other agent: the continuous
-    /// environment check and the speed limit.
-    fn passes_alone(&self, t: &Trajectory) -> bool {
+    /// Whether `t`, entered at `entry_nu_per_s`, passes the checks that need no other
+    /// agent: the continuous environment check and the kinematic limits.
+    fn passes_alone(&self, t: &Trajectory, entry_nu_per_s: Vector) -> bool {
         !env_collides(t, &self.exact, &self.scene.bounds, self.gate.safety_distance_nu, CheckMode::Continuous)
-            && max_speed_nu_per_s(t) <= self.settings.max_speed_nu_per_s
+            && self.settings.limits().admits(&profile(t, entry_nu_per_s))
     }
 
-    /// The time (s) a path takes at the cruise speed the horizon is sized for.
+    /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
+    /// `segments`, entered at `entry` (nu/s): the first segment continues the entry
+    /// velocity (a corner blend there would have to begin before the plan takes over);
+    /// from its end the path is paced to be flyable (speeding up or slowing down evenly to
+    /// a cruise, slowing evenly to rest at the end).
+    fn paced(&self, path: &[Point], entry: Vector, horizon_s: f32) -> Result<Trajectory, TrajectoryError> {
+        let segments = self.settings.segments;
+        if segments < 2 {
+            return Trajectory::along_path(path, segments, 0.0, horizon_s); // no first segment to keep
+        }
+        let h = horizon_s / segments as f32;
+        let first = Waypoint { t_s: 0.0, position: path[0] };
+        let on = path[0] + entry * h;
+        let rest_path: Vec<Point> = std::iter::once(on).chain(path[1..].iter().copied()).collect();
+        let rest_s = horizon_s - h;
+        let share = entry_share(&rest_path, entry, rest_s);
+        let acceleration = PROPOSAL_ACCELERATION_SHARE * f64::from(self.settings.max_acceleration_nu_per_s2);
+        let ramps = ramp_share(f64::from(path_length(&rest_path)), f64::from(rest_s), share, acceleration);
+        let rest = Trajectory::along_path_timed(&rest_path, segments - 1, h, rest_s, ramped_progress(share, ramps))?;
+        // On the round's grid to the bit (every agent's rows share these times).
+        let rows = std::iter::once(first).chain(
+            rest.waypoints()
+                .iter()
+                .enumerate()
+                .map(|(j, w)| Waypoint { t_s: horizon_s * (j + 1) as f32 / segments as f32, position: w.position }),
+        );
+        Trajectory::new(rows.collect())
+    }
+
+    /// The time (s) a path takes at the cruise speed the horizon is sized for, from rest
+    /// to rest: at the cruise speed, plus the time to reach it at the acceleration the
+    /// proposals' ramps ask for (speeding up and slowing down together cost that once).
     fn flight_time_s(&self, path: &[Point]) -> f32 {
-        path_length(path) / self.settings.cruise_speed_nu_per_s
+        let cruise = self.settings.cruise_speed_nu_per_s;
+        let ramps_s = cruise / (PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2);
+        path_length(path) / cruise + ramps_s
     }
 
     /// A* (shortcut) from `from` to `goal` keeping the safety distance, if one is found.
@@ -838,12 +916,19 @@ fn fallback(agent: &RoundAgent, truth: &Trajectory, span_s: f32) -> Fallback {
 }
 
 /// The gate's refusals, for debugging a fleet that does not move.
-fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], verdicts: &[GateVerdict]) {
+fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], entries: &[Vector], verdicts: &[GateVerdict]) {
     for (i, verdict) in verdicts.iter().enumerate() {
         match verdict {
             GateVerdict::Unsafe => {
-                let speed = max_speed_nu_per_s(&candidates[i]);
-                tracing::debug!(agent = %agents[i].id, speed, "fails the environment or speed check");
+                let Profile { max_speed_nu_per_s, max_acceleration_nu_per_s2, max_corner_cut_nu, .. } =
+                    profile(&candidates[i], entries[i]);
+                tracing::debug!(
+                    agent = %agents[i].id,
+                    max_speed_nu_per_s,
+                    max_acceleration_nu_per_s2,
+                    max_corner_cut_nu,
+                    "fails the environment check or the kinematic limits"
+                );
             }
             GateVerdict::Conflicts => tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion"),
             GateVerdict::Fixed | GateVerdict::Passed => {}
@@ -922,7 +1007,26 @@ fn sampled(
     Trajectory::new(rows)
 }
 
-/// The fastest segment of `t` (nu/s).
-pub fn max_speed_nu_per_s(t: &Trajectory) -> f32 {
-    t.waypoints().windows(2).map(|w| (w[1].position - w[0].position).norm() / (w[1].t_s - w[0].t_s)).fold(0.0, f32::max)
+/// `t` with its second row's position taken from `from` (same time grid).
+fn with_second_row_of(t: Trajectory, from: &Trajectory) -> Result<Trajectory, TrajectoryError> {
+    let mut rows = t.waypoints().to_vec();
+    if let (Some(row), Some(keep)) = (rows.get_mut(1), from.waypoints().get(1)) {
+        row.position = keep.position;
+    }
+    Trajectory::new(rows)
+}
+
+/// The velocity an agent flies at the start of `truth` (its motion from `t0` on; nu/s):
+/// its first segment's.
+fn entry_velocity_nu_per_s(truth: &Trajectory) -> Vector {
+    segment_velocities_nu_per_s(truth)[0]
+}
+
+/// How fast an agent entering at `entry` (nu/s) already goes along `path` (its first leg's
+/// direction), as the share of the path's mean speed over `horizon_s`: the pace's
+/// [`ramped_progress`] entry.
+fn entry_share(path: &[Point], entry: Vector, horizon_s: f32) -> f64 {
+    let length = path_length(path);
+    let along = (path[1] - path[0]).try_normalize(1e-9).map_or(0.0, |d| entry.dot(&d));
+    if length > 0.0 { f64::from(along * horizon_s / length) } else { 0.0 }
 }

@@ -6,8 +6,9 @@
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use ntm_common::kinematics::{profile, ramped_progress};
 use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
-use ntm_common::{Point, TimedTrajectory, Trajectory};
+use ntm_common::{Point, TimedTrajectory, Trajectory, Vector};
 use ntm_coordinator::fleet::{FleetState, LOST_GRACE_S, LOST_MAX};
 use ntm_coordinator::planner::{
     AgentDecision, Decision, GateAgent, GateVerdict, Grouping, Planner, PlannerSettings, RoundAgent,
@@ -59,7 +60,8 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
 }
 
 /// Every `follow` decision passes the continuous checks against every other agent's
-/// committed motion, recomputed here.
+/// committed motion, recomputed here, and keeps the kinematic limits from the velocity its
+/// agent's committed motion has at `t0`.
 fn assert_follows_are_safe(p: &Planner, agents: &[RoundAgent], t0: f64, decisions: &[AgentDecision]) {
     let th = p.settings().thresholds;
     let plans: Vec<(usize, &TimedTrajectory)> = decisions
@@ -67,6 +69,10 @@ fn assert_follows_are_safe(p: &Planner, agents: &[RoundAgent], t0: f64, decision
         .filter_map(|d| if let Decision::Follow(t) = &d.decision { Some((d.index, t)) } else { None })
         .collect();
     for (i, plan) in &plans {
+        let c = &agents[*i].committed;
+        let entry = c.trajectory.velocity_at((t0 - c.time_base_s) as f32);
+        let flown = profile(&plan.trajectory, entry);
+        assert!(p.settings().limits().admits(&flown), "{i} from {entry:?}: {flown:?}");
         assert!(!env_collides(
             &plan.trajectory,
             p.sdf(),
@@ -106,6 +112,31 @@ fn head_on_agents_are_separated() {
         assert_eq!(t.time_base_s, 1.0);
         assert!((t.trajectory.first().position - agents[*i].committed.trajectory.first().position).norm() < 1e-6);
         assert!((t.trajectory.last().position - agents[*i].goal).norm() < 1e-6);
+    }
+}
+
+/// Two drones flying their own straight paths at 0.1 nu/s towards each other: replanned in
+/// flight, their plans start from the velocity they have (no turn on the spot), keep the
+/// limits and miss each other.
+#[test]
+fn drones_replanned_in_flight_get_plans_they_can_fly_from_their_velocity() {
+    let p = planner();
+    let (a, b) = (Point::new(-0.6, 0.05, 0.9), Point::new(0.6, 0.05, 0.9));
+    let flying = |id: &str, from: Point, to: Point| RoundAgent {
+        committed: TimedTrajectory {
+            time_base_s: 0.0,
+            trajectory: Trajectory::line(from, to, 12, 12.0).expect("line"),
+        },
+        ..agent(id, from, to, false)
+    };
+    let agents = vec![flying("a", a, b), flying("b", b, a)];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(out.decisions.iter().all(|d| matches!(d.decision, Decision::Follow(_))), "{:?}", out.decisions);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    for d in &out.decisions {
+        let Decision::Follow(t) = &d.decision else { unreachable!() };
+        let first = t.trajectory.velocity_at(0.0);
+        assert!(first.x.abs() > 0.05, "it flies on at first, it does not stop: {first:?}");
     }
 }
 
@@ -347,9 +378,12 @@ fn an_agent_on_its_pad_gives_way_to_an_airborne_agent_hovering_next_to_it() {
 
 // The safety gate alone.
 
-/// A trajectory at the roofs' height from `a` to `b` (x, y in nu) over 10 s.
+/// A trajectory at the roofs' height from `a` to `b` (x, y in nu) over 10 s, from rest to
+/// rest (32 segments, speeding up over the first half and slowing down over the second:
+/// within the default limits).
 fn line(a: [f32; 2], b: [f32; 2]) -> Trajectory {
-    Trajectory::line(Point::new(a[0], a[1], 0.9), Point::new(b[0], b[1], 0.9), 16, 10.0).expect("line")
+    let path = [Point::new(a[0], a[1], 0.9), Point::new(b[0], b[1], 0.9)];
+    Trajectory::along_path_timed(&path, 32, 0.0, 10.0, ramped_progress(0.0, 0.5)).expect("line")
 }
 
 /// Hovering at `a` (x, y in nu) at the roofs' height for 10 s.
@@ -358,7 +392,7 @@ fn hover(a: [f32; 2]) -> Trajectory {
 }
 
 fn gate_agent<'a>(candidate: Option<&'a Trajectory>, fallback: &'a Trajectory, grounded: bool) -> GateAgent<'a> {
-    GateAgent { candidate, fallback, grounded, prior: None }
+    GateAgent { candidate, fallback, grounded, prior: None, entry_nu_per_s: Vector::zeros() }
 }
 
 #[test]
@@ -393,6 +427,12 @@ fn the_gate_refuses_a_candidate_through_a_fixed_agent_and_accepts_one_that_keeps
     let without = p.safety_gate(&[gate_agent(None, &elsewhere, false), gate_agent(Some(&clear), &clear_stays, false)]);
     assert_eq!(without.verdicts, [GateVerdict::Fixed, GateVerdict::Passed]);
 
+    // Alone, flyable from rest but not from 0.1 nu/s sideways (it would have to turn on the
+    // spot): unsafe.
+    let sideways =
+        GateAgent { entry_nu_per_s: Vector::new(0.0, 0.1, 0.0), ..gate_agent(Some(&clear), &clear_stays, false) };
+    assert_eq!(p.safety_gate(&[sideways]).verdicts, [GateVerdict::Unsafe]);
+    assert_eq!(p.safety_gate(&[gate_agent(Some(&clear), &clear_stays, false)]).verdicts, [GateVerdict::Passed]);
     // Alone, too fast (1.2 nu in 1 s, the limit is 0.25 nu/s): unsafe whoever is around.
     let fast = Trajectory::line(Point::new(-0.6, 0.6, 0.9), Point::new(0.6, 0.6, 0.9), 16, 1.0).expect("line");
     assert_eq!(p.safety_gate(&[gate_agent(Some(&fast), &clear_stays, false)]).verdicts, [GateVerdict::Unsafe]);

@@ -1,19 +1,23 @@
 //! One drone without the network: plans take effect at their time base, and a plan that
 //! arrives after it is refused (never flown), on the pad and in flight.
 
-use ntm_agent_sim::drone::{Drone, Reaction};
-use ntm_common::{Point, Trajectory};
+use ntm_agent_sim::drone::{Airframe, Drone, Reaction};
+use ntm_common::kinematics::{profile, ramped_progress};
+use ntm_common::{Point, Trajectory, Vector};
 use ntm_wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
 
-const SPEED_NU_PER_S: f32 = 0.25;
+const AIRFRAME: Airframe = Airframe { max_speed_nu_per_s: 0.25, max_acceleration_nu_per_s2: 0.2 };
 
 fn drone() -> Drone {
-    Drone::new(Id::try_from("d").expect("id"), Point::new(-0.5, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), SPEED_NU_PER_S)
+    Drone::new(Id::try_from("d").expect("id"), Point::new(-0.5, 0.0, 0.5), Point::new(0.5, 0.0, 0.5), AIRFRAME)
 }
 
-/// A `follow` plan with `seq` from `from` to the drone's goal over 10 s, starting at `time_base_s`.
+/// A `follow` plan with `seq` from `from` to the drone's goal over 10 s, starting at
+/// `time_base_s`: from rest to rest, speeding up and slowing down evenly (within the
+/// airframe's limits, as the coordinator plans).
 fn follow(seq: u64, time_base_s: f64, from: Point) -> Plan {
-    let line = Trajectory::line(from, Point::new(0.5, 0.0, 0.5), 8, 10.0).expect("line");
+    let path = [from, Point::new(0.5, 0.0, 0.5)];
+    let line = Trajectory::along_path_timed(&path, 32, 0.0, 10.0, ramped_progress(0.0, 0.5)).expect("line");
     Plan {
         v: WIRE_VERSION,
         agent: Id::try_from("d").expect("id"),
@@ -131,14 +135,15 @@ fn a_plan_that_does_not_start_where_the_drone_will_be_is_refused() {
     let hold = Plan { action: PlanAction::Hold, valid: false, trajectory: Vec::new(), ..follow(2, 3.5, d.start) };
     assert_eq!(d.on_plan(&hold, 3.1), Reaction::IntentChanged);
     fly(&mut d, 3.1, 4.0);
-    let stopped = d.position;
+    // (It cannot stop on the spot: it overshoots and comes back, within its limits.)
+    let stopped = flown.position_at(2.5);
     // A plan made from the old motion (as if the hold had never been sent) starts
     // further along that motion, not where the drone is: stale, refused.
     let stale = follow(3, 5.0, flown.position_at(5.0));
     assert_eq!(d.on_plan(&stale, 4.1), Reaction::IntentChanged);
     assert_eq!((d.stale_refused, d.late_refused), (1, 0));
     fly(&mut d, 4.1, 7.0);
-    assert!((d.position - stopped).norm() < 1e-6, "it never chases the stale plan: {:?}", d.position);
+    assert!((d.position - stopped).norm() < 2e-3, "it never chases the stale plan: {:?}", d.position);
     // A plan from where it hovers is taken.
     assert_eq!(d.on_plan(&follow(4, 7.5, stopped), 7.1), Reaction::IntentChanged);
     assert_eq!(d.stale_refused, 1);
@@ -192,8 +197,12 @@ fn a_plan_behind_one_not_yet_in_effect_is_flown_after_it() {
     assert_eq!(d.mode, AgentMode::Flying);
     assert!((d.position - on_first).norm() < 1e-3, "on the first plan at 3 s: {:?} vs {on_first:?}", d.position);
     fly(&mut d, 3.0, 5.0);
+    // (The second plan starts from rest where the first is under way: the drone brakes
+    // into it within its limits, a few millimetres of scene behind; the first plan is
+    // centimetres away by then.)
     let on_second = from_rows(&second.trajectory).expect("rows").position_at(1.0);
-    assert!((d.position - on_second).norm() < 1e-3, "on the second plan at 5 s: {:?} vs {on_second:?}", d.position);
+    assert!((d.position - on_second).norm() < 5e-3, "on the second plan at 5 s: {:?} vs {on_second:?}", d.position);
+    assert!((d.position - first_path.position_at(3.0)).norm() > 0.03, "not on the first plan any more");
 }
 
 /// A plan with an earlier time base replaces one not yet in effect.
@@ -207,4 +216,30 @@ fn a_plan_before_one_not_yet_in_effect_replaces_it() {
     let on_sooner = from_rows(&sooner.trajectory).expect("rows").position_at(4.0);
     assert!((d.position - on_sooner).norm() < 1e-3, "on the sooner plan: {:?} vs {on_sooner:?}", d.position);
     assert_eq!(d.plan_seq(), Some(2));
+}
+
+/// A plan within the airframe's limits is flown to within its corner cuts and counts as
+/// nothing; the same path at constant speed from rest (no vehicle starts so) is over the
+/// acceleration limit: counted, flown at the limit, and further from its rows.
+#[test]
+fn a_plan_within_the_limits_is_tracked_to_its_corner_cuts_and_one_over_them_is_counted() {
+    let mut d = drone();
+    let plan = follow(1, 1.0, d.start);
+    let rows = from_rows(&plan.trajectory).expect("rows");
+    let cut = profile(&rows, Vector::zeros()).max_corner_cut_nu;
+    d.on_plan(&plan, 0.5);
+    fly(&mut d, 0.5, 13.0);
+    assert_eq!((d.mode, d.over_limit_plans), (AgentMode::Arrived, 0));
+    assert!(d.max_tracking_error_nu <= cut + 2e-4, "{} vs its cut {cut}", d.max_tracking_error_nu);
+    assert!(d.saturated_s < 0.5, "{} s at the limit", d.saturated_s);
+
+    let mut abrupt = drone();
+    let line = Trajectory::line(abrupt.start, abrupt.goal, 32, 10.0).expect("line");
+    let plan = Plan { trajectory: to_rows(&line), ..follow(1, 1.0, abrupt.start) };
+    abrupt.on_plan(&plan, 0.5);
+    fly(&mut abrupt, 0.5, 20.0);
+    assert_eq!(abrupt.over_limit_plans, 1);
+    assert!(abrupt.saturated_s > 1.0, "{} s at the limit", abrupt.saturated_s);
+    assert!(abrupt.max_tracking_error_nu > 10.0 * d.max_tracking_error_nu, "{}", abrupt.max_tracking_error_nu);
+    assert_eq!(abrupt.mode, AgentMode::Arrived, "it still gets there, and stops");
 }

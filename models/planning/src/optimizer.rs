@@ -16,6 +16,24 @@
 //!   with, the performance term shortens the path; its squared form also spaces the
 //!   waypoints evenly (constant speed), the smoothness term the paper leaves open.
 //! - `l_bounds`: `Σ max(0, distance outside the flyable volume shrunk by S)²`.
+//! - `l_kin` (only with [`OptimizerConfig::kinematics`]; not the paper's): `Σ max(0,
+//!   |Δv_k| - b_k)²` over every corner `k` of every agent ([`ntm_common::kinematics`]: the
+//!   first from the agent's entry velocity, the last to rest), `Δv_k` the corner's velocity
+//!   change and `b_k` the largest change that keeps both the acceleration limit
+//!   (`|Δv| / 2τ`) and the corner-cut limit (`|Δv| τ / 4`), shrunk by the term's slack.
+//!   Both figures are proportional to `|Δv_k|`, so one hinge keeps both. With the term,
+//!   refinement stops early only when every movable agent also keeps the limits.
+//!
+//! # The kinematic projection
+//! Adam's normalized steps move every coordinate by up to the step size, a jitter far
+//! above what a corner's velocity change allows on a fine time grid. So with the kinematic
+//! term every step (and the input, before the first check) is followed by a projection of
+//! the movable agents onto the limits: `Δv_k` is linear in the waypoints, and for each
+//! corner over its bound the waypoints move by the least (in norm) that brings it back
+//! to the bound (a Kaczmarz step), corner after corner, sweep after sweep, until every
+//! corner keeps its bound or [`PROJECTION_SWEEPS`] have run. The ends stay fixed; the moves
+//! are of the order of the excess velocity change times a segment's duration (millimetres
+//! of a scene), and the checks that follow judge the result.
 //!
 //! Squared hinges keep `J` continuously differentiable. The margins `m_env`, `m_inter`
 //! leave room for the grid SDF's error and for motion between samples.
@@ -23,11 +41,15 @@
 //! # What is optimized
 //! The positions of the interior waypoints: the first (the agent's current state) and the
 //! last (its goal) stay fixed, and so do the times, which all agents share — so they stay
-//! strictly increasing and inter-agent terms compare simultaneous positions. Steps are
+//! strictly increasing and inter-agent terms compare simultaneous positions. With the
+//! kinematic term the second waypoint stays fixed too: the first segment continues the
+//! velocity the agent has (a blend of the first corner would have to begin before the
+//! trajectory takes over), so the input must already have it so (the coordinator's do). Steps are
 //! Adam-normalized gradient steps (Kingma & Ba 2015) of `learning_rate_nu`.
 
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
+use ntm_common::kinematics::{Limits, corners, profile};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory, Vector, Waypoint};
 use rayon::prelude::*;
@@ -41,6 +63,14 @@ pub enum OptimizerError {
     /// A position became NaN or infinite (a non-finite input or SDF value).
     #[error("the optimization produced a non-finite position")]
     Diverged,
+    /// The entry velocities do not match the fleet.
+    #[error("{given} entry velocities for {agents} agents")]
+    Entries {
+        /// Velocities given.
+        given: usize,
+        /// Agents in the fleet.
+        agents: usize,
+    },
     /// Agents do not share one time grid (same number of waypoints, same times).
     #[error("agent {agent} does not share agent 0's waypoint times: resample the fleet to a common time grid first")]
     TimeGridsDiffer {
@@ -99,6 +129,40 @@ pub struct OptimizerConfig {
     /// result, only the time differs).
     #[serde(skip)]
     pub pairs: PairSearch,
+    /// The flier's limits, as a term of `J` and a condition of stopping early (absent in
+    /// older files, and by default: the paper's optimizer, which knows no acceleration).
+    #[serde(default)]
+    pub kinematics: Option<KinematicTerm>,
+}
+
+/// The kinematic term `l_kin` (see the module doc).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct KinematicTerm {
+    /// The limits to keep.
+    pub limits: Limits,
+    /// Its weight λ_kin.
+    pub weight: f32,
+    /// Share of each limit the term aims under (0.2: at 80 % of it), so that the checks
+    /// pass once the hinges are met and a flier has room to correct its errors.
+    pub slack: f32,
+}
+
+impl KinematicTerm {
+    /// The term for `limits` with the weight and slack the coordinator uses: λ_kin = 10
+    /// (an excess of 0.05 nu/s at a 0.3 s corner weighs like 0.01 nu inside an obstacle
+    /// margin), 20 % slack: a drone that tracks a plan needs acceleration beyond the
+    /// plan's to close its errors (measured: a take-off at 90 % of the limit left a
+    /// simulated drone 0.027 nu behind, at 80 % within the tracking margin).
+    pub fn for_limits(limits: Limits) -> Self {
+        Self { limits, weight: 10.0, slack: 0.2 }
+    }
+
+    /// The largest velocity change (nu/s) a corner of half-width `half_width_s` may have.
+    fn bound_nu_per_s(&self, half_width_s: f32) -> f32 {
+        let by_acceleration = self.limits.max_acceleration_nu_per_s2 * 2.0 * half_width_s;
+        let by_cut = self.limits.max_corner_cut_nu * 4.0 / half_width_s;
+        by_acceleration.min(by_cut) * (1.0 - self.slack)
+    }
 }
 
 fn default_adam_eps() -> f32 {
@@ -118,6 +182,7 @@ impl Default for OptimizerConfig {
             min_steps: 0,
             check_every: 10,
             pairs: PairSearch::default(),
+            kinematics: None,
         }
     }
 }
@@ -196,8 +261,7 @@ impl<'a> Optimizer<'a> {
         self.refine_until(fleet, movable, max_steps, None)
     }
 
-    /// [`Self::refine_some`] that also stops stepping at `deadline` (the coordinator's
-    /// rounds must finish before their plans take effect); the checks still run after it.
+    /// [`Self::refine_from`] with every agent entering from rest.
     pub fn refine_until(
         &self,
         fleet: &Fleet,
@@ -205,8 +269,26 @@ impl<'a> Optimizer<'a> {
         max_steps: usize,
         deadline: Option<std::time::Instant>,
     ) -> Result<Refined, OptimizerError> {
+        self.refine_from(fleet, movable, &vec![Vector::zeros(); fleet.len()], max_steps, deadline)
+    }
+
+    /// [`Self::refine_some`] that also stops stepping at `deadline` (the coordinator's
+    /// rounds must finish before their plans take effect; the checks still run after it),
+    /// each agent entering its trajectory at `entry_nu_per_s[i]` (nu/s, one per agent:
+    /// what it flies when the trajectory takes over; only the kinematic term reads it).
+    pub fn refine_from(
+        &self,
+        fleet: &Fleet,
+        movable: &[bool],
+        entry_nu_per_s: &[Vector],
+        max_steps: usize,
+        deadline: Option<std::time::Instant>,
+    ) -> Result<Refined, OptimizerError> {
         if movable.len() != fleet.len() {
             return Err(OptimizerError::Mask { flags: movable.len(), agents: fleet.len() });
+        }
+        if entry_nu_per_s.len() != fleet.len() {
+            return Err(OptimizerError::Entries { given: entry_nu_per_s.len(), agents: fleet.len() });
         }
         let times = common_times(fleet)?;
         let mut p: Positions =
@@ -216,12 +298,14 @@ impl<'a> Optimizer<'a> {
         let (b1, b2, eps) = (0.9f32, 0.999f32, self.cfg.adam_eps);
         let mut steps = 0;
         let mut check = None;
+        self.project(&mut p, movable, &times, entry_nu_per_s);
         while steps < max_steps && deadline.is_none_or(|d| std::time::Instant::now() < d) {
-            let lg = self.loss_and_gradient(&p);
+            let lg = self.loss_and_gradient(&p, &times, entry_nu_per_s);
             let due = lg.active == 0 || (self.cfg.check_every > 0 && steps % self.cfg.check_every == 0);
             if due && steps >= self.cfg.min_steps {
-                let c = self.check(&to_fleet(&p, &times)?);
-                if c.all_valid() {
+                let candidate = to_fleet(&p, &times)?;
+                let c = self.check(&candidate);
+                if c.all_valid() && self.flyable(&candidate, movable, entry_nu_per_s) {
                     check = Some(c);
                     break;
                 }
@@ -230,7 +314,7 @@ impl<'a> Optimizer<'a> {
             let (c1, c2) = (1.0 - b1.powi(steps as i32), 1.0 - b2.powi(steps as i32));
             for (i, agent) in p.iter_mut().enumerate().filter(|(i, _)| movable[*i]) {
                 let last = agent.len() - 1;
-                for j in 1..last {
+                for j in self.first_moved()..last {
                     let g = lg.gradient[i][j];
                     m[i][j] = m[i][j] * b1 + g * (1.0 - b1);
                     v[i][j] = v[i][j] * b2 + g.component_mul(&g) * (1.0 - b2);
@@ -238,6 +322,7 @@ impl<'a> Optimizer<'a> {
                     agent[j] -= step * self.cfg.learning_rate_nu;
                 }
             }
+            self.project(&mut p, movable, &times, entry_nu_per_s);
         }
         let fleet = to_fleet(&p, &times)?;
         let check = check.unwrap_or_else(|| self.check(&fleet));
@@ -249,8 +334,32 @@ impl<'a> Optimizer<'a> {
         fleets.par_iter().map(|f| self.refine(f, max_steps)).collect()
     }
 
-    /// `J` and its gradient at positions `p` (`[agent][waypoint]`, nu).
-    pub fn loss_and_gradient(&self, p: &[Vec<Vector>]) -> LossAndGradient {
+    /// The first waypoint a step moves: 1, or 2 with the kinematic term (the first segment
+    /// continues the agent's entry velocity: see the module doc).
+    fn first_moved(&self) -> usize {
+        if self.cfg.kinematics.is_some() { 2 } else { 1 }
+    }
+
+    /// The kinematic projection of the movable agents of `p` (see the module doc); nothing
+    /// without the kinematic term.
+    fn project(&self, p: &mut [Vec<Vector>], movable: &[bool], times_s: &[f32], entry_nu_per_s: &[Vector]) {
+        let Some(kin) = &self.cfg.kinematics else { return };
+        for (i, agent) in p.iter_mut().enumerate().filter(|(i, _)| movable[*i]) {
+            project_agent(kin, agent, times_s, entry_nu_per_s[i]);
+        }
+    }
+
+    /// Whether every movable agent of `fleet` keeps the kinematic term's limits from its
+    /// entry velocity (always, without the term).
+    fn flyable(&self, fleet: &Fleet, movable: &[bool], entry_nu_per_s: &[Vector]) -> bool {
+        let Some(kin) = &self.cfg.kinematics else { return true };
+        (0..fleet.len()).all(|i| !movable[i] || kin.limits.admits(&profile(&fleet.trajectories[i], entry_nu_per_s[i])))
+    }
+
+    /// `J` and its gradient at positions `p` (`[agent][waypoint]`, nu) on the waypoint
+    /// times `times_s` (s, shared by every agent), agent `i` entering at
+    /// `entry_nu_per_s[i]` (nu/s; only the kinematic term reads the times and velocities).
+    pub fn loss_and_gradient(&self, p: &[Vec<Vector>], times_s: &[f32], entry_nu_per_s: &[Vector]) -> LossAndGradient {
         let cfg = &self.cfg;
         let w = cfg.weights;
         let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
@@ -258,9 +367,14 @@ impl<'a> Optimizer<'a> {
         let inner = self.bounds.shrunk(cfg.thresholds.safety_distance_nu);
         let k = cfg.samples_per_segment.max(1);
         // The terms of one agent alone: (loss, active constraints, its gradient row).
-        let alone = |agent: &Vec<Vector>| -> (f32, usize, Vec<Vector>) {
+        let alone = |(agent, entry): (&Vec<Vector>, &Vector)| -> (f32, usize, Vec<Vector>) {
             let (mut loss, mut active) = (0.0f32, 0usize);
             let mut grad = vec![Vector::zeros(); agent.len()];
+            if let Some(kin) = &cfg.kinematics {
+                let (l, a) = kinematic_term(kin, agent, times_s, *entry, &mut grad);
+                loss += l;
+                active += a;
+            }
             for j in 0..agent.len() - 1 {
                 let (a, b) = (agent[j], agent[j + 1]);
                 // Environment, sampled along the segment (u = 0 … (k-1)/k; the end is the next segment's start).
@@ -299,8 +413,11 @@ impl<'a> Optimizer<'a> {
         };
         // Each agent's row depends on that agent alone, so computing rows in parallel gives
         // the same gradient to the bit (only the summed loss may round differently).
-        let rows: Vec<(f32, usize, Vec<Vector>)> =
-            if p.len() >= PARALLEL_AGENTS { p.par_iter().map(alone).collect() } else { p.iter().map(alone).collect() };
+        let rows: Vec<(f32, usize, Vec<Vector>)> = if p.len() >= PARALLEL_AGENTS {
+            p.par_iter().zip(entry_nu_per_s).map(alone).collect()
+        } else {
+            p.iter().zip(entry_nu_per_s).map(alone).collect()
+        };
         let (mut loss, mut active) = (0.0f32, 0usize);
         let mut grad: Positions = Vec::with_capacity(p.len());
         for (l, a, g) in rows {
@@ -351,6 +468,108 @@ impl<'a> Optimizer<'a> {
             }
         }
         LossAndGradient { loss, active, gradient: grad }
+    }
+}
+
+/// `l_kin` of one agent at positions `agent` (nu) on `times_s` (s), entering at `entry`
+/// (nu/s): its value and active hinges; its gradient is added to `grad`.
+fn kinematic_term(
+    kin: &KinematicTerm,
+    agent: &[Vector],
+    times_s: &[f32],
+    entry: Vector,
+    grad: &mut [Vector],
+) -> (f32, usize) {
+    let Ok(t) = Trajectory::new(
+        agent.iter().zip(times_s).map(|(q, &t_s)| Waypoint { t_s, position: Point::from(*q) }).collect(),
+    ) else {
+        return (0.0, 0); // non-finite: the step that made it reports the divergence
+    };
+    let last = agent.len() - 1;
+    let (mut loss, mut active) = (0.0f32, 0usize);
+    for (k, c) in corners(&t, entry).iter().enumerate() {
+        let dv = c.velocity_out_nu_per_s - c.velocity_in_nu_per_s;
+        let excess = dv.norm() - kin.bound_nu_per_s(c.half_width_s);
+        if excess <= 0.0 {
+            continue;
+        }
+        active += 1;
+        loss += kin.weight * excess * excess;
+        let g = dv * (2.0 * kin.weight * excess / dv.norm());
+        // v_out = (p[k+1] - p[k]) / h_out (none after the last); v_in = (p[k] - p[k-1]) / h_in
+        // (the entry velocity, a constant, before the first).
+        if k < last {
+            let h_out = times_s[k + 1] - times_s[k];
+            grad[k + 1] += g / h_out;
+            grad[k] -= g / h_out;
+        }
+        if k > 0 {
+            let h_in = times_s[k] - times_s[k - 1];
+            grad[k] -= g / h_in;
+            grad[k - 1] += g / h_in;
+        }
+    }
+    (loss, active)
+}
+
+/// Most sweeps of the kinematic projection over an agent's corners.
+pub const PROJECTION_SWEEPS: usize = 200;
+
+/// The kinematic projection of one agent's waypoints `agent` (nu) on `times_s` (s),
+/// entering at `entry` (nu/s): Kaczmarz steps on the corners over their bounds, the first
+/// two and the last waypoints fixed (see the module doc).
+fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], entry: Vector) {
+    let last = agent.len() - 1;
+    if last < 3 {
+        return; // nothing movable between the fixed ends
+    }
+    let movable = |j: usize| (2..last).contains(&j);
+    let h: Vec<f32> = times_s.windows(2).map(|w| w[1] - w[0]).collect();
+    let half_width = |k: usize| {
+        let before = if k == 0 { h[0] } else { h[k - 1] };
+        let after = if k == last { h[last - 1] } else { h[k] };
+        before.min(after) / 2.0
+    };
+    let bounds: Vec<f32> = (0..=last).map(|k| kin.bound_nu_per_s(half_width(k))).collect();
+    for _ in 0..PROJECTION_SWEEPS {
+        let mut moved = false;
+        for k in 0..=last {
+            // Δv_k = Σ c_j p_j (+ the constant entry velocity at the first corner): the
+            // coefficients of the movable waypoints among k - 1, k, k + 1.
+            let v_out = if k < last { (agent[k + 1] - agent[k]) / h[k] } else { Vector::zeros() };
+            let v_in = if k > 0 { (agent[k] - agent[k - 1]) / h[k - 1] } else { entry };
+            let dv = v_out - v_in;
+            let excess = dv.norm() - bounds[k];
+            if excess <= 1e-7 {
+                continue;
+            }
+            let mut coefficients: [(usize, f32); 3] = [(0, 0.0); 3];
+            let mut n = 0;
+            if movable(k + 1) {
+                coefficients[n] = (k + 1, 1.0 / h[k]);
+                n += 1;
+            }
+            if movable(k) {
+                coefficients[n] = (k, -(1.0 / h[k] + 1.0 / h[k - 1]));
+                n += 1;
+            }
+            if k >= 1 && movable(k - 1) {
+                coefficients[n] = (k - 1, 1.0 / h[k - 1]);
+                n += 1;
+            }
+            let norm_sq: f32 = coefficients[..n].iter().map(|(_, c)| c * c).sum();
+            if norm_sq == 0.0 {
+                continue;
+            }
+            let e = dv * (excess / dv.norm() / norm_sq);
+            for &(j, c) in &coefficients[..n] {
+                agent[j] -= e * c;
+            }
+            moved = true;
+        }
+        if !moved {
+            return;
+        }
     }
 }
 

@@ -29,3 +29,6 @@ mod ros;
 
 /// Shared by the fabric and wire tests.
 mod support;
+
+/// The coordinator's plans as the simulated drones fly them, without the network.
+mod flight;

@@ -3,6 +3,7 @@
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
+use ntm_agent_sim::drone::Airframe;
 use ntm_agent_sim::scenario::{Mission, sample_missions};
 use ntm_agent_sim::swarm::SwarmConfig;
 use ntm_common::metrics::Thresholds;
@@ -67,7 +68,10 @@ pub fn swarm_config(fleet: &str, missions: Vec<Mission>) -> SwarmConfig {
         speedup: 10.0,
         state_rate_hz: 10.0,
         intent_period: Duration::from_millis(500),
-        max_speed_nu_per_s: 0.25,
+        airframe: Airframe {
+            max_speed_nu_per_s: 0.25,
+            max_acceleration_nu_per_s2: ntm_common::kinematics::DEFAULT_MAX_ACCELERATION_NU_PER_S2,
+        },
         max_step_s: 0.02,
         thresholds: Thresholds::default(),
         timeout: Duration::from_secs(240),
