@@ -8,7 +8,7 @@
 //!   (a plan replaces the one before); what it flew so far, on every tick.
 //! - Events: a drone holding, resuming, arriving; a collision of an airborne drone (flying
 //!   or holding) as the states show it (the scene closer than the safety distance along
-//!   the step between two states, or two drones' latest positions closer than the
+//!   the curve through two states' positions and velocities, or two drones' latest positions closer than the
 //!   inter-agent distance, a sampled check: the simulator's own check is continuous); a
 //!   payload the coordinator rejected.
 //! - Each round's latency, conflicts before and after, and holds, as time series.
@@ -53,6 +53,19 @@ impl RerunTargets {
 /// compared: one of them is stale. Within it, the older is carried forward by its velocity
 /// to the newer's time.
 const PAIR_CHECK_WINDOW_S: f64 = 0.5;
+/// Chords the curve between two states is checked in against the scene.
+const STEP_CHORDS: usize = 8;
+
+/// The cubic Hermite curve from `p0` (tangent `m0`, nu per step) to `p1` (tangent `m1`) at
+/// `u` in `[0, 1]`.
+fn hermite(p0: Point, m0: Vector, p1: Point, m1: Vector, u: f32) -> Point {
+    let (u2, u3) = (u * u, u * u * u);
+    let h00 = 2.0 * u3 - 3.0 * u2 + 1.0;
+    let h10 = u3 - 2.0 * u2 + u;
+    let h01 = -2.0 * u3 + 3.0 * u2;
+    let h11 = u3 - u2;
+    Point::from(p0.coords * h00 + m0 * h10 + p1.coords * h01 + m1 * h11)
+}
 
 /// One thing the view shows. Positions are site-frame metres; `t_s` is mission time.
 #[derive(Clone, Debug, PartialEq)]
@@ -266,17 +279,27 @@ impl View {
             self.sink.record(ViewRecord::Event { t_s: st.t_s, kind, at_m: Some(p_m), text });
         }
         if airborne(st.mode) {
-            self.check_collisions(st, previous.map_or(p, |(_, a, _)| a), p);
+            self.check_collisions(st, previous.unwrap_or((st.t_s, p, v)), (p, v));
         }
     }
 
-    /// The scene along the drone's step `from → to` (nu), then its latest position against
-    /// every other drone's (carried to this state's time by its velocity), each drone and
-    /// pair reported once.
-    fn check_collisions(&mut self, st: &AgentState, from: Point, to: Point) {
+    /// The scene along the drone's step from its previous state `(t_s, position, velocity)`
+    /// to this one's `(position, velocity)` (nu, nu/s) — the cubic through both states'
+    /// positions and velocities, the curve a drone with an acceleration limit flies
+    /// between two samples (a straight chord would cut its turns), in
+    /// [`STEP_CHORDS`] chords — then its latest position against every other drone's
+    /// (carried to this state's time by its velocity), each drone and pair reported once.
+    fn check_collisions(&mut self, st: &AgentState, from: (f64, Point, Vector), now: (Point, Vector)) {
         let s = self.thresholds.safety_distance_nu;
+        let to = now.0;
         let at_m = self.site_m(&to);
-        if hits_scene(&from, &to, &self.sdf, &self.bounds, s)
+        let step_s = (st.t_s - from.0) as f32;
+        let along = |u: f32| hermite(from.1, from.2 * step_s, now.0, now.1 * step_s, u);
+        let hit = (0..STEP_CHORDS).any(|k| {
+            let (u0, u1) = (k as f32 / STEP_CHORDS as f32, (k + 1) as f32 / STEP_CHORDS as f32);
+            hits_scene(&along(u0), &along(u1), &self.sdf, &self.bounds, s)
+        });
+        if hit
             && let Some(d) = self.drones.get_mut(&st.agent)
             && !std::mem::replace(&mut d.hit_scene, true)
         {
