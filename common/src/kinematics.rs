@@ -89,23 +89,35 @@ pub fn segment_velocities_nu_per_s(t: &Trajectory) -> Vec<Vector> {
     t.waypoints().windows(2).map(|w| (w[1].position - w[0].position) / (w[1].t_s - w[0].t_s)).collect()
 }
 
+/// The blend half-widths (s) of the corners at waypoint times `times_s` (≥ 2, strictly
+/// increasing): half the shorter of the segments on either side (the first and last
+/// corners: half their one segment).
+pub fn corner_half_widths_s(times_s: &[f32]) -> Vec<f32> {
+    let dt: Vec<f32> = times_s.windows(2).map(|p| p[1] - p[0]).collect();
+    (0..times_s.len())
+        .map(|k| {
+            let before = if k == 0 { dt[0] } else { dt[k - 1] };
+            let after = if k == dt.len() { dt[k - 1] } else { dt[k] };
+            before.min(after) / 2.0
+        })
+        .collect()
+}
+
 /// The corners of `t` flown from `entry_velocity_nu_per_s`: one per waypoint, in order
 /// (the first from the entry velocity, the last to rest).
 pub fn corners(t: &Trajectory, entry_velocity_nu_per_s: Vector) -> Vec<Corner> {
     let w = t.waypoints();
     let v = segment_velocities_nu_per_s(t);
-    let dt: Vec<f32> = w.windows(2).map(|p| p[1].t_s - p[0].t_s).collect();
-    (0..w.len())
-        .map(|k| {
-            let before = if k == 0 { dt[0] } else { dt[k - 1] };
-            let after = if k == dt.len() { dt[k - 1] } else { dt[k] };
-            Corner {
-                t_s: w[k].t_s,
-                position: w[k].position,
-                velocity_in_nu_per_s: if k == 0 { entry_velocity_nu_per_s } else { v[k - 1] },
-                velocity_out_nu_per_s: v.get(k).copied().unwrap_or_else(Vector::zeros),
-                half_width_s: before.min(after) / 2.0,
-            }
+    let times: Vec<f32> = w.iter().map(|p| p.t_s).collect();
+    corner_half_widths_s(&times)
+        .into_iter()
+        .enumerate()
+        .map(|(k, half_width_s)| Corner {
+            t_s: w[k].t_s,
+            position: w[k].position,
+            velocity_in_nu_per_s: if k == 0 { entry_velocity_nu_per_s } else { v[k - 1] },
+            velocity_out_nu_per_s: v.get(k).copied().unwrap_or_else(Vector::zeros),
+            half_width_s,
         })
         .collect()
 }

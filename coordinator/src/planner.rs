@@ -104,10 +104,10 @@ pub struct PlannerSettings {
     pub segments: usize,
     /// Distance the planner keeps beyond the safety distances (nu; beyond the distance to
     /// obstacles once, beyond the distance between agents twice): how far a drone may
-    /// stray from its plan while tracking it. agent-sim's drones cut a corner by at most
-    /// their speed × step / 2 (0.25 nu/s × 0.02 s / 2 = 0.0025 nu). Also the largest
-    /// corner cut a plan may ask for ([`PlannerSettings::limits`]): a drone that blends
-    /// its corners strays that far from the waypoints.
+    /// stray from its plan while tracking it: the largest corner cut a plan may ask for
+    /// ([`PlannerSettings::limits`]; a drone that blends its corners strays that far from
+    /// the waypoints). agent-sim's drones, which fly the blends, stay within it (the main
+    /// job: 0.0020 nu at most).
     pub tracking_margin_nu: f32,
     /// How the optimizer and the gate find the pairs of agents to check (the broad phase;
     /// all pairs as the benchmarks' baseline).

@@ -49,7 +49,7 @@
 
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
-use ntm_common::kinematics::{Limits, corners, profile};
+use ntm_common::kinematics::{Limits, corner_half_widths_s, corners, profile};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory, Vector, Waypoint};
 use rayon::prelude::*;
@@ -345,7 +345,7 @@ impl<'a> Optimizer<'a> {
     fn project(&self, p: &mut [Vec<Vector>], movable: &[bool], times_s: &[f32], entry_nu_per_s: &[Vector]) {
         let Some(kin) = &self.cfg.kinematics else { return };
         for (i, agent) in p.iter_mut().enumerate().filter(|(i, _)| movable[*i]) {
-            project_agent(kin, agent, times_s, entry_nu_per_s[i]);
+            project_agent(kin, agent, times_s, entry_nu_per_s[i], self.first_moved());
         }
     }
 
@@ -485,7 +485,7 @@ fn kinematic_term(
     ) else {
         return (0.0, 0); // non-finite: the step that made it reports the divergence
     };
-    let last = agent.len() - 1;
+    let h: Vec<f32> = times_s.windows(2).map(|w| w[1] - w[0]).collect();
     let (mut loss, mut active) = (0.0f32, 0usize);
     for (k, c) in corners(&t, entry).iter().enumerate() {
         let dv = c.velocity_out_nu_per_s - c.velocity_in_nu_per_s;
@@ -496,46 +496,40 @@ fn kinematic_term(
         active += 1;
         loss += kin.weight * excess * excess;
         let g = dv * (2.0 * kin.weight * excess / dv.norm());
-        // v_out = (p[k+1] - p[k]) / h_out (none after the last); v_in = (p[k] - p[k-1]) / h_in
-        // (the entry velocity, a constant, before the first).
-        if k < last {
-            let h_out = times_s[k + 1] - times_s[k];
-            grad[k + 1] += g / h_out;
-            grad[k] -= g / h_out;
-        }
-        if k > 0 {
-            let h_in = times_s[k] - times_s[k - 1];
-            grad[k] -= g / h_in;
-            grad[k - 1] += g / h_in;
+        for (j, c) in dv_coefficients(k, &h) {
+            grad[j] += g * c;
         }
     }
     (loss, active)
+}
+
+/// `∂Δv_k/∂p_j` (1/s, a multiple of the identity) for the waypoints `j` that corner `k`'s
+/// velocity change depends on, of a trajectory with segment durations `h_s`: `Δv_k =
+/// v_out - v_in`, `v_out = (p_{k+1} - p_k) / h_k` (zero after the last waypoint), `v_in =
+/// (p_k - p_{k-1}) / h_{k-1}` (the entry velocity, a constant, before the first).
+fn dv_coefficients(k: usize, h_s: &[f32]) -> impl Iterator<Item = (usize, f32)> {
+    let out = (k < h_s.len()).then(|| 1.0 / h_s[k]);
+    let inn = (k > 0).then(|| 1.0 / h_s[k - 1]);
+    let own = -(out.unwrap_or(0.0) + inn.unwrap_or(0.0));
+    [out.map(|c| (k + 1, c)), Some((k, own)), inn.map(|c| (k - 1, c))].into_iter().flatten()
 }
 
 /// Most sweeps of the kinematic projection over an agent's corners.
 pub const PROJECTION_SWEEPS: usize = 200;
 
 /// The kinematic projection of one agent's waypoints `agent` (nu) on `times_s` (s),
-/// entering at `entry` (nu/s): Kaczmarz steps on the corners over their bounds, the first
-/// two and the last waypoints fixed (see the module doc).
-fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], entry: Vector) {
+/// entering at `entry` (nu/s): Kaczmarz steps on the corners over their bounds, moving
+/// waypoints `first_moved` to the last but one (see the module doc).
+fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], entry: Vector, first_moved: usize) {
     let last = agent.len() - 1;
-    if last < 3 {
-        return; // nothing movable between the fixed ends
-    }
-    let movable = |j: usize| (2..last).contains(&j);
+    let movable = |j: usize| (first_moved..last).contains(&j);
     let h: Vec<f32> = times_s.windows(2).map(|w| w[1] - w[0]).collect();
-    let half_width = |k: usize| {
-        let before = if k == 0 { h[0] } else { h[k - 1] };
-        let after = if k == last { h[last - 1] } else { h[k] };
-        before.min(after) / 2.0
-    };
-    let bounds: Vec<f32> = (0..=last).map(|k| kin.bound_nu_per_s(half_width(k))).collect();
+    let bounds: Vec<f32> = corner_half_widths_s(times_s).into_iter().map(|w| kin.bound_nu_per_s(w)).collect();
     for _ in 0..PROJECTION_SWEEPS {
         let mut moved = false;
         for k in 0..=last {
-            // Δv_k = Σ c_j p_j (+ the constant entry velocity at the first corner): the
-            // coefficients of the movable waypoints among k - 1, k, k + 1.
+            // Δv_k = Σ c_j p_j (+ the constant entry velocity at the first corner); only the
+            // movable waypoints' coefficients take part in the step.
             let v_out = if k < last { (agent[k + 1] - agent[k]) / h[k] } else { Vector::zeros() };
             let v_in = if k > 0 { (agent[k] - agent[k - 1]) / h[k - 1] } else { entry };
             let dv = v_out - v_in;
@@ -543,26 +537,12 @@ fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], ent
             if excess <= 1e-7 {
                 continue;
             }
-            let mut coefficients: [(usize, f32); 3] = [(0, 0.0); 3];
-            let mut n = 0;
-            if movable(k + 1) {
-                coefficients[n] = (k + 1, 1.0 / h[k]);
-                n += 1;
-            }
-            if movable(k) {
-                coefficients[n] = (k, -(1.0 / h[k] + 1.0 / h[k - 1]));
-                n += 1;
-            }
-            if k >= 1 && movable(k - 1) {
-                coefficients[n] = (k - 1, 1.0 / h[k - 1]);
-                n += 1;
-            }
-            let norm_sq: f32 = coefficients[..n].iter().map(|(_, c)| c * c).sum();
+            let norm_sq: f32 = dv_coefficients(k, &h).filter(|&(j, _)| movable(j)).map(|(_, c)| c * c).sum();
             if norm_sq == 0.0 {
                 continue;
             }
             let e = dv * (excess / dv.norm() / norm_sq);
-            for &(j, c) in &coefficients[..n] {
+            for (j, c) in dv_coefficients(k, &h).filter(|&(j, _)| movable(j)) {
                 agent[j] -= e * c;
             }
             moved = true;
