@@ -4,7 +4,9 @@
 //! - Table 4: eight agents in each scene — NTM against prioritized A*, ECBS, "EDG-like"
 //!   and the ground truth.
 //! - Table 5: computation time against the number of agents (Building Forest) — NTM's
-//!   forward pass, NTM with refinement and the gate, ECBS up to 64 agents.
+//!   forward pass, NTM with refinement and the gate, ECBS up to 64 agents — and, at the
+//!   sizes the model was measured at, the raw network's ICR / ECR / TD on ground truth of
+//!   that size.
 //! - Table 6: coordination (Building Forest) — NTM given each agent's own A* path, for
 //!   fleets of every start/goal family (random and built to conflict) where those paths
 //!   conflict.
@@ -16,9 +18,10 @@
 //!
 //! # Method
 //! - Queries: fresh ground-truth fleets from the dataset generator (Alg. 3) with the
-//!   bench's seed (Table 6 a seed derived from it), so that every method answers the same
+//!   bench's seed (Tables 5 and 6 seeds derived from it), so that every method answers the same
 //!   start/goal sets and the ground truth is at hand. They are not the bundled models'
-//!   training data (another seed). Table 5 draws bare start/goal sets per agent count.
+//!   training data (another seed). Table 5 draws ground truth of each size it measures the
+//!   quality at ([`table5`]), bare start/goal sets beyond.
 //! - Methods: prioritized space-time A*, ECBS (w = 1.5), "EDG-like" = ECBS then the
 //!   optimizer, NTM raw (Alg. 1 on line proposals; in Table 6 on the given paths), NTM +
 //!   10 refinement steps and the gate. A search that fails or exhausts its budget counts
@@ -94,6 +97,9 @@ pub struct BenchConfig {
     pub agent_counts: Vec<usize>,
     /// Repetitions per count in Table 5.
     pub repeats: usize,
+    /// Largest agent count of Table 5 whose quality is measured (ground truth generated
+    /// at that size: about a second per fleet of 64 agents here).
+    pub quality_max_agents: usize,
     /// Seed of the queries.
     pub seed: u64,
 }
@@ -103,13 +109,22 @@ impl BenchConfig {
     pub fn new(quick: bool, seed: u64) -> Self {
         let scenes = ["stonehenge", "ice_forest", "building_forest"].map(String::from).to_vec();
         match quick {
-            true => Self { scenes, fleets: 6, single_fleets: 8, agent_counts: vec![1, 8, 64], repeats: 3, seed },
+            true => Self {
+                scenes,
+                fleets: 6,
+                single_fleets: 8,
+                agent_counts: vec![1, 8, 64],
+                repeats: 3,
+                quality_max_agents: 64,
+                seed,
+            },
             false => Self {
                 scenes,
                 fleets: 100,
                 single_fleets: 128,
-                agent_counts: vec![1, 8, 64, 256, 1024],
+                agent_counts: vec![1, 8, 16, 32, 64, 256, 1024],
                 repeats: 10,
+                quality_max_agents: 64,
                 seed,
             },
         }
@@ -152,6 +167,8 @@ pub struct SceneTable {
 pub struct TimingRow {
     /// Agents per query.
     pub agents: usize,
+    /// Queries (start/goal sets) drawn at this size.
+    pub fleets: usize,
     /// NTM forward (s), if the model takes that many agents.
     pub ntm_s: Option<Spread>,
     /// NTM + 10 refinement steps + gate (s).
@@ -160,6 +177,9 @@ pub struct TimingRow {
     pub ecbs_s: Option<Spread>,
     /// ECBS failures (budget exhausted) among the repetitions.
     pub ecbs_failures: usize,
+    /// Quality on ground-truth fleets of this size, when measured: the ground truth, NTM
+    /// raw (Alg. 1 on lines) and NTM + 10 refinement steps and the gate; empty otherwise.
+    pub quality: Vec<MethodRow>,
     /// Why a column is empty.
     pub note: String,
 }
@@ -535,32 +555,53 @@ pub fn table4(env: &str, config: &BenchConfig) -> Result<SceneTable, BenchError>
     Ok(SceneTable { env: env.to_owned(), fleets: qs.len(), rows, examples })
 }
 
-/// Table 5 on Building Forest: wall time per query against the number of agents.
+/// Table 5 on Building Forest: wall time per query against the number of agents and, up to
+/// [`BenchConfig::quality_max_agents`] (and the model's `n_max`), the quality of the raw
+/// network and of NTM + 10 steps on ground-truth fleets of that size.
+///
+/// Sizes with quality draw their queries from the generator (Alg. 3, the paper's random
+/// start/goal family; the same free-space sampling as the eight-agent fleets: clearance
+/// 0.05 nu, starts and goals 0.1 nu apart, a fleet that cannot be drawn or planned is
+/// rejected and the next one tried); larger sizes draw bare start/goal sets, timed only.
 pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
     use rand::SeedableRng;
     let env = "building_forest";
-    let (world, cfg) = world_for(env, 8, 1, config.seed)?;
+    // Another seed than Table 4's, whose eight-agent fleets would otherwise come back.
+    let (world, cfg) = world_for(env, 8, 1, config.seed ^ 0x5)?;
     let th = cfg.thresholds;
     let ntm = bundled_model(env, 8, &world)?;
     let refiner = Optimizer::new(ntm.grid_sdf(), &world.exact, world.scene.bounds, OptimizerConfig::refinement(th));
     let (w, duration_s) = (ntm.meta().model.waypoints, ntm.meta().model.duration_s);
     let mut rows = Vec::new();
     for &n in &config.agent_counts {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed ^ n as u64);
-        let spec = ntm_common::sampling::FreeSpaceSpec::default();
-        let sets: Vec<(Vec<Point>, Vec<Point>)> = (0..config.repeats)
-            .filter_map(|_| {
-                ntm_common::sampling::sample_start_goal_sets(&world.exact, &world.scene.bounds, n, &spec, &mut rng).ok()
-            })
-            .collect();
-        let mut notes = Vec::new();
         let fits = n <= ntm.meta().n_max;
-        if !fits {
-            notes.push(format!(
-                "NTM: beyond the {} agents it was trained for: forward timed only (quality unmeasured), no refinement",
-                ntm.meta().n_max
-            ));
-        }
+        let mut notes = Vec::new();
+        let (sets, quality) = if fits && n <= config.quality_max_agents {
+            let qs = queries(&world, &GenerationConfig { agents: n, ..cfg.clone() }, config.repeats)?;
+            let methods: Vec<(String, Method)> = vec![
+                ("NTM (raw)".into(), Box::new(|s, g| ntm.plan(s, g).ok())),
+                (format!("NTM + {REFINE_STEPS} refinement steps"), ntm_refined(&ntm, &refiner, REFINE_STEPS)),
+            ];
+            let (quality, _) = measure(&world, &th, &qs, n, &methods);
+            (qs.into_iter().map(|(s, g, _)| (s, g)).collect(), quality)
+        } else {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed ^ n as u64);
+            let spec = ntm_common::sampling::FreeSpaceSpec::default();
+            let sets: Vec<(Vec<Point>, Vec<Point>)> = (0..config.repeats)
+                .filter_map(|_| {
+                    ntm_common::sampling::sample_start_goal_sets(&world.exact, &world.scene.bounds, n, &spec, &mut rng)
+                        .ok()
+                })
+                .collect();
+            notes.push(match fits {
+                true => format!("quality not measured above {} agents (this run's setting)", config.quality_max_agents),
+                false => format!(
+                    "NTM: beyond the {} agents it was measured at (its n_max): forward timed only, no refinement",
+                    ntm.meta().n_max
+                ),
+            });
+            (sets, Vec::new())
+        };
         let (mut net, mut refined, mut searched, mut failures) = (Vec::new(), Vec::new(), Vec::new(), 0);
         for (k, (s, g)) in sets.iter().enumerate() {
             let Ok(lines) = Fleet::lines(s, g, w - 1, duration_s) else { continue };
@@ -568,7 +609,7 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
             if k > 0 || sets.len() == 1 {
                 net.push(t);
             }
-            if fits {
+            if fits && quality.is_empty() {
                 let (_, t) = timed(|| plan_and_refine(&ntm, &refiner, &lines, REFINE_STEPS));
                 if k > 0 || sets.len() == 1 {
                     refined.push(t);
@@ -588,10 +629,12 @@ pub fn table5(config: &BenchConfig) -> Result<Vec<TimingRow>, BenchError> {
         }
         rows.push(TimingRow {
             agents: n,
+            fleets: sets.len(),
             ntm_s: Spread::of(&net),
-            ntm_refined_s: Spread::of(&refined),
+            ntm_refined_s: quality.get(2).map_or_else(|| Spread::of(&refined), |r| r.ct_s),
             ecbs_s: Spread::of(&searched),
             ecbs_failures: failures,
+            quality,
             note: notes.join("; "),
         });
     }
@@ -656,16 +699,29 @@ pub fn markdown(r: &BenchReport, machine: &str) -> String {
         let _ = writeln!(out, "## Table 4 — {} ({} fleets of 8 agents)\n", t.env, t.fleets);
         method_table(&mut out, t, PAPER_TABLE4.iter().find(|(e, _)| *e == t.env).map_or("", |(_, p)| p));
     }
-    let _ = writeln!(out, "## Table 5 — computation time against agents (building_forest)\n");
-    let _ = writeln!(out, "| agents | NTM forward ms | NTM + 10 steps ms | ECBS ms | ECBS failures | note |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    let _ = writeln!(out, "## Table 5 — computation time and quality against agents (building_forest)\n");
+    let _ = writeln!(
+        out,
+        "| agents | fleets | NTM forward ms | raw ICR wp / cont | raw ECR wp / cont | raw TD / GT | NTM + 10 steps ms | refined ICR / ECR cont | ECBS ms | ECBS failures | note |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.table5 {
+        let (raw, refined) = (row.quality.get(1), row.quality.get(2));
+        let dash = || "—".to_owned();
+        let modes = |pick: fn(&Metrics) -> f64| {
+            raw.map_or_else(dash, |m| format!("{:.3} / {:.3}", pick(&m.waypoints), pick(&m.continuous)))
+        };
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             row.agents,
+            row.fleets,
             ms(&row.ntm_s),
+            modes(|m| m.icr),
+            modes(|m| m.ecr),
+            raw.map_or_else(dash, |m| format!("{:.3}", m.td_over_gt)),
             ms(&row.ntm_refined_s),
+            refined.map_or_else(dash, |m| format!("{:.3} / {:.3}", m.continuous.icr, m.continuous.ecr)),
             ms(&row.ecbs_s),
             row.ecbs_failures,
             row.note
@@ -744,8 +800,10 @@ const PAPER_TABLE4: [(&str, &str); 3] = [
     ),
 ];
 
-const PAPER_TABLE5: &str =
-    "The paper's Table 5 times NTM on a GPU (sub-millisecond); this one runs on this machine's CPU.";
+const PAPER_TABLE5: &str = "Paper (a GPU): CT 2.53 ms for one agent, 2.58 ms for eight, 2.72 ms for 64 (\"collision-free\" \
+     at 64, no rates given); the CT here is this machine's CPU. Quality: the ground truth generated at each size (Alg. 3, \
+     the paper's random starts and goals), NTM given straight lines (Alg. 1); the issue's bar: raw ICR and ECR ≤ 0.03 \
+     (continuous) at 64 agents.";
 
 const PAPER_TABLE6: &str = "Paper (Building Forest, 61 conflicting batches): before ICR 0.8688, ECR 0.1475; after \
      coordination ICR 0.0164, ECR 0.0328.";

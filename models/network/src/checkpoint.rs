@@ -28,8 +28,14 @@ pub struct CheckpointMeta {
     pub fingerprint: String,
     /// Agents per training fleet.
     pub agents: usize,
-    /// Most agents one query may have.
+    /// Most agents one query may have: the largest fleet size the model was measured at,
+    /// its training fleets' (validated each epoch) or one of [`Self::measured`]. Reading a
+    /// file that claims more ([`read_meta`]) lowers it to that.
     pub n_max: usize,
+    /// The fleet sizes it was measured at beyond its training fleets (`ntm eval
+    /// --record`), each raising `n_max`. (Absent in older files: none.)
+    #[serde(default)]
+    pub measured: Vec<SizeMeasurement>,
     /// The metrics' thresholds.
     pub thresholds: Thresholds,
     /// Network hyperparameters.
@@ -52,10 +58,56 @@ pub struct CheckpointMeta {
     pub log: Vec<EpochLog>,
 }
 
-/// Reads a checkpoint's JSON.
+/// One held-out evaluation of a model on fleets of one size (`ntm eval --record`): what
+/// lets the model be used for fleets that large.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SizeMeasurement {
+    /// Agents per fleet.
+    pub agents: usize,
+    /// Fleets evaluated.
+    pub fleets: usize,
+    /// What the network was given: `lines` (planning) or `proposals` (coordination).
+    pub inputs: String,
+    /// The dataset folder as given.
+    pub dataset: String,
+    /// SHA-256 of its test split file.
+    pub dataset_sha256: String,
+    /// The raw network's quality there (continuous checks).
+    pub raw: Quality,
+    /// Share of agents the gate passed after refinement.
+    pub valid_fraction: f64,
+}
+
+impl CheckpointMeta {
+    /// The largest fleet size the model was measured at: its training fleets', or the
+    /// largest of [`Self::measured`].
+    pub fn measured_n_max(&self) -> usize {
+        self.measured.iter().map(|m| m.agents).fold(self.agents, usize::max)
+    }
+
+    /// Records `m`, replacing an earlier measurement of the same split with the same
+    /// inputs, and raises `n_max` to the largest size measured.
+    pub fn record(&mut self, m: SizeMeasurement) {
+        self.measured.retain(|o| !(o.dataset_sha256 == m.dataset_sha256 && o.inputs == m.inputs));
+        self.measured.push(m);
+        self.measured.sort_by(|a, b| (a.agents, &a.inputs, &a.dataset).cmp(&(b.agents, &b.inputs, &b.dataset)));
+        self.n_max = self.measured_n_max();
+    }
+}
+
+/// Writes a checkpoint's JSON atomically.
+pub fn write_meta(path: &Path, meta: &CheckpointMeta) -> Result<(), NtmError> {
+    let json = serde_json::to_vec_pretty(meta).map_err(|source| NtmError::Record { path: path.to_owned(), source })?;
+    write_atomic(path, &json).map_err(|e| NtmError::Io(path.to_owned(), e))
+}
+
+/// Reads a checkpoint's JSON. An `n_max` beyond the largest fleet size the model was
+/// measured at ([`CheckpointMeta::measured_n_max`]; older files set it at training, 64
+/// whatever the training fleets) is lowered to it: a model is not used beyond what was
+/// measured.
 pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
     let bytes = std::fs::read(path).map_err(|e| NtmError::Io(path.to_owned(), e))?;
-    let meta: CheckpointMeta =
+    let mut meta: CheckpointMeta =
         serde_json::from_slice(&bytes).map_err(|source| NtmError::Record { path: path.to_owned(), source })?;
     if meta.format != CHECKPOINT_FORMAT {
         return Err(NtmError::Checkpoint(format!(
@@ -64,6 +116,7 @@ pub fn read_meta(path: &Path) -> Result<CheckpointMeta, NtmError> {
             meta.format
         )));
     }
+    meta.n_max = meta.n_max.min(meta.measured_n_max());
     Ok(meta)
 }
 
@@ -83,9 +136,7 @@ pub fn write_checkpoint(
     meta: &CheckpointMeta,
 ) -> Result<(), NtmError> {
     write_tensors(weights, tensors)?;
-    let json =
-        serde_json::to_vec_pretty(meta).map_err(|source| NtmError::Record { path: meta_path.to_owned(), source })?;
-    write_atomic(meta_path, &json).map_err(|e| NtmError::Io(meta_path.to_owned(), e))
+    write_meta(meta_path, meta)
 }
 
 /// The folders searched for bundled weights, in order: `$NTM_WEIGHTS_DIR`, `weights/`

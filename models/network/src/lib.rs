@@ -29,7 +29,8 @@ use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
 use ntm_planning::optimizer::Optimizer;
 
 pub use checkpoint::{
-    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Quality, TrainConfig, bundled_weights, read_meta, weights_dirs,
+    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Quality, SizeMeasurement, TrainConfig, bundled_weights, read_meta,
+    weights_dirs, write_meta,
 };
 use model::Network;
 
@@ -150,6 +151,14 @@ impl Ntm {
     /// The checkpoint's record.
     pub fn meta(&self) -> &CheckpointMeta {
         &self.meta
+    }
+
+    /// The model allowed to plan fleets of up to `agents` agents, beyond its `n_max`, so
+    /// that they can be measured (`ntm eval`); what it plans there is unmeasured until the
+    /// measurement is recorded ([`CheckpointMeta::record`]).
+    pub fn for_measurement_at(mut self, agents: usize) -> Self {
+        self.meta.n_max = self.meta.n_max.max(agents);
+        self
     }
 
     /// The scene's grid SDF the model reads its context from (built at load; the

@@ -402,8 +402,6 @@ mod pipeline {
             path(&model),
             "--epochs",
             "1",
-            "--n-max",
-            "4",
             "--lambdas",
             "1,20,10,0.2",
             "--env-samples",
@@ -496,8 +494,6 @@ mod pipeline {
             path(&coordinated),
             "--epochs",
             "1",
-            "--n-max",
-            "4",
             "--coordination-share",
             "0.7",
             "--lambda-kin",
@@ -527,26 +523,73 @@ mod pipeline {
         let input_icr = r["input"]["continuous"]["icr"].as_f64().expect("the inputs' ICR");
         assert!((0.0..=1.0).contains(&input_icr), "{input_icr}");
 
+        // Trained on fleets of 2, the model plans at most 2 until measured on larger ones.
+        assert_eq!(info["n_max"], 2, "n_max is the training fleets' size");
         let plan = dir.path().join("plan.safetensors");
+        let plan_for = |agents: &str| {
+            ntm(&[
+                "plan",
+                "--env",
+                "stonehenge",
+                "--model",
+                path(&weights),
+                "--agents",
+                agents,
+                "--seed",
+                "1",
+                "--refine",
+                "5",
+                "--out",
+                path(&plan),
+            ])
+        };
+        let o = plan_for("2");
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("passed the safety gate"), "{}", stdout(&o));
+        let o = plan_for("3");
+        assert_eq!(o.status.code(), Some(1), "more agents than the model's n_max");
+        assert!(stderr(&o).contains("between 1 and 2"), "{}", stderr(&o));
+        // Measured on fleets of 3 (`ntm eval --record`), it plans 3.
+        let three = dir.path().join("three");
         let o = ntm(&[
-            "plan",
+            "generate",
+            "--env",
+            "stonehenge",
+            "--agents",
+            "3",
+            "--count",
+            "4",
+            "--split",
+            "0,0,1",
+            "--seed",
+            "5",
+            "--out",
+            path(&three),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = ntm(&[
+            "eval",
             "--env",
             "stonehenge",
             "--model",
             path(&weights),
-            "--agents",
-            "3",
-            "--seed",
-            "1",
-            "--refine",
-            "5",
+            "--data",
+            path(&three),
             "--out",
-            path(&plan),
+            path(&report),
+            "--record",
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
-        assert!(stdout(&o).contains("passed the safety gate"), "{}", stdout(&o));
-        let o = ntm(&["plan", "--env", "stonehenge", "--model", path(&weights), "--agents", "9", "--out", path(&plan)]);
-        assert_eq!(o.status.code(), Some(1), "more agents than the model's n_max");
+        let info: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(model.join("model.json")).expect("json")).expect("parse");
+        assert_eq!(info["n_max"], 3, "{info}");
+        let measured = &info["measured"][0];
+        assert_eq!((measured["agents"].as_u64(), measured["fleets"].as_u64()), (Some(3), Some(4)), "{measured}");
+        assert_eq!(measured["dataset_sha256"].as_str().map(str::len), Some(64));
+        let o = plan_for("3");
+        assert!(o.status.success(), "{}", stderr(&o));
+        let o = plan_for("9");
+        assert_eq!(o.status.code(), Some(1), "more agents than the model was measured at");
         let o = ntm(&["plan", "--env", "ice_forest", "--model", path(&weights), "--agents", "2", "--out", path(&plan)]);
         assert_eq!(o.status.code(), Some(1));
         assert!(stderr(&o).contains("trained on scene 'stonehenge'"), "{}", stderr(&o));
@@ -735,7 +778,21 @@ mod bench {
             assert!(rows[5]["method"].as_str().expect("name").starts_with("NTM + 10"));
             assert!(rows[5]["ct_s"]["p50"].as_f64().expect("ct") > 0.0);
         }
-        assert_eq!(report["table5"].as_array().expect("table 5").len(), 3);
+        let table5 = report["table5"].as_array().expect("table 5");
+        assert_eq!(table5.len(), 3);
+        // Quality at every size (1, 8, 64: the bundled model was measured at 64, its
+        // `.json` says so), on ground truth of that size: clean by construction; the raw
+        // network's rates are rates.
+        for row in table5 {
+            let quality = row["quality"].as_array().expect("quality");
+            assert_eq!(quality.len(), 3, "{row}");
+            assert_eq!(quality[0]["method"], "ground truth");
+            assert_eq!(quality[0]["continuous"]["icr"].as_f64(), Some(0.0));
+            assert_eq!(quality[0]["continuous"]["ecr"].as_f64(), Some(0.0));
+            let icr = quality[1]["continuous"]["icr"].as_f64().expect("raw icr");
+            assert!((0.0..=1.0).contains(&icr) && row["fleets"].as_u64() > Some(0), "{row}");
+        }
+        assert!(md.contains("| 64 | 3 |"), "the 64-agent row with its fleets:\n{md}");
         let single = report["table3"]["rows"].as_array().expect("table 3");
         assert_eq!(single.len(), 5, "ground truth, A*, NeRF-Nav-like, NTM raw and refined");
         let ablation = report["table7"]["rows"].as_array().expect("table 7");

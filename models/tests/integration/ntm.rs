@@ -140,7 +140,9 @@ fn run_training(fx: &Fixture, out: &Path, stop_after: usize) -> CheckpointMeta {
         env: "stonehenge".into(),
         fingerprint: fx.scene.fingerprint(),
         agents: 3,
+        // More than it was measured at: read back as 3 (its training fleets).
         n_max: 6,
+        measured: vec![],
         thresholds: Default::default(),
         model: model.clone(),
         train: cfg.clone(),
@@ -185,9 +187,11 @@ fn training_checkpoints_inference_and_the_gate() {
         "resume changed the result"
     );
 
-    // Inference: endpoints, times, 1 to n_max agents.
+    // Inference: endpoints, times, 1 to n_max agents; n_max is the largest fleet size the
+    // model was measured at (3, its training fleets, though the record said 6).
     let model_path = a.path().join("model.safetensors");
     let ntm = Ntm::load(&model_path, &fx.scene).expect("load");
+    assert_eq!(ntm.meta().n_max, 3, "an unmeasured n_max is not trusted");
     let starts = [
         Point::new(-0.8, -0.8, 0.1),
         Point::new(0.8, -0.8, 0.3),
@@ -196,7 +200,7 @@ fn training_checkpoints_inference_and_the_gate() {
     ];
     let goals =
         [Point::new(0.8, 0.8, 0.3), Point::new(-0.8, 0.8, 0.1), Point::new(0.0, -0.8, 0.2), Point::new(0.5, -0.5, 0.1)];
-    for n in [1, 3, 4] {
+    let plans = |ntm: &Ntm, n: usize| {
         let fleet = ntm.plan(&starts[..n], &goals[..n]).expect("plan");
         assert_eq!(fleet.len(), n);
         for (i, t) in fleet.trajectories.iter().enumerate() {
@@ -204,9 +208,37 @@ fn training_checkpoints_inference_and_the_gate() {
             assert_eq!((t.first().position, t.last().position), (starts[i], goals[i]));
             assert_eq!((t.first().t_s, t.last().t_s), (0.0, 32.0));
         }
+    };
+    for n in [1, 3] {
+        plans(&ntm, n);
     }
+    assert!(matches!(ntm.plan(&starts, &goals), Err(NtmError::BadQuery(_))), "4 agents: more than n_max");
+    // A recorded measurement at 6 agents raises it to 6 (and only to 6).
+    let meta_path = model_path.with_extension("json");
+    let mut meta = ntm_network::read_meta(&meta_path).expect("meta");
+    let measured = |agents, sha: &str| ntm_network::SizeMeasurement {
+        agents,
+        fleets: 10,
+        inputs: "lines".into(),
+        dataset: "test".into(),
+        dataset_sha256: sha.into(),
+        raw: ntm_network::Quality { ecr: 0.0, icr: 0.1, td_ratio: 1.05 },
+        valid_fraction: 1.0,
+    };
+    meta.record(measured(5, "a"));
+    meta.record(measured(6, "b"));
+    meta.record(measured(4, "b"));
+    assert_eq!((meta.n_max, meta.measured.len()), (5, 2), "the same split measured again replaces its record");
+    meta.record(measured(6, "c"));
+    ntm_network::write_meta(&meta_path, &meta).expect("write");
+    let ntm = Ntm::load(&model_path, &fx.scene).expect("load");
+    assert_eq!(ntm.meta().n_max, 6);
+    plans(&ntm, 4);
     let many: Vec<Point> = (0..7).map(|i| Point::new(-0.9 + 0.2 * i as f32, 0.0, 0.3)).collect();
     assert!(matches!(ntm.plan(&many, &many), Err(NtmError::BadQuery(_))), "more than n_max agents");
+    // Measuring may go beyond it.
+    let ntm = ntm.for_measurement_at(7);
+    assert_eq!(ntm.plan(&many, &many).map(|f| f.len()).ok(), Some(7));
     // The gate reports exactly the continuous checks of the refined fleet.
     let exact = ExactSdf::new(&fx.scene.mesh).expect("sdf");
     let grid = GridSdf::for_scene(&exact, &fx.scene.bounds, CONTEXT_GRID_NU).expect("grid");

@@ -10,11 +10,14 @@ use ntm_common::metrics::{CheckMode, evaluate};
 use ntm_common::sampling::{FreeSpaceSpec, sample_start_goal_sets};
 use ntm_common::{Fleet, Point, Scene, Trajectory};
 use ntm_models::dataset::{DatasetMeta, Instance, Split, fleets_to_safetensors, read_split};
-use ntm_models::eval::{EvalInputs, Evaluation, evaluate_model};
+use ntm_models::eval::{EvalInputs, EvalReport, Evaluation, evaluate_model};
 use ntm_models::train::{TrainWorld, train};
 use ntm_network::model::ModelConfig;
 use ntm_network::sdf_tensor::SdfTensor;
-use ntm_network::{CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Ntm, TrainConfig, bundled_weights, plan_and_refine};
+use ntm_network::{
+    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Ntm, Quality, SizeMeasurement, TrainConfig, bundled_weights,
+    plan_and_refine, read_meta, write_meta,
+};
 use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
 use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 use rand::SeedableRng;
@@ -37,9 +40,6 @@ pub struct TrainArgs {
     /// Seed of initialization, shuffling and augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Most agents a query may have.
-    #[arg(long, default_value_t = 64)]
-    n_max: usize,
     /// Stop (with a checkpoint) after the first epoch that ends past this many minutes;
     /// the same command resumes.
     #[arg(long)]
@@ -174,7 +174,10 @@ pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyho
         env: dm.config.env.clone(),
         fingerprint: dm.config.fingerprint.clone(),
         agents: dm.config.agents,
-        n_max: args.n_max.max(dm.config.agents),
+        // Measured at its training fleets' size (validation); `ntm eval --record` on larger
+        // fleets raises it.
+        n_max: dm.config.agents,
+        measured: Vec::new(),
         thresholds: dm.config.thresholds,
         model: model.clone(),
         train: cfg.clone(),
@@ -195,14 +198,17 @@ pub fn train_run(args: &TrainArgs, on_epoch: &mut dyn FnMut(&EpochLog)) -> anyho
     Ok(train(&model, &cfg, meta, &world, &train_split, &val_split, &args.out, &mut log)?)
 }
 
+/// The weights of `--model`, else the bundled ones for the scene.
+fn model_path(model: Option<&Path>, env: &str, agents: usize) -> anyhow::Result<PathBuf> {
+    match model {
+        Some(p) => Ok(p.to_owned()),
+        None => bundled_weights(env, agents).with_context(|| format!("no bundled weights for '{env}'; pass --model")),
+    }
+}
+
 /// The model of `--model`, else the bundled one for the scene.
 fn load_model(model: Option<&Path>, env: &str, scene: &Scene, agents: usize) -> anyhow::Result<Ntm> {
-    let path = match model {
-        Some(p) => p.to_owned(),
-        None => {
-            bundled_weights(env, agents).with_context(|| format!("no bundled weights for '{env}'; pass --model"))?
-        }
-    };
+    let path = model_path(model, env, agents)?;
     Ntm::load(&path, scene).with_context(|| format!("cannot load model {}", path.display()))
 }
 
@@ -393,6 +399,10 @@ pub struct EvalArgs {
     /// has a `valid` tensor [M, N] from the safety gate).
     #[arg(long)]
     write_trajectories: Option<PathBuf>,
+    /// Record the measurement in the model's `.json` (its `measured` list): a model is used
+    /// for fleets up to the largest size it was measured at (its `n_max`).
+    #[arg(long)]
+    record: bool,
 }
 
 pub fn eval_cmd(args: EvalArgs) -> anyhow::Result<()> {
@@ -434,6 +444,7 @@ impl EvalArgs {
             inputs: "lines".to_owned(),
             out: out.to_owned(),
             write_trajectories: None,
+            record: false,
         }
     }
 }
@@ -445,7 +456,11 @@ pub fn eval_run(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     if scene.fingerprint() != dm.config.fingerprint {
         bail!("the dataset {} was made for another scene than '{}'", args.data.display(), args.env);
     }
-    let ntm = load_model(args.model.as_deref(), &args.env, &scene, dm.config.agents)?;
+    let weights = model_path(args.model.as_deref(), &args.env, dm.config.agents)?;
+    // Measuring is what may take a model beyond its n_max.
+    let ntm = Ntm::load(&weights, &scene)
+        .with_context(|| format!("cannot load model {}", weights.display()))?
+        .for_measurement_at(dm.config.agents);
     let exact = exact_sdf(&scene)?;
     let test = read_split(&args.data, "test")?;
     let inputs = match args.inputs.as_str() {
@@ -469,7 +484,35 @@ pub fn eval_run(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     if let Some(dir) = &args.write_trajectories {
         write_trajectories(dir, &args.env, &scene, &test, &eval, ntm.meta().model.waypoints)?;
     }
+    if args.record {
+        record_measurement(&weights, args, dm.config.agents, r)?;
+    }
     Ok(eval)
+}
+
+/// `--record`: the evaluation in the model's `.json`, which raises its `n_max` to the
+/// fleets' size.
+fn record_measurement(weights: &Path, args: &EvalArgs, agents: usize, r: &EvalReport) -> anyhow::Result<()> {
+    let test_path = args.data.join("test.safetensors");
+    let test_bytes = std::fs::read(&test_path).with_context(|| format!("cannot read {}", test_path.display()))?;
+    let meta_path = weights.with_extension("json");
+    let mut meta = read_meta(&meta_path)?;
+    meta.record(SizeMeasurement {
+        agents,
+        fleets: r.fleets,
+        inputs: args.inputs.clone(),
+        dataset: args.data.display().to_string(),
+        dataset_sha256: hex::encode(sha2::Sha256::digest(&test_bytes)),
+        raw: Quality {
+            ecr: r.raw.metrics.continuous.ecr,
+            icr: r.raw.metrics.continuous.icr,
+            td_ratio: r.raw.td_over_gt,
+        },
+        valid_fraction: r.refined.valid_fraction,
+    });
+    write_meta(&meta_path, &meta)?;
+    eprintln!("recorded in {}: measured at {agents} agents, n_max {}", meta_path.display(), meta.n_max);
+    Ok(())
 }
 
 /// `--write-trajectories`: the raw and refined fleets in the dataset format (refined with
