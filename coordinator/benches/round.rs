@@ -148,7 +148,7 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() {
     let scene = Scene::load(ENV).expect("scene");
     let sdf = ExactSdf::new(&scene.mesh).expect("sdf");
-    let weights = ntm_network::bundled_weights(ENV, 8).expect("bundled weights");
+    let weights = ntm_network::bundled_coordination_weights(ENV).expect("bundled weights");
     let model = || ntm_network::Ntm::load(&weights, &scene).expect("model");
     let before = PlannerSettings { pairs: PairSearch::AllPairs, grouping: Grouping::WholeFleet, ..settings(10) };
     let whole_fleet = Planner::new(scene.clone(), Some(model()), before).expect("planner");

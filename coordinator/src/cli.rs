@@ -110,7 +110,8 @@ pub struct RunArgs {
     /// in WGS84 (WIRE.md, *Frames and units*); overrides a scene manifest's `geo_origin`.
     #[arg(long, value_name = "LAT,LON,ALT", allow_hyphen_values = true)]
     pub geo_origin: Option<ntm_common::site::Wgs84>,
-    /// NTM checkpoint (`.safetensors`, its `.json` beside it); default: the scene's bundled model.
+    /// NTM checkpoint (`.safetensors`, its `.json` beside it); default: the scene's bundled
+    /// model, the one trained for coordination where there is one (`models/weights/`).
     #[arg(long, value_name = "PATH", conflicts_with = "no_model")]
     pub model: Option<PathBuf>,
     /// Plan with the optimizer alone (no model); every status says `optimizer_only`.

@@ -163,7 +163,7 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
     let scene = Scene::load(&config.env).map_err(|e| CoordinatorError::Scene(Box::new(e)))?;
     let scene = Scene { geo_origin: config.geo_origin.or(scene.geo_origin), ..scene };
     let path = match &config.model {
-        ModelChoice::Bundled => ntm_network::bundled_weights(&config.env, 8),
+        ModelChoice::Bundled => ntm_network::bundled_coordination_weights(&config.env),
         ModelChoice::Path(p) => Some(p.clone()),
         ModelChoice::None => None,
     };

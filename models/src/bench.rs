@@ -41,7 +41,7 @@ use serde::Serialize;
 use crate::dataset::{
     DatasetError, GenerationConfig, GenerationWorld, Outcome, SplitCounts, attempt, spacetime_to_fleet,
 };
-use ntm_network::{Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
+use ntm_network::{COORDINATION_SUFFIX, Ntm, NtmError, bundled_weights, plan_and_refine, weights_dirs};
 use ntm_planning::optimizer::{Optimizer, OptimizerConfig, Refined};
 use ntm_planning::search::astar::{PathQuery, plan_path, to_trajectory};
 use ntm_planning::search::ecbs::{EcbsConfig, ecbs};
@@ -228,9 +228,6 @@ const REFINE_STEPS: usize = 10;
 pub const CLEAR_STEPS: usize = 600;
 /// File-name suffix of a bundled paper-faithful (full-attention) checkpoint.
 const FULL_ATTENTION: &str = "full_attention";
-/// File-name suffix of a bundled model trained for coordination (`ntm train
-/// --coordination-share`), which Table 6 measures beside the default one.
-const COORDINATION: &str = "coordination";
 
 /// The bundled model of `env` for `agents` agents, loaded for `world`'s scene.
 fn bundled_model(env: &str, agents: usize, world: &GenerationWorld) -> Result<Ntm, BenchError> {
@@ -454,7 +451,7 @@ pub fn table6(config: &BenchConfig) -> Result<(SceneTable, Vec<ClearingRow>), Be
         .collect();
     let qs: Vec<Query> = inputs.iter().map(|(qr, _)| qr.clone()).collect();
     let input_of = |s: &[Point]| inputs.iter().find(|(qr, _)| qr.0.as_slice() == s).map(|(_, f)| f.clone());
-    let coordination = bundled_variant(env, COORDINATION, &world)?;
+    let coordination = bundled_variant(env, COORDINATION_SUFFIX, &world)?;
     let models: Vec<(&str, &Ntm)> = std::iter::once(("NTM", &ntm))
         .chain(coordination.as_ref().map(|m| ("NTM trained for coordination", m)))
         .collect();

@@ -164,6 +164,18 @@ pub fn bundled_weights(env: &str, agents: usize) -> Option<PathBuf> {
     weights_dirs().into_iter().flat_map(|d| names.iter().map(move |n| d.join(n))).find(|p| p.exists())
 }
 
+/// File-name suffix of a bundled model trained for coordination (`ntm train
+/// --coordination-share`: given what a coordinator feeds the network).
+pub const COORDINATION_SUFFIX: &str = "coordination";
+
+/// The bundled weights a coordinator runs in `env`: in the first folder of
+/// [`weights_dirs`] that has either, `{env}-agents8-coordination.safetensors` (trained
+/// for coordination) before `{env}-agents8.safetensors`.
+pub fn bundled_coordination_weights(env: &str) -> Option<PathBuf> {
+    let names = [format!("{env}-agents8-{COORDINATION_SUFFIX}.safetensors"), format!("{env}-agents8.safetensors")];
+    weights_dirs().into_iter().find_map(|d| names.iter().map(|n| d.join(n)).find(|p| p.exists()))
+}
+
 /// Training settings (all recorded in the checkpoint).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {

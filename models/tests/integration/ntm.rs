@@ -272,3 +272,17 @@ fn training_checkpoints_inference_and_the_gate() {
         "config mismatch"
     );
 }
+
+#[test]
+fn a_coordinator_gets_the_model_trained_for_coordination_where_one_is_bundled() {
+    let name = |env: &str| {
+        ntm_network::bundled_coordination_weights(env)
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+    };
+    assert_eq!(name("building_forest").as_deref(), Some("building_forest-agents8-coordination.safetensors"));
+    assert_eq!(name("ice_forest").as_deref(), Some("ice_forest-agents8.safetensors"), "no coordination model there");
+    assert_eq!(name("no_such_scene"), None);
+    // Planning keeps the default model.
+    let planning = ntm_network::bundled_weights("building_forest", 8).expect("bundled");
+    assert!(planning.ends_with("building_forest-agents8.safetensors"), "{}", planning.display());
+}

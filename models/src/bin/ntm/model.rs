@@ -15,8 +15,8 @@ use ntm_models::train::{TrainWorld, train};
 use ntm_network::model::ModelConfig;
 use ntm_network::sdf_tensor::SdfTensor;
 use ntm_network::{
-    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Ntm, Quality, SizeMeasurement, TrainConfig, bundled_weights,
-    plan_and_refine, read_meta, write_meta,
+    CHECKPOINT_FORMAT, CheckpointMeta, EpochLog, Ntm, Quality, SizeMeasurement, TrainConfig,
+    bundled_coordination_weights, bundled_weights, plan_and_refine, read_meta, write_meta,
 };
 use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
 use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
@@ -208,8 +208,11 @@ fn model_path(model: Option<&Path>, env: &str, agents: usize) -> anyhow::Result<
 
 /// The model of `--model`, else the bundled one for the scene.
 fn load_model(model: Option<&Path>, env: &str, scene: &Scene, agents: usize) -> anyhow::Result<Ntm> {
-    let path = model_path(model, env, agents)?;
-    Ntm::load(&path, scene).with_context(|| format!("cannot load model {}", path.display()))
+    load_weights(&model_path(model, env, agents)?, scene)
+}
+
+fn load_weights(path: &Path, scene: &Scene) -> anyhow::Result<Ntm> {
+    Ntm::load(path, scene).with_context(|| format!("cannot load model {}", path.display()))
 }
 
 fn instance_of(starts: &[Point], goals: &[Point], fleet: &Fleet) -> Instance {
@@ -291,7 +294,8 @@ pub struct CoordinateArgs {
     /// A built-in scene name, a mesh file or a scene manifest.
     #[arg(long)]
     env: String,
-    /// Model weights (`.safetensors` with its `.json`); default: the bundled model.
+    /// Model weights (`.safetensors` with its `.json`); default: the bundled model, the one
+    /// trained for coordination where there is one.
     #[arg(long)]
     model: Option<PathBuf>,
     /// Fleets to de-conflict: a file in the dataset format (`starts`, `goals`,
@@ -322,7 +326,12 @@ pub fn coordinate_cmd(args: CoordinateArgs) -> anyhow::Result<()> {
         .enumerate()
         .map(|(k, i)| i.ground_truth().with_context(|| format!("fleet {k} of {}", args.input.display())))
         .collect::<anyhow::Result<_>>()?;
-    let ntm = load_model(args.model.as_deref(), &args.env, &scene, n)?;
+    let weights = match &args.model {
+        Some(p) => p.clone(),
+        None => bundled_coordination_weights(&args.env)
+            .with_context(|| format!("no bundled weights for '{}'; pass --model", args.env))?,
+    };
+    let ntm = load_weights(&weights, &scene)?;
     if n > ntm.meta().n_max {
         bail!("fleets of {n} agents: this model plans at most {} (its n_max)", ntm.meta().n_max);
     }
@@ -458,9 +467,7 @@ pub fn eval_run(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     }
     let weights = model_path(args.model.as_deref(), &args.env, dm.config.agents)?;
     // Measuring is what may take a model beyond its n_max.
-    let ntm = Ntm::load(&weights, &scene)
-        .with_context(|| format!("cannot load model {}", weights.display()))?
-        .for_measurement_at(dm.config.agents);
+    let ntm = load_weights(&weights, &scene)?.for_measurement_at(dm.config.agents);
     let exact = exact_sdf(&scene)?;
     let test = read_split(&args.data, "test")?;
     let inputs = match args.inputs.as_str() {
