@@ -11,16 +11,20 @@
 //! Each with the bundled model and, as baselines in the same process, the optimizer alone
 //! and the model as rounds were planned before clusters and the broad phase: the whole
 //! fleet at once, every pair checked. Medians (and p10–p90) over repeated runs after a
-//! warm-up; thread count as the environment sets it (`RAYON_NUM_THREADS`).
+//! warm-up; thread count as the environment sets it (`RAYON_NUM_THREADS`). `valid`: the
+//! agents a round without a deadline clears; `in budget`: those one round clears within
+//! the coordinator's round budget (its default, scaled for take-off bursts as the
+//! coordinator scales it), the same for every planner.
 //! `NTM_BENCH_ONLY=steady` runs only the cases whose names start with it.
 //!
 //!     cargo bench -p ntm-coordinator --bench round
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::stats::Spread;
 use ntm_common::{ExactSdf, Scene, TimedTrajectory};
+use ntm_coordinator::cli::DEFAULT_ROUND_BUDGET_MS;
 use ntm_coordinator::planner::{Decision, Grouping, Planner, PlannerSettings, RoundAgent};
 
 const ENV: &str = "building_forest";
@@ -54,9 +58,15 @@ fn grounded(scene: &Scene, sdf: &ExactSdf, n: usize, seed: u64) -> Vec<RoundAgen
         .collect()
 }
 
-fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usize, usize) {
+/// A planner's rounds on `agents`: wall time and network time (ms), agents planned, agents
+/// cleared (the last run's), and agents cleared within the coordinator's round budget (the
+/// deadline its rounds have, `--round-budget-ms` at its default, for this many agents).
+fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usize, usize, usize) {
     let _ = planner.round(agents, 1.0, None).expect("warm-up");
     let (mut total, mut network, mut planned, mut valid) = (Vec::new(), Vec::new(), 0, 0);
+    let cleared = |o: &ntm_coordinator::planner::RoundOutcome| {
+        o.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count()
+    };
     // Large fleets: fewer runs (a 1,024-drone round with every pair checked takes seconds).
     let repeats = if agents.len() > 64 { 3 } else { REPEATS };
     for _ in 0..repeats {
@@ -65,9 +75,11 @@ fn time_round(planner: &Planner, agents: &[RoundAgent]) -> (Spread, Spread, usiz
         total.push(t.elapsed().as_secs_f64() * 1e3);
         network.push(o.network_s * 1e3);
         planned = o.decisions.len();
-        valid = o.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
+        valid = cleared(&o);
     }
-    (Spread::of(&total).expect("samples"), Spread::of(&network).expect("samples"), planned, valid)
+    let budget = ntm_coordinator::budget_for(Duration::from_millis(DEFAULT_ROUND_BUDGET_MS), agents);
+    let in_budget = cleared(&planner.round(agents, 1.0, Some(Instant::now() + budget)).expect("round"));
+    (Spread::of(&total).expect("samples"), Spread::of(&network).expect("samples"), planned, valid, in_budget)
 }
 
 /// The agents of `start` after it: flying what it gave them (held ones stay on their pads).
@@ -159,8 +171,8 @@ fn main() {
         "coordinator rounds on {ENV}, {REPEATS} runs after a warm-up (3 above 64 drones), rayon threads: {threads}"
     );
     println!(
-        "{:<11} {:<18} {:>10} {:>16} {:>10} {:>8} {:>8}",
-        "round", "planner", "p50 ms", "p10–p90 ms", "net ms", "planned", "valid"
+        "{:<11} {:<18} {:>10} {:>16} {:>10} {:>8} {:>8} {:>10}",
+        "round", "planner", "p50 ms", "p10–p90 ms", "net ms", "planned", "valid", "in budget"
     );
     let more = std::env::var("NTM_BENCH_FLEETS").unwrap_or_default();
     let only = std::env::var("NTM_BENCH_ONLY").unwrap_or_default();
@@ -172,10 +184,10 @@ fn main() {
             let mut p50 = [0.0; 3];
             let planners = [("ntm", &with_model), ("optimizer-only", &baseline), ("ntm whole all-pairs", &whole_fleet)];
             for (k, (label, planner)) in planners.into_iter().enumerate() {
-                let (t, net, planned, valid) = time_round(planner, &agents);
+                let (t, net, planned, valid, in_budget) = time_round(planner, &agents);
                 p50[k] = t.p50;
                 println!(
-                    "{name:<11} {label:<18} {:>10.2} {:>16} {:>10.2} {planned:>8} {valid:>8}",
+                    "{name:<11} {label:<18} {:>10.2} {:>16} {:>10.2} {planned:>8} {valid:>8} {in_budget:>10}",
                     t.p50,
                     format!("{:.2}–{:.2}", t.p10, t.p90),
                     net.p50

@@ -13,6 +13,9 @@ use crate::planner::PlannerSettings;
 use crate::regions::RegionSplit;
 use crate::{CoordinatorConfig, ModelChoice};
 
+/// `--round-budget-ms`'s default: the wall time a planning round may take (ms).
+pub const DEFAULT_ROUND_BUDGET_MS: u64 = 150;
+
 /// `coordinator --env NAME [...]`: plans a fleet over Zenoh until interrupted;
 /// `coordinator credentials --out DIR [...]`: writes a secured fleet's certificates and
 /// Zenoh configs.
@@ -162,7 +165,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 0.2)]
     pub lead_s: f64,
     /// Wall time a planning round may take (ms); plans start that far ahead.
-    #[arg(long, default_value_t = 150)]
+    #[arg(long, default_value_t = DEFAULT_ROUND_BUDGET_MS)]
     pub round_budget_ms: u64,
     /// Period of the untriggered rounds (wall ms).
     #[arg(long, default_value_t = 500)]

@@ -185,7 +185,7 @@ const AGENTS_PER_BUDGET: usize = 64;
 /// needs, most of it is cleared at once (its plans start that much later, as the lead
 /// follows the budget). A fleet in steady flight plans few from scratch and keeps the
 /// short budget.
-fn budget_for(budget: Duration, agents: &[RoundAgent]) -> Duration {
+pub fn budget_for(budget: Duration, agents: &[RoundAgent]) -> Duration {
     let fresh = agents.iter().filter(|a| !a.unconfirmed && (a.following.is_none() || a.failures > 0)).count();
     let times = fresh.div_ceil(AGENTS_PER_BUDGET).max(1);
     budget.saturating_mul(u32::try_from(times).unwrap_or(u32::MAX))
