@@ -12,6 +12,7 @@ use std::time::Instant;
 use ntm_common::metrics::{CheckMode, Metrics, Thresholds, evaluate};
 use ntm_common::stats::Spread;
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory};
+pub use ntm_network::EvalInputs;
 use ntm_network::{Ntm, NtmError, plan_and_refine};
 use ntm_planning::optimizer::{Optimizer, OptimizerConfig};
 use serde::Serialize;
@@ -63,18 +64,6 @@ pub struct MedianTimes {
     pub network: Option<f64>,
     /// Refinement and the gate.
     pub refine_and_gate: Option<f64>,
-}
-
-/// What the network is given for each test fleet.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EvalInputs {
-    /// The straight lines of eq. (2) from the starts to the goals (planning, Alg. 1).
-    #[default]
-    Lines,
-    /// The split's `proposals`, every agent's independent A* path (coordination mode: the
-    /// conflicting input a coordinator feeds the network).
-    Proposals,
 }
 
 /// The evaluation of one model on one test split.

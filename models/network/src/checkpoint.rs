@@ -58,6 +58,18 @@ pub struct CheckpointMeta {
     pub log: Vec<EpochLog>,
 }
 
+/// What the network is given for each test fleet.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalInputs {
+    /// The straight lines of eq. (2) from the starts to the goals (planning, Alg. 1).
+    #[default]
+    Lines,
+    /// The split's `proposals`, every agent's independent A* path (coordination mode: the
+    /// conflicting input a coordinator feeds the network).
+    Proposals,
+}
+
 /// One held-out evaluation of a model on fleets of one size (`ntm eval --record`): what
 /// lets the model be used for fleets that large.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -66,8 +78,8 @@ pub struct SizeMeasurement {
     pub agents: usize,
     /// Fleets evaluated.
     pub fleets: usize,
-    /// What the network was given: `lines` (planning) or `proposals` (coordination).
-    pub inputs: String,
+    /// What the network was given.
+    pub inputs: EvalInputs,
     /// The dataset folder as given.
     pub dataset: String,
     /// SHA-256 of its test split file.
@@ -90,7 +102,7 @@ impl CheckpointMeta {
     pub fn record(&mut self, m: SizeMeasurement) {
         self.measured.retain(|o| !(o.dataset_sha256 == m.dataset_sha256 && o.inputs == m.inputs));
         self.measured.push(m);
-        self.measured.sort_by(|a, b| (a.agents, &a.inputs, &a.dataset).cmp(&(b.agents, &b.inputs, &b.dataset)));
+        self.measured.sort_by(|a, b| (a.agents, a.inputs, &a.dataset).cmp(&(b.agents, b.inputs, &b.dataset)));
         self.n_max = self.measured_n_max();
     }
 }

@@ -29,8 +29,8 @@ use ntm_planning::maps::{GRID_SDF_NU, exact_sdf};
 use ntm_planning::optimizer::Optimizer;
 
 pub use checkpoint::{
-    CHECKPOINT_FORMAT, COORDINATION_SUFFIX, CheckpointMeta, EpochLog, Quality, SizeMeasurement, TrainConfig,
-    bundled_coordination_weights, bundled_weights, read_meta, weights_dirs, write_meta,
+    CHECKPOINT_FORMAT, COORDINATION_SUFFIX, CheckpointMeta, EpochLog, EvalInputs, Quality, SizeMeasurement,
+    TrainConfig, bundled_coordination_weights, bundled_weights, read_meta, weights_dirs, write_meta,
 };
 use model::Network;
 

@@ -219,7 +219,7 @@ fn training_checkpoints_inference_and_the_gate() {
     let measured = |agents, sha: &str| ntm_network::SizeMeasurement {
         agents,
         fleets: 10,
-        inputs: "lines".into(),
+        inputs: ntm_network::EvalInputs::Lines,
         dataset: "test".into(),
         dataset_sha256: sha.into(),
         raw: ntm_network::Quality { ecr: 0.0, icr: 0.1, td_ratio: 1.05 },

@@ -507,7 +507,7 @@ fn record_measurement(weights: &Path, args: &EvalArgs, agents: usize, r: &EvalRe
     meta.record(SizeMeasurement {
         agents,
         fleets: r.fleets,
-        inputs: args.inputs.clone(),
+        inputs: r.inputs,
         dataset: args.data.display().to_string(),
         dataset_sha256: hex::encode(sha2::Sha256::digest(&test_bytes)),
         raw: Quality {
