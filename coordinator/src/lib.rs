@@ -176,7 +176,7 @@ pub fn load_planner(config: &CoordinatorConfig) -> Result<Planner, CoordinatorEr
 
 /// Agents a round budget is for: a round with more agents to plan from scratch gets the
 /// budget once per this many ([`budget_for`]).
-const AGENTS_PER_BUDGET: usize = 64;
+pub const AGENTS_PER_BUDGET: usize = 64;
 
 /// The wall time a round of `agents` may take: `budget` once per [`AGENTS_PER_BUDGET`]
 /// agents it must plan from scratch (not flying a plan of ours, or failed before), at least
