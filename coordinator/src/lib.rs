@@ -191,7 +191,13 @@ pub fn budget_for(budget: Duration, agents: &[RoundAgent]) -> Duration {
     budget.saturating_mul(u32::try_from(times).unwrap_or(u32::MAX))
 }
 
-/// Wall time allowed for the gate after the optimizer's deadline and for delivering plans.
+/// Wall time allowed for the gate after the optimizer's deadline (a round's optimizer
+/// stops at its budget; the gate still runs, tens of milliseconds for a take-off burst of
+/// 64: without this allowance a round that used its whole budget finished after its plans'
+/// start and was planned again, the main job's first plans coming a round later).
+const GATE_ALLOWANCE: Duration = Duration::from_millis(50);
+
+/// Wall time allowed for delivering plans after a round.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
 /// The lead grows by this multiple of the reported delivery lag ([`fleet::DeliveryLag`]).
@@ -778,7 +784,7 @@ impl Coordinator {
         // `budget_for`); its plans take effect after that and their delivery, on the mission
         // clock.
         let budget = budget_for(self.config.round_budget, &agents);
-        let slowest = self.recent_rounds.iter().copied().fold(budget, Duration::max);
+        let slowest = self.recent_rounds.iter().copied().fold(budget + GATE_ALLOWANCE, Duration::max);
         // Agents that refused plans as late said by how much: start that much further ahead
         // (with half again as margin) until the reports fade.
         let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
