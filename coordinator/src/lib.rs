@@ -200,6 +200,15 @@ const GATE_ALLOWANCE: Duration = Duration::from_millis(50);
 /// Wall time allowed for delivering plans after a round.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
+/// How far ahead of the latest mission time (mission s) a round's plans start: at least
+/// `min_lead_s`, and long enough, on a mission clock running at `rate`, for a round that
+/// takes its `budget` and the gate's allowance (or as long as the slowest of the `recent`
+/// rounds, wall) and then the delivery of its plans.
+fn plan_lead_s(min_lead_s: f64, rate: f64, budget: Duration, recent: &VecDeque<Duration>) -> f64 {
+    let slowest = recent.iter().copied().fold(budget + GATE_ALLOWANCE, Duration::max);
+    min_lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
+}
+
 /// The lead grows by this multiple of the reported delivery lag ([`fleet::DeliveryLag`]).
 const LAG_MARGIN_FACTOR: f64 = 1.5;
 
@@ -784,10 +793,9 @@ impl Coordinator {
         // `budget_for`); its plans take effect after that and their delivery, on the mission
         // clock.
         let budget = budget_for(self.config.round_budget, &agents);
-        let slowest = self.recent_rounds.iter().copied().fold(budget + GATE_ALLOWANCE, Duration::max);
         // Agents that refused plans as late said by how much: start that much further ahead
         // (with half again as margin) until the reports fade.
-        let lead_s = self.config.lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
+        let lead_s = plan_lead_s(self.config.lead_s, rate, budget, &self.recent_rounds)
             + LAG_MARGIN_FACTOR * self.fleet.lag.at(wall);
         let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
         let t0_s = latest + lead_s;
@@ -1060,6 +1068,23 @@ mod tests {
             unconfirmed: false,
             prior: None,
         }
+    }
+
+    #[test]
+    fn a_round_that_spends_its_budget_and_then_gates_delivers_before_its_plans_start() {
+        let (budget, rate) = (Duration::from_millis(150), 10.0);
+        // On time when its end plus the delivery margin comes before the plans' start (the
+        // coordinator's `arrives_late`, in wall time since the round started).
+        let on_time = |lead_s: f64, took: Duration| rate * (took + DELIVERY_MARGIN).as_secs_f64() <= lead_s + 1e-9;
+        let first = plan_lead_s(0.2, rate, budget, &VecDeque::new());
+        assert!(on_time(first, budget + GATE_ALLOWANCE), "the optimizer's budget, then the gate: {first}");
+        assert!(!on_time(first, budget + GATE_ALLOWANCE + Duration::from_millis(5)));
+        // After a slower round, the lead covers one as slow.
+        let slow = Duration::from_millis(420);
+        let later = plan_lead_s(0.2, rate, budget, &VecDeque::from([Duration::from_millis(90), slow]));
+        assert!(on_time(later, slow) && later > first);
+        // A slow clock: at least the least lead.
+        assert_eq!(plan_lead_s(0.2, 0.01, budget, &VecDeque::new()), 0.2);
     }
 
     #[test]
