@@ -118,7 +118,8 @@ pub struct SwarmReport {
     /// whatever the limits cost beyond them.
     pub max_tracking_error_nu: f32,
     /// From publishing a request intent (hovering, asking for a plan) to receiving the
-    /// plan that answers it (wall ms).
+    /// plan that answers it (wall ms); a drone that re-announced its intent while it
+    /// waited counts from the first announcement.
     pub intent_to_plan_ms: Option<Spread>,
     /// From a drone's first intent since the coordinator came up to its first `follow`
     /// plan, one sample per drone (wall ms): admission, the first round's wait for the
@@ -276,7 +277,8 @@ struct SimDrone<'a> {
     /// Whether it left mid-mission as configured: it flies no more and counts as done.
     gone: bool,
     /// Request intents awaiting a plan: `seq` → when it was published (wall), for the
-    /// intent→plan latencies.
+    /// intent→plan latencies (a plan answering `seq` answers every earlier one too: the
+    /// latency runs from the first).
     requests: BTreeMap<u64, Instant>,
     /// When it published its first intent since a coordinator came up (wall), until its
     /// first `follow` plan comes: then `None` for good (`first_planned`).
@@ -552,7 +554,7 @@ impl<'a> Swarm<'a> {
                 return Err(Dropped::BadPlan { drone: d.drone.id.clone(), source });
             }
         };
-        if let Some(sent) = d.requests.remove(&plan.intent_seq) {
+        if let Some(sent) = answered(&mut d.requests, plan.intent_seq) {
             self.latencies_ms.push(at.duration_since(sent).as_secs_f64() * 1e3);
         }
         if plan.action == PlanAction::Follow && !d.first_planned {
@@ -736,5 +738,32 @@ impl<'a> Swarm<'a> {
             timed_out: ending == Ending::TimedOut,
             flown: self.drones.into_iter().map(|d| (d.drone.id, d.flown)).collect(),
         }
+    }
+}
+
+/// A plan answering request `seq` arrived: removes the requests it answers (`seq` and the
+/// earlier ones: a waiting drone re-announces its intent, a new `seq` each time, and the
+/// plan answers the latest the coordinator heard) and returns when the first of them was
+/// published, where the wait began.
+fn answered(requests: &mut BTreeMap<u64, Instant>, seq: u64) -> Option<Instant> {
+    let first = requests.range(..=seq).next().map(|(_, &sent)| sent);
+    *requests = requests.split_off(&seq.saturating_add(1));
+    first
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_answers_every_request_up_to_its_seq_and_the_wait_runs_from_the_first() {
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut requests = BTreeMap::from([(3, at(0)), (4, at(1000)), (5, at(2000)), (7, at(3000))]);
+        assert_eq!(answered(&mut requests, 5), Some(at(0)), "re-announced twice: from the first");
+        assert_eq!(requests.keys().copied().collect::<Vec<_>>(), [7], "the later request still waits");
+        assert_eq!(answered(&mut requests, 6), None, "nothing of ours up to 6 is left");
+        assert_eq!(answered(&mut requests, 7), Some(at(3000)));
+        assert!(requests.is_empty());
     }
 }
