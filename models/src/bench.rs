@@ -98,7 +98,7 @@ pub struct BenchConfig {
     /// Repetitions per count in Table 5.
     pub repeats: usize,
     /// Largest agent count of Table 5 whose quality is measured (ground truth generated
-    /// at that size: about a second per fleet of 64 agents here).
+    /// at that size: 0.2–1.1 s per fleet of 64 agents here, measured).
     pub quality_max_agents: usize,
     /// Seed of the queries.
     pub seed: u64,
