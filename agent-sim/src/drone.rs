@@ -7,7 +7,9 @@
 //!   its first plan takes effect: the safety gate checked that plan against every
 //!   committed motion. A `hold` before the first plan keeps it on the pad.
 //! - A `follow` plan takes effect at the plan's `time_base_s` (it keeps flying what it
-//!   flies until then). A `hold` makes it hover where it is at `time_base_s`.
+//!   flies until then). A `hold` makes it hover where it is at `time_base_s` or, when
+//!   it carries rows (a drone flying a path of its own cannot stop on the spot), once it
+//!   has braked to rest along them.
 //!   `keep_last` changes nothing. Plans taken in but not yet in effect wait in order of
 //!   their time base: a new one replaces those that would take effect at or after its own
 //!   time base, never one before it (that one still takes the drone to where the new plan
@@ -17,9 +19,10 @@
 //!   flying what it flies (on its pad it stays there) and re-announces its intent at once,
 //!   naming the refused plan's `seq`, so that the coordinator, which kept that motion
 //!   committed until this answer, plans it again from where it really is.
-//! - A `follow` whose first row is not where the drone's own motion puts it at the plan's
-//!   `time_base_s` was made from a fleet state that is no longer true (for instance a
-//!   plan of a coordinator that died after the drone stopped): it is refused the same way.
+//! - A `follow` (or a `hold` with rows) whose first row is not where the drone's own
+//!   motion puts it at the plan's `time_base_s` was made from a fleet state that is no
+//!   longer true (for instance a plan of a coordinator that died after the drone
+//!   stopped): it is refused the same way.
 //! - When the coordinator's liveliness token vanishes (the coordinator died, or this
 //!   drone's link broke) it keeps flying what it flies — the plan the coordinator gated
 //!   against every other committed motion, and which the coordinator keeps committed for
@@ -91,31 +94,39 @@ enum Motion {
     Hover(Point),
     /// Following a plan: its `seq` and trajectory.
     Plan(u64, TimedTrajectory),
+    /// Braking to a hover along a hold's rows (held at the last).
+    Braking(TimedTrajectory),
 }
 
 impl Motion {
+    /// Its polyline, unless it hovers.
+    fn trajectory(&self) -> Option<&TimedTrajectory> {
+        match self {
+            Motion::Hover(_) => None,
+            Motion::Plan(_, t) | Motion::Braking(t) => Some(t),
+        }
+    }
+
     /// Where it wants the drone at `t_s`.
     fn at(&self, t_s: f64) -> Point {
         match self {
             Motion::Hover(p) => *p,
-            Motion::Plan(_, t) => t.position_at(t_s),
+            Motion::Plan(_, t) | Motion::Braking(t) => t.position_at(t_s),
         }
     }
 
     /// The velocity of its polyline at `t_s` (nu/s): the segment's there, zero in a hover
-    /// and outside the plan's span.
+    /// and outside the polyline's span.
     fn velocity_at(&self, t_s: f64) -> Vector {
-        match self {
-            Motion::Hover(_) => Vector::zeros(),
-            Motion::Plan(_, t) => t.trajectory.velocity_at((t_s - t.time_base_s) as f32),
-        }
+        self.trajectory().map_or_else(Vector::zeros, |t| t.trajectory.velocity_at((t_s - t.time_base_s) as f32))
     }
 
     /// What the drone flies once `pending` takes effect after this motion.
     fn then(&self, pending: &Pending) -> Motion {
-        match &pending.motion {
-            Some((seq, t)) => Motion::Plan(*seq, t.clone()),
-            None => Motion::Hover(self.at(pending.from_s)),
+        match &pending.next {
+            Next::Follow(seq, t) => Motion::Plan(*seq, t.clone()),
+            Next::Hold(Some(t)) => Motion::Braking(t.clone()),
+            Next::Hold(None) => Motion::Hover(self.at(pending.from_s)),
         }
     }
 }
@@ -134,7 +145,9 @@ impl Reference {
     fn of(motion: &Motion, entry_nu_per_s: Vector) -> Self {
         match motion {
             Motion::Hover(p) => Self::Hover(*p),
-            Motion::Plan(_, t) => Self::Plan(t.time_base_s, Blended::new(&t.trajectory, entry_nu_per_s)),
+            Motion::Plan(_, t) | Motion::Braking(t) => {
+                Self::Plan(t.time_base_s, Blended::new(&t.trajectory, entry_nu_per_s))
+            }
         }
     }
 
@@ -149,13 +162,22 @@ impl Reference {
     }
 }
 
+/// What a plan taken in asks the drone to fly.
+#[derive(Clone, Debug, PartialEq)]
+enum Next {
+    /// A `follow`: the plan's `seq` and trajectory.
+    Follow(u64, TimedTrajectory),
+    /// A `hold`: hover where it is, or once braked to rest along these rows.
+    Hold(Option<TimedTrajectory>),
+}
+
 /// A plan received but not yet in effect.
 #[derive(Clone, Debug, PartialEq)]
 struct Pending {
     /// When it takes effect (mission s).
     from_s: f64,
-    /// The plan to follow; `None` for a hold.
-    motion: Option<(u64, TimedTrajectory)>,
+    /// What it asks.
+    next: Next,
 }
 
 /// What changed when the drone took in a message.
@@ -263,7 +285,7 @@ impl Drone {
     pub fn plan_seq(&self) -> Option<u64> {
         match &self.motion {
             Motion::Plan(seq, _) => Some(*seq),
-            Motion::Hover(_) => None,
+            Motion::Hover(_) | Motion::Braking(_) => None,
         }
     }
 
@@ -301,24 +323,30 @@ impl Drone {
             self.late_by_s = None;
         }
         let from_s = plan.time_base_s;
-        match plan.action {
-            PlanAction::Follow => {
-                let Ok(trajectory) = ntm_wire::from_rows(&plan.trajectory) else {
-                    return Reaction::None;
-                };
-                if (trajectory.first().position - self.position_at(from_s)).norm() > PLAN_START_TOLERANCE_NU {
-                    self.stale_refused += 1;
-                    return Reaction::IntentChanged;
-                }
-                let timed = TimedTrajectory { time_base_s: plan.time_base_s, trajectory };
-                self.schedule(Pending { from_s, motion: Some((plan.seq, timed)) });
-            }
-            PlanAction::Hold => {
-                self.holds += 1;
-                self.schedule(Pending { from_s, motion: None });
-            }
+        // On its pad a hold keeps it there, whatever its rows.
+        let on_pad = self.mode == AgentMode::Waiting && self.pending.is_empty();
+        let rows = match plan.action {
             PlanAction::KeepLast => return Reaction::None,
+            PlanAction::Hold if plan.trajectory.is_empty() || on_pad => None,
+            PlanAction::Follow | PlanAction::Hold => match ntm_wire::from_rows(&plan.trajectory) {
+                Ok(trajectory) => Some(TimedTrajectory { time_base_s: from_s, trajectory }),
+                Err(_) => return Reaction::None,
+            },
+        };
+        if rows.as_ref().is_some_and(|t| {
+            (t.trajectory.first().position - self.position_at(from_s)).norm() > PLAN_START_TOLERANCE_NU
+        }) {
+            self.stale_refused += 1;
+            return Reaction::IntentChanged;
         }
+        let next = match (plan.action, rows) {
+            (PlanAction::Follow, Some(t)) => Next::Follow(plan.seq, t),
+            (_, rows) => {
+                self.holds += 1;
+                Next::Hold(rows)
+            }
+        };
+        self.schedule(Pending { from_s, next });
         Reaction::IntentChanged
     }
 
@@ -367,14 +395,13 @@ impl Drone {
             let entry = self.motion.velocity_at(p.from_s);
             self.motion = self.motion.then(&p);
             self.reference = Reference::of(&self.motion, entry);
-            match &self.motion {
-                Motion::Plan(_, t) if !self.airframe.can_fly(t, entry) => self.over_limit_plans += 1,
-                _ => {}
+            if self.motion.trajectory().is_some_and(|t| !self.airframe.can_fly(t, entry)) {
+                self.over_limit_plans += 1;
             }
-            match p.motion {
-                Some(_) => self.mode = AgentMode::Flying,
-                None if self.mode != AgentMode::Waiting => self.mode = AgentMode::Holding,
-                None => {}
+            match p.next {
+                Next::Follow(..) => self.mode = AgentMode::Flying,
+                Next::Hold(_) if self.mode != AgentMode::Waiting => self.mode = AgentMode::Holding,
+                Next::Hold(_) => {}
             }
         }
         if self.mode == AgentMode::Waiting {
@@ -430,9 +457,8 @@ impl Drone {
         self.intent_seq += 1;
         // The latest plan taken in: the one the coordinator answers for.
         let (time_base_s, trajectory) = match (self.pending.last(), &self.motion) {
-            (Some(Pending { motion: Some((_, t)), .. }), _) | (None, Motion::Plan(_, t)) => {
-                (t.time_base_s, to_rows(&t.trajectory))
-            }
+            (Some(Pending { next: Next::Follow(_, t) | Next::Hold(Some(t)), .. }), _)
+            | (None, Motion::Plan(_, t) | Motion::Braking(t)) => (t.time_base_s, to_rows(&t.trajectory)),
             (Some(p), _) => hover_rows(p.from_s, self.position_at(p.from_s)),
             (None, Motion::Hover(p)) => hover_rows(now_s, *p),
         };

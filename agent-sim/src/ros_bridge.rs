@@ -23,9 +23,7 @@ use ntm_common::site::SiteFrame;
 use ntm_net as net;
 use ntm_ros2::msgs::{self, Marker, MarkerArray, PoseStamped, RosMessage};
 use ntm_ros2::{Endpoint, EndpointInfo, Graph};
-use ntm_wire::{
-    self as wire, AgentMode, AgentState, FleetKeys, GoalCommand, Id, Limits, Plan, PlanAction, WIRE_VERSION,
-};
+use ntm_wire::{self as wire, AgentMode, AgentState, FleetKeys, GoalCommand, Id, Limits, Plan, WIRE_VERSION};
 use tokio_util::sync::CancellationToken;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
@@ -278,9 +276,10 @@ impl<'s> Bridge<'s> {
         None
     }
 
-    /// A follow plan replaces the drone's path (published at once); others change nothing.
+    /// A plan with rows (a follow, or a hold's braking) replaces the drone's path
+    /// (published at once); others change nothing.
     fn on_plan(&mut self, plan: Plan, agent: Id) -> Option<Id> {
-        if plan.agent != agent || plan.action != PlanAction::Follow {
+        if plan.agent != agent || plan.trajectory.is_empty() {
             return None;
         }
         let plan_m = plan.rows_site_m(&self.frame);

@@ -195,6 +195,52 @@ pub fn ramp_share(length_nu: f64, duration_s: f64, entry_share: f64, max_acceler
         .unwrap_or(0.5)
 }
 
+/// The most rows [`brake_along`] makes (their spacing grows beyond `step_s` instead).
+const MAX_BRAKE_SEGMENTS: usize = 64;
+
+/// How a flier on `motion` (from its first waypoint on) stops as soon as it can: it
+/// leaves the first waypoint at the first segment's velocity and slows evenly at
+/// `deceleration_nu_per_s2` along `motion`'s path to rest, `v² / 2a` further on, in
+/// `v / a` seconds (rows at most `step_s` apart, at most 64 segments); it is held there
+/// (a trajectory is held at its end). What a `hold` asks of a moving agent, which cannot
+/// stop on the spot. Its corners ask `deceleration_nu_per_s2` (half of it at the ends)
+/// plus whatever the path's own turns ask at the lower speed.
+///
+/// `None` when the first segment stands still (nothing to brake: the flier can hover
+/// where it is). `motion` itself when it comes to rest at its end no further on than that
+/// braking would, give or take what its first segment covers (at most `step_s` of it):
+/// the first segment's mean speed is below the speed at its start, so without that slack
+/// braking along a braking would stop short of where the flier, flying the first, stops.
+pub fn brake_along(motion: &Trajectory, deceleration_nu_per_s2: f32, step_s: f32) -> Option<Trajectory> {
+    let w = motion.waypoints();
+    let speed = segment_velocities_nu_per_s(motion)[0].norm();
+    if speed.is_nan() || speed <= 1e-6 {
+        return None;
+    }
+    let stop_nu = speed * speed / (2.0 * deceleration_nu_per_s2);
+    let slack_nu = (w[1].position - w[0].position).norm().min(speed * step_s);
+    if !(stop_nu.is_finite() && stop_nu + slack_nu < motion.length_nu()) {
+        return Some(motion.clone());
+    }
+    let mut path = vec![w[0].position];
+    let mut covered = 0.0;
+    for p in w.windows(2) {
+        let len = (p[1].position - p[0].position).norm();
+        if covered + len >= stop_nu {
+            let u = if len > 0.0 { (stop_nu - covered) / len } else { 0.0 };
+            path.push(p[0].position + (p[1].position - p[0].position) * u);
+            break;
+        }
+        covered += len;
+        path.push(p[1].position);
+    }
+    let duration_s = speed / deceleration_nu_per_s2;
+    let segments = ((duration_s / step_s).ceil() as usize).clamp(1, MAX_BRAKE_SEGMENTS);
+    // Even deceleration from the entry speed to rest: s(u) / s(1) = 2u - u².
+    let braking = Trajectory::along_path_timed(&path, segments, w[0].t_s, duration_s, |u| u * (2.0 - u));
+    Some(braking.unwrap_or_else(|_| motion.clone()))
+}
+
 /// The curve a flier follows along a trajectory: the polyline with every corner blended
 /// (see the module doc). Before the first corner's blend it extends the entry velocity
 /// backwards; after the last it holds the last waypoint.
@@ -253,7 +299,7 @@ impl Blended {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::Waypoint;
+    use crate::trajectory::{TimedTrajectory, Waypoint};
 
     fn traj(rows: &[[f32; 4]]) -> Trajectory {
         Trajectory::from_arrays(rows).expect("fixture")
@@ -396,5 +442,59 @@ mod tests {
         assert!((c[0].half_width_s - 0.1).abs() < 1e-6);
         assert!((c[1].half_width_s - 0.1).abs() < 1e-6);
         assert!((c[2].half_width_s - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn braking_stops_at_v_squared_over_2a_on_the_path_within_the_deceleration() {
+        // At 0.1 nu/s along x for 10 s; braking at 0.035 nu/s² stops 0.1² / 0.07 nu on.
+        let line = traj(&[[2.0, 0.0, 0.0, 0.5], [12.0, 1.0, 0.0, 0.5]]);
+        let entry = Vector::new(0.1, 0.0, 0.0);
+        let b = brake_along(&line, 0.035, 0.25).expect("moving");
+        let stop_nu = 0.01 / 0.07;
+        assert!((b.first().position - line.first().position).norm() < 1e-7);
+        assert_eq!(b.first().t_s, 2.0, "on the motion's clock");
+        assert!((b.last().position - Point::new(stop_nu, 0.0, 0.5)).norm() < 1e-5, "{:?}", b.last());
+        assert!((b.duration_s() - 0.1 / 0.035).abs() < 1e-5);
+        assert!(b.waypoints().windows(2).all(|w| w[1].t_s - w[0].t_s <= 0.25 + 1e-5));
+        // Flown from the motion's velocity: within the deceleration, slower and slower, at rest.
+        let p = profile(&b, entry);
+        assert!(p.max_acceleration_nu_per_s2 <= 0.035 + 1e-4, "{p:?}");
+        assert!(p.max_speed_nu_per_s < 0.1);
+        let v = segment_velocities_nu_per_s(&b);
+        assert!(v.windows(2).all(|v| v[1].x < v[0].x && v[1].x > 0.0), "{v:?}");
+        let end = Blended::new(&b, entry).state_at(b.last().t_s + 1.0);
+        assert!(end.velocity_nu_per_s.norm() < 1e-7 && (end.position - b.last().position).norm() < 1e-6);
+    }
+
+    #[test]
+    fn braking_follows_the_path_round_its_turns() {
+        // 0.05 nu along x, then along y, at 0.1 nu/s: it stops 0.0929 nu along y.
+        let turn = traj(&[[0.0, 0.0, 0.0, 0.5], [0.5, 0.05, 0.0, 0.5], [5.5, 0.05, 0.5, 0.5]]);
+        let b = brake_along(&turn, 0.035, 0.25).expect("moving");
+        let stop_nu = 0.01 / 0.07;
+        assert!((b.last().position - Point::new(0.05, stop_nu - 0.05, 0.5)).norm() < 1e-5, "{:?}", b.last());
+        // Every row on the path: on the first leg (y = 0) or the second (x = 0.05).
+        for w in b.waypoints() {
+            let p = w.position;
+            assert!(p.y.abs() < 1e-6 || (p.x - 0.05).abs() < 1e-6, "{p:?} is off the path");
+        }
+    }
+
+    #[test]
+    fn a_still_short_or_braking_motion_is_its_own_braking() {
+        let hover = traj(&[[0.0, 0.2, 0.2, 0.5], [1.0, 0.2, 0.2, 0.5], [2.0, 0.5, 0.2, 0.5]]);
+        assert_eq!(brake_along(&hover, 0.035, 0.25), None, "at rest now: it hovers where it is");
+        // 0.05 nu at 0.1 nu/s: it rests at its end before the 0.14 nu braking would.
+        let short = traj(&[[0.0, 0.0, 0.0, 0.5], [0.5, 0.05, 0.0, 0.5]]);
+        assert_eq!(brake_along(&short, 0.035, 0.25), Some(short));
+        // A braking, from any time on (a row's or between rows), is its own braking.
+        let line = traj(&[[0.0, 0.0, 0.0, 0.5], [100.0, 10.0, 0.0, 0.5]]);
+        let b = TimedTrajectory { time_base_s: 0.0, trajectory: brake_along(&line, 0.035, 0.25).expect("moving") };
+        for t0_s in [0.0, 0.25, 0.3, 1.1, 2.0, 2.7] {
+            let rest = b.remainder(t0_s, t0_s);
+            assert_eq!(brake_along(&rest, 0.035, 0.25), Some(rest), "from {t0_s} s");
+        }
+        // A very slow braking is coarser, never longer than 64 segments.
+        assert_eq!(brake_along(&line, 1e-3, 0.25).map(|b| b.waypoints().len()), Some(65));
     }
 }

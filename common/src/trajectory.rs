@@ -188,6 +188,12 @@ impl Trajectory {
         self.last().t_s - self.first().t_s
     }
 
+    /// Whether it stays at one point (a hover, or waiting on a pad).
+    pub fn is_stationary(&self) -> bool {
+        let first = self.first().position;
+        self.waypoints.iter().all(|w| (w.position - first).norm() <= 1e-6)
+    }
+
     /// Travel distance: the sum of segment lengths (nu).
     pub fn length_nu(&self) -> f32 {
         self.waypoints.windows(2).map(|w| f64::from((w[1].position - w[0].position).norm())).sum::<f64>() as f32

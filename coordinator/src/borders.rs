@@ -94,12 +94,11 @@ pub(crate) enum BorderEvent {
     },
 }
 
-/// The motion a decision commits its agent to from the round's start `t0_s` (as
-/// [`crate::fleet::FleetState::apply`] records it); `None` for keep_last (no new motion).
-fn committed_by(decision: &Decision, t0_s: f64) -> Option<TimedTrajectory> {
+/// The motion a decision commits its agent to (as [`crate::fleet::FleetState::apply`]
+/// records it); `None` for keep_last (no new motion).
+fn committed_by(decision: &Decision) -> Option<TimedTrajectory> {
     match decision {
-        Decision::Follow(plan) => Some(plan.clone()),
-        Decision::Hold(p) => Some(TimedTrajectory::hover(*p, t0_s, 1.0)),
+        Decision::Follow(plan) | Decision::Hold(plan) => Some(plan.clone()),
         Decision::KeepLast(_) => None,
     }
 }
@@ -113,13 +112,12 @@ impl Coordinator {
             self.publish(&round).await;
             return;
         };
-        let t0_s = round.outcome.t0_s;
         // Per decision: the motion it commits to and the regions that motion asks.
         let (asked, regions): (Vec<Option<TimedTrajectory>>, Vec<Vec<u32>>) = round
             .outcome
             .decisions
             .iter()
-            .map(|d| match committed_by(&d.decision, t0_s) {
+            .map(|d| match committed_by(&d.decision) {
                 Some(m) => match border.regions.asked_by(&m.trajectory) {
                     ks if ks.is_empty() => (None, ks),
                     ks => (Some(m), ks),
@@ -218,7 +216,6 @@ impl Coordinator {
             self.publish(&round).await;
             return;
         };
-        let t0_s = round.outcome.t0_s;
         // Agents another region took while the round ran (its plan was heard) get nothing
         // from here; the others nothing that conflicts with a motion approved meanwhile.
         let conflicting: Vec<usize> = (0..round.outcome.decisions.len())
@@ -226,7 +223,7 @@ impl Coordinator {
                 let d = &round.outcome.decisions[i];
                 let agent = &round.agents[d.index].id;
                 !self.fleet.owns(agent)
-                    || committed_by(&d.decision, t0_s)
+                    || committed_by(&d.decision)
                         .is_some_and(|m| !clear_of(&self.planner, &m, border.grants.others(agent)))
             })
             .collect();
@@ -243,7 +240,6 @@ impl Coordinator {
         if refused.is_empty() {
             return;
         }
-        let t0_s = round.outcome.t0_s;
         let agents = &round.agents;
         let mut dropped: BTreeSet<usize> = refused.iter().copied().collect();
         // What each dropped agent flies instead: its committed motion (and the one before an
@@ -263,7 +259,7 @@ impl Coordinator {
                 if dropped.contains(&j) {
                     continue;
                 }
-                let Some(m) = committed_by(&d.decision, t0_s) else { continue };
+                let Some(m) = committed_by(&d.decision) else { continue };
                 if !clear_of(&self.planner, &m, keeps.iter()) {
                     dropped.insert(j);
                     frontier.push(j);

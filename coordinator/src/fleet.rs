@@ -135,9 +135,9 @@ enum Owner {
 }
 
 impl Member {
-    /// Records that plan `seq` told it `decision` from `t0_s` on: until its intent answers,
-    /// both the new motion and the one before (if airborne) are committed.
-    fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision, t0_s: f64) {
+    /// Records that plan `seq` told it `decision`: until its intent answers, both the new
+    /// motion and the one before (if airborne) are committed.
+    fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision) {
         if !matches!(decision, Decision::KeepLast(_)) {
             // Not replanned while unanswered, so this is the motion it flies now.
             let prior = self.committed.clone().filter(|_| !grounded);
@@ -148,9 +148,9 @@ impl Member {
                 self.following = Some((seq, plan.clone()));
                 self.committed = Some(plan.clone());
             }
-            Decision::Hold(p) => {
+            Decision::Hold(motion) => {
                 self.following = None;
-                self.committed = Some(TimedTrajectory::hover(*p, t0_s, 1.0));
+                self.committed = Some(motion.clone());
             }
             Decision::KeepLast(_) => {}
         }
@@ -818,16 +818,20 @@ impl FleetState {
                 Ok(trajectory) => Decision::Follow(TimedTrajectory { time_base_s: plan.time_base_s, trajectory }),
                 Err(_) => return,
             },
-            PlanAction::Hold => {
+            PlanAction::Hold if plan.trajectory.is_empty() => {
                 let at = member.committed.as_ref().map(|c| c.position_at(plan.time_base_s));
                 let Some(at) = at else { return };
-                Decision::Hold(at)
+                Decision::Hold(TimedTrajectory::hover(at, plan.time_base_s, 1.0))
             }
+            PlanAction::Hold => match wire::from_rows(&plan.trajectory) {
+                Ok(trajectory) => Decision::Hold(TimedTrajectory { time_base_s: plan.time_base_s, trajectory }),
+                Err(_) => return,
+            },
             PlanAction::KeepLast => Decision::KeepLast(plan.keep_seq.unwrap_or_default()),
         };
         member.plan_seq = plan.seq;
         let grounded = member.grounded();
-        member.commit(plan.seq, grounded, &decision, plan.time_base_s);
+        member.commit(plan.seq, grounded, &decision);
         member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
     }
 
@@ -940,13 +944,15 @@ impl FleetState {
                 continue;
             }
             member.plan_seq += 1;
-            member.commit(member.plan_seq, agent.grounded, decision, outcome.t0_s);
+            member.commit(member.plan_seq, agent.grounded, decision);
             if !matches!(decision, Decision::KeepLast(_)) {
                 self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
             }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => (PlanAction::Follow, None, wire::to_rows(&plan.trajectory)),
-                Decision::Hold(_) => (PlanAction::Hold, None, Vec::new()),
+                // A hover needs no rows (the agent hovers where it is); a braking does.
+                Decision::Hold(motion) if motion.trajectory.is_stationary() => (PlanAction::Hold, None, Vec::new()),
+                Decision::Hold(motion) => (PlanAction::Hold, None, wire::to_rows(&motion.trajectory)),
                 Decision::KeepLast(seq) => (PlanAction::KeepLast, Some(*seq), Vec::new()),
             };
             plans.push(Plan {

@@ -27,7 +27,8 @@
 //!    before airborne ones. An agent that fails keeps what it flies when it can
 //!    (keep_last for our last plan; a hold when it stands still): the others were gated
 //!    against that motion when it was committed. Only an agent flying a path of its own
-//!    holds where it is at `t0` instead. The agents that pass are checked again against
+//!    holds instead: it brakes along its path to rest ([`brake_along`]) and hovers there.
+//!    The agents that pass are checked again against
 //!    the failed ones' motions until nothing changes.
 //! 6. A decision per replanned agent (follow what passed, else keep_last or hold), and
 //!    the collisions left among the committed motion.
@@ -40,7 +41,9 @@ use std::time::Instant;
 
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
-use ntm_common::kinematics::{Limits, Profile, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s};
+use ntm_common::kinematics::{
+    Limits, Profile, brake_along, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s,
+};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, env_collides, pair_collides};
 use ntm_common::trajectory::TrajectoryError;
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Vector, Waypoint};
@@ -61,6 +64,10 @@ const SEARCH_EXPANSIONS: usize = 400_000;
 /// Share of the acceleration limit a proposal's ramps ask for (the optimizer's term aims
 /// under 80 % of it).
 const PROPOSAL_ACCELERATION_SHARE: f64 = 0.7;
+/// The most time between two rows of a hold's braking (s).
+const BRAKE_STEP_S: f32 = 0.25;
+/// Time beyond a braking's end under which no hover row is added to it (s).
+const HOVER_EPS_S: f32 = 1e-3;
 
 /// Why the planner could not be built or could not run.
 #[derive(Debug, thiserror::Error)]
@@ -208,8 +215,10 @@ pub struct RoundAgent {
 pub enum Decision {
     /// Fly this plan (passed the gate).
     Follow(TimedTrajectory),
-    /// Hover at this position from the round's start on.
-    Hold(Point),
+    /// Hover from the round's start on (time base: the round's start): where it is, two
+    /// rows at one point; or, flying a path of its own, once braked to rest along it
+    /// ([`brake_along`]: no drone stops on the spot).
+    Hold(TimedTrajectory),
     /// Keep flying the plan with this `seq`.
     KeepLast(u64),
 }
@@ -434,7 +443,7 @@ impl Planner {
         // Step 5: the gate, against the fixed agents' truths, the fallbacks and the priors.
         let span_s = (truths.until_s - t0_s) as f32;
         let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
-            .map(|i| replan[i].then(|| fallback(&agents[i], &truths.trajectories[i], span_s)))
+            .map(|i| replan[i].then(|| self.fallback(&agents[i], &truths.trajectories[i], t0_s, span_s)))
             .collect();
         let priors: Vec<Option<Trajectory>> =
             agents.iter().map(|a| Some(a.prior.as_ref()?.remainder(t0_s, truths.until_s))).collect();
@@ -686,6 +695,36 @@ impl Planner {
             && self.settings.limits().admits(&profile(t, entry_nu_per_s))
     }
 
+    /// What `agent` flies if its candidate fails (its truth `truth` from `t0_s` on): its
+    /// truth, when that can be kept (our plan: keep_last; standing still: a hold is the
+    /// same motion). Every other committed motion was gated against it, so keeping it
+    /// changes nothing for them, even when a re-check of its remainder now flags it. Only
+    /// an agent flying a path of its own is told to hold: it brakes along that path to
+    /// rest and hovers there (for `span_s` from `t0_s`), and the candidates are checked
+    /// against that motion.
+    fn fallback(&self, agent: &RoundAgent, truth: &Trajectory, t0_s: f64, span_s: f32) -> Fallback {
+        let here = truth.first().position;
+        let in_place = || Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0));
+        if let Some(seq) = agent.following {
+            return Fallback { decision: Decision::KeepLast(seq), motion: truth.clone() };
+        }
+        if truth.is_stationary() {
+            return Fallback { decision: in_place(), motion: truth.clone() };
+        }
+        let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
+        let Some(braking) = brake_along(truth, deceleration, BRAKE_STEP_S) else {
+            // At rest now (it would move later): it hovers here instead.
+            return Fallback { decision: in_place(), motion: TimedTrajectory::hover(here, 0.0, span_s).trajectory };
+        };
+        let stop = *braking.last();
+        let mut rows = braking.waypoints().to_vec();
+        if span_s > stop.t_s + HOVER_EPS_S {
+            rows.push(Waypoint { t_s: span_s, position: stop.position });
+        }
+        let motion = Trajectory::new(rows).unwrap_or_else(|_| braking.clone());
+        Fallback { decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: braking }), motion }
+    }
+
     /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
     /// `segments`, entered at `entry` (nu/s): the first segment continues the entry
     /// velocity (a corner blend there would have to begin before the plan takes over);
@@ -847,7 +886,7 @@ pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch
 /// What a replanned agent is told, and flies, when the gate refuses its candidate.
 #[derive(Debug)]
 struct Fallback {
-    /// Keep-last for our plan it flies, else a hold where it is at `t0`.
+    /// Keep-last for our plan it flies, else a hold (see [`Planner::fallback`]).
     decision: Decision,
     /// The motion that decision commits it to (times relative to `t0`).
     motion: Trajectory,
@@ -898,23 +937,6 @@ fn who_is_replanned(agents: &[RoundAgent], truths: &[Trajectory], before: &Fleet
         .collect()
 }
 
-/// What `agent` flies if its candidate fails (its truth `truth` from `t0` on): its truth,
-/// when that can be kept (our plan: keep_last; standing still: a hold is the same motion).
-/// Every other committed motion was gated against it, so keeping it changes nothing for
-/// them, even when a re-check of its remainder now flags it. Only an agent flying a path
-/// of its own hovers where it is at t0 instead (for `span_s`), and the candidates are
-/// checked against that hover.
-fn fallback(agent: &RoundAgent, truth: &Trajectory, span_s: f32) -> Fallback {
-    let here = truth.first().position;
-    match agent.following {
-        Some(seq) => Fallback { decision: Decision::KeepLast(seq), motion: truth.clone() },
-        None if is_stationary(truth) => Fallback { decision: Decision::Hold(here), motion: truth.clone() },
-        None => {
-            Fallback { decision: Decision::Hold(here), motion: TimedTrajectory::hover(here, 0.0, span_s).trajectory }
-        }
-    }
-}
-
 /// The gate's refusals, for debugging a fleet that does not move.
 fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], entries: &[Vector], verdicts: &[GateVerdict]) {
     for (i, verdict) in verdicts.iter().enumerate() {
@@ -958,12 +980,6 @@ fn decisions(
             Some(AgentDecision { index, decision, candidate, verdict: verdicts[index] })
         })
         .collect()
-}
-
-/// Whether `t` stays at one point (a hover, or waiting on a pad).
-fn is_stationary(t: &Trajectory) -> bool {
-    let first = t.first().position;
-    t.waypoints().iter().all(|w| (w.position - first).norm() <= 1e-6)
 }
 
 fn rate(count: usize, of: usize) -> f64 {

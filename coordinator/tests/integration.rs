@@ -60,8 +60,8 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
 }
 
 /// Every `follow` decision passes the continuous checks against every other agent's
-/// committed motion, recomputed here, and keeps the kinematic limits from the velocity its
-/// agent's committed motion has at `t0`.
+/// motion (a held agent's: its hold's), recomputed here, and keeps the kinematic limits
+/// from the velocity its agent's committed motion has at `t0`.
 fn assert_follows_are_safe(p: &Planner, agents: &[RoundAgent], t0: f64, decisions: &[AgentDecision]) {
     let th = p.settings().thresholds;
     let plans: Vec<(usize, &TimedTrajectory)> = decisions
@@ -88,7 +88,12 @@ fn assert_follows_are_safe(p: &Planner, agents: &[RoundAgent], t0: f64, decision
         }
         for (k, a) in agents.iter().enumerate() {
             if !plans.iter().any(|(j, _)| *j == k) && !a.grounded {
-                let motion = a.committed.remainder(t0, t0 + 100.0);
+                // What it flies: its hold's motion if it was told to hold, else its own.
+                let held = decisions.iter().find_map(|d| match &d.decision {
+                    Decision::Hold(m) if d.index == k => Some(m),
+                    _ => None,
+                });
+                let motion = held.unwrap_or(&a.committed).remainder(t0, t0 + 100.0);
                 let d = closest_approach_nu(&plan.trajectory, &motion).expect("overlap");
                 assert!(d >= th.inter_distance_nu, "{i} comes {d} nu close to fixed {k}");
             }
@@ -152,6 +157,50 @@ fn an_airborne_agent_on_the_goal_makes_the_other_hold() {
     let mover_decision = out.decisions.iter().find(|d| d.index == 1).map(|d| d.decision.clone());
     assert!(matches!(mover_decision, Some(Decision::Hold(_))), "{:?}", out.decisions);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+}
+
+/// A drone flying a path of its own (not one of our plans) that cannot be planned is told
+/// to hold. It cannot stop on the spot (stopping from 0.1 nu/s at the acceleration limit
+/// takes 0.1 nu, twice the inter-agent distance), so the hold brakes along its path to
+/// rest within the limits, and the others' plans keep clear of that motion.
+#[test]
+fn a_drone_flying_its_own_path_that_must_hold_brakes_along_it() {
+    let p = planner();
+    let goal = Point::new(0.5, 0.5, 0.9);
+    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let from = Point::new(-0.5, -0.5, 0.9);
+    // Its own straight line to its goal (the sitter's place) at 0.1 nu/s.
+    let own = Trajectory::line(from, goal, 20, 2f32.sqrt() * 10.0).expect("line");
+    let mover = RoundAgent {
+        committed: TimedTrajectory { time_base_s: 0.0, trajectory: own },
+        ..agent("mover", from, goal, false)
+    };
+    let agents = vec![sitter, mover.clone()];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    let Some(Decision::Hold(hold)) = out.decisions.iter().find(|d| d.index == 1).map(|d| &d.decision) else {
+        panic!("the mover holds: {:?}", out.decisions);
+    };
+    assert_eq!(hold.time_base_s, 1.0);
+    let (here, direction) = (mover.committed.position_at(1.0), (goal - from).normalize());
+    assert!((hold.trajectory.first().position - here).norm() < 1e-6);
+    // Braking at 70 % of the limit: v² / 2a further along its line, at rest there.
+    let stop_nu = 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2);
+    assert!(
+        (hold.trajectory.last().position - (here + direction * stop_nu)).norm() < 1e-4,
+        "{:?}",
+        hold.trajectory.last()
+    );
+    let flown = profile(&hold.trajectory, direction * 0.1);
+    assert!(p.settings().limits().admits(&flown), "{flown:?}");
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    // Hovering instead, the hold is that hover: no braking to do.
+    let hovering = agent("mover", mover.committed.position_at(1.0), goal, false);
+    let out = p.round(&[agents[0].clone(), hovering], 1.0, None).expect("round");
+    assert!(
+        matches!(&out.decisions[0].decision, Decision::Hold(m) if m.trajectory.is_stationary()),
+        "{:?}",
+        out.decisions
+    );
 }
 
 #[test]
@@ -344,6 +393,54 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let kept = view(&fleet);
     assert!(!kept.unconfirmed && fleet.dirty);
     assert_eq!((kept.following, &kept.committed), (Some(1), &plan));
+}
+
+/// A braking hold goes out with its rows (a hover's without), is what the fleet state
+/// commits the agent to, and is what a standby that hears the plan commits too.
+#[test]
+fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let own = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 10, 10.0).expect("line") };
+    let braking = TimedTrajectory {
+        time_base_s: 2.0,
+        trajectory: ntm_common::kinematics::brake_along(&own.remainder(2.0, 2.0), 0.035, 0.25).expect("moving"),
+    };
+    assert!(!braking.trajectory.is_stationary());
+    let fleet_flying = || {
+        let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
+        fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
+        fleet.on_intent(&keys.intent(&a), &intent_flying(1, &own, g, None), p, Instant::now()).expect("accepted");
+        fleet
+    };
+    let hold = |decision: Decision| ntm_coordinator::planner::RoundOutcome {
+        decisions: vec![AgentDecision {
+            index: 0,
+            decision,
+            candidate: braking.clone(),
+            verdict: GateVerdict::Conflicts,
+        }],
+        ..round_outcome(2.0)
+    };
+    let mut fleet = fleet_flying();
+    let agents = fleet.round_agents();
+    let plans = fleet.apply(1, &agents, &hold(Decision::Hold(braking.clone())));
+    assert_eq!(plans.len(), 1);
+    assert_eq!((plans[0].action, plans[0].valid), (wire::PlanAction::Hold, false));
+    assert_eq!(plans[0].trajectory, wire::to_rows(&braking.trajectory));
+    assert_eq!(fleet.round_agents()[0].committed, braking);
+    // A standby hears the plan: the same motion, from its rows.
+    let mut standby = fleet_flying();
+    standby.on_heard_plan(&plans[0], Instant::now());
+    assert_eq!(standby.round_agents()[0].committed, braking);
+    // A hover goes out without rows.
+    let hover = TimedTrajectory::hover(s, 2.0, 1.0);
+    let mut fleet = fleet_flying();
+    let plans = fleet.apply(1, &agents, &hold(Decision::Hold(hover.clone())));
+    assert!(plans[0].trajectory.is_empty());
+    assert_eq!(fleet.round_agents()[0].committed, hover);
 }
 
 fn round_outcome(t0_s: f64) -> ntm_coordinator::planner::RoundOutcome {

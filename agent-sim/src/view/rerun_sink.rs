@@ -172,8 +172,8 @@ impl ViewSink for RerunSink {
     }
 }
 
-/// A `follow` plan's colour; a `hold` or `keep_last` has no path (an empty strip
-/// clears the one shown before).
+/// A plan's colour: a `follow`'s path, a `hold`'s braking (a hold in place or a
+/// `keep_last` has no path: an empty strip clears the one shown before).
 fn plan_color(action: PlanAction) -> Color {
     match action {
         PlanAction::Follow => Color::from_rgb(0, 200, 120),

@@ -2,7 +2,7 @@
 //! arrives after it is refused (never flown), on the pad and in flight.
 
 use ntm_agent_sim::drone::{Airframe, Drone, Reaction};
-use ntm_common::kinematics::{profile, ramped_progress};
+use ntm_common::kinematics::{brake_along, profile, ramped_progress};
 use ntm_common::{Point, Trajectory, Vector};
 use ntm_wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
 
@@ -242,4 +242,40 @@ fn a_plan_within_the_limits_is_tracked_to_its_corner_cuts_and_one_over_them_is_c
     assert!(abrupt.saturated_s > 1.0, "{} s at the limit", abrupt.saturated_s);
     assert!(abrupt.max_tracking_error_nu > 10.0 * d.max_tracking_error_nu, "{}", abrupt.max_tracking_error_nu);
     assert_eq!(abrupt.mode, AgentMode::Arrived, "it still gets there, and stops");
+}
+
+/// A hold with rows is flown as a braking to rest along them, within the airframe's
+/// limits, and declared in the drone's intent; without rows, a drone in full flight told to
+/// hover where it is cannot stop there: it overshoots (what the rows are for).
+#[test]
+fn a_hold_with_rows_brakes_along_them_and_a_hold_in_place_overshoots() {
+    let held = |rows: bool| {
+        let mut d = drone();
+        let first = follow(1, 1.0, d.start);
+        d.on_plan(&first, 0.5);
+        fly(&mut d, 0.5, 4.5);
+        // At 5 s it flies at 0.16 nu/s (the plan's speed there).
+        let own =
+            ntm_common::TimedTrajectory { time_base_s: 1.0, trajectory: from_rows(&first.trajectory).expect("rows") };
+        let braking = brake_along(&own.remainder(5.0, 5.0), 0.1, 0.25).expect("moving");
+        let hold = Plan {
+            action: PlanAction::Hold,
+            valid: false,
+            trajectory: if rows { to_rows(&braking) } else { Vec::new() },
+            ..follow(2, 5.0, d.start)
+        };
+        assert_eq!(d.on_plan(&hold, 4.5), Reaction::IntentChanged);
+        fly(&mut d, 4.5, 15.0);
+        assert_eq!((d.mode, d.holds, d.plan_seq()), (AgentMode::Holding, 1, None));
+        (d, braking)
+    };
+    let (mut braked, braking) = held(true);
+    assert_eq!(braked.over_limit_plans, 0);
+    let cut = profile(&braking, Vector::new(0.16, 0.0, 0.0)).max_corner_cut_nu;
+    assert!(braked.max_tracking_error_nu <= cut + 2e-3, "{} nu off", braked.max_tracking_error_nu);
+    assert!((braked.position - braking.last().position).norm() < 1e-3 && braked.velocity.norm() < 1e-3);
+    let intent = braked.intent(15.0);
+    assert_eq!((intent.time_base_s, intent.trajectory), (5.0, to_rows(&braking)), "it declares the braking");
+    let (in_place, _) = held(false);
+    assert!(in_place.max_tracking_error_nu > 0.03, "{} nu past its hover", in_place.max_tracking_error_nu);
 }

@@ -197,7 +197,8 @@ impl WireMessage for AgentIntent {
 pub enum PlanAction {
     /// Fly `trajectory`: it passed the safety gate.
     Follow,
-    /// Hover in place: no safe plan was found this round.
+    /// Hover: no safe plan was found this round. Where the agent is (no rows), or, for an
+    /// agent flying a path of its own, once braked to rest along it (the rows).
     Hold,
     /// Keep flying the last valid plan (its `seq` in `keep_seq`): this round's failed the gate.
     KeepLast,
@@ -228,7 +229,9 @@ pub struct Plan {
     /// Mission-clock time (s) that `t_s = 0` in `trajectory` stands for.
     #[serde(deserialize_with = "lenient::number")]
     pub time_base_s: f64,
-    /// For `follow`: `[t_s, x, y, z]` rows; empty for `hold` and `keep_last`.
+    /// For `follow`: `[t_s, x, y, z]` rows. For `hold`: none (hover where the motion
+    /// flown puts you at `time_base_s`), or ≥ 2 rows (brake along them to rest at the last,
+    /// then hover there). Empty for `keep_last`.
     #[serde(deserialize_with = "lenient::rows")]
     pub trajectory: Vec<[f64; 4]>,
     /// The coordinator's term: it increases with every takeover (WIRE.md, *Failover*).
@@ -275,8 +278,9 @@ impl WireMessage for Plan {
             return inconsistent("keep_seq must be present exactly when action is keep_last");
         }
         match self.action {
-            PlanAction::Follow => check_rows("trajectory", &self.trajectory, 2, &limits.bounds),
-            PlanAction::Hold | PlanAction::KeepLast => check_len("trajectory", self.trajectory.len(), 0, 0),
+            PlanAction::Hold if self.trajectory.is_empty() => Ok(()),
+            PlanAction::Follow | PlanAction::Hold => check_rows("trajectory", &self.trajectory, 2, &limits.bounds),
+            PlanAction::KeepLast => check_len("trajectory", self.trajectory.len(), 0, 0),
         }
     }
 }

@@ -234,6 +234,22 @@ fn plans_must_be_consistent() {
         }),
         Err(RejectReason::WrongLength)
     );
+    // A hold with rows: a braking to rest, checked as a follow's rows are.
+    assert_eq!(check(&|p| (p.action, p.valid) = (PlanAction::Hold, false)), Ok(()));
+    assert_eq!(
+        check(&|p| {
+            (p.action, p.valid) = (PlanAction::Hold, false);
+            p.trajectory[1][1] = 9.0
+        }),
+        Err(RejectReason::OutOfBounds)
+    );
+    assert_eq!(
+        check(&|p| {
+            (p.action, p.valid, p.keep_seq) = (PlanAction::KeepLast, false, Some(8));
+        }),
+        Err(RejectReason::WrongLength),
+        "keep_last has no rows"
+    );
     assert_eq!(
         check(&|p| {
             hold(p);
