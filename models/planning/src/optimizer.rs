@@ -30,8 +30,9 @@
 //! term every step (and the input, before the first check) is followed by a projection of
 //! the movable agents onto the limits: `Δv_k` is linear in the waypoints, and for each
 //! corner over its bound the waypoints move by the least (in norm) that brings it back
-//! to the bound (a Kaczmarz step), corner after corner, sweep after sweep, until every
-//! corner keeps its bound or [`PROJECTION_SWEEPS`] have run. The ends stay fixed; the moves
+//! to the bound (a Kaczmarz step, over-relaxed: [`PROJECTION_RELAXATION`]), corner after
+//! corner, sweep after sweep, until every corner keeps its bound (within 1 % of it) or
+//! [`PROJECTION_SWEEPS`] have run. The ends stay fixed; the moves
 //! are of the order of the excess velocity change times a segment's duration (millimetres
 //! of a scene), and the checks that follow judge the result.
 //!
@@ -517,6 +518,20 @@ fn dv_coefficients(k: usize, h_s: &[f32]) -> impl Iterator<Item = (usize, f32)> 
 /// Most sweeps of the kinematic projection over an agent's corners.
 pub const PROJECTION_SWEEPS: usize = 200;
 
+/// Share of a corner's bound by which the projection lets it exceed the bound: the bound
+/// aims under the limit by the term's slack (20 %), so a corner at 1 % over its bound is
+/// still far within the limit the checks judge, and the last 1 % is where the sweeps'
+/// linear convergence spends most of them.
+pub const PROJECTION_TOLERANCE: f32 = 0.01;
+
+/// Over-relaxation of the projection's steps: each moves a corner over its bound by 1.8
+/// times the distance to it (into the bound), which takes a chain of coupled corners to
+/// its bounds in far fewer sweeps than a plain projection (measured on the coordinator's
+/// 64-drone take-off rounds: 5.7 sweeps a call, none at the cap, where plain steps to
+/// within 1e-7 nu/s took 86, 31 % of the calls at the cap of 200); in `(0, 2)`, where
+/// cyclic projections converge.
+pub const PROJECTION_RELAXATION: f32 = 1.8;
+
 /// The kinematic projection of one agent's waypoints `agent` (nu) on `times_s` (s),
 /// entering at `entry` (nu/s): Kaczmarz steps on the corners over their bounds, moving
 /// waypoints `first_moved` to the last but one (see the module doc).
@@ -534,14 +549,14 @@ fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], ent
             let v_in = if k > 0 { (agent[k] - agent[k - 1]) / h[k - 1] } else { entry };
             let dv = v_out - v_in;
             let excess = dv.norm() - bounds[k];
-            if excess <= 1e-7 {
+            if excess <= 1e-7f32.max(PROJECTION_TOLERANCE * bounds[k]) {
                 continue;
             }
             let norm_sq: f32 = dv_coefficients(k, &h).filter(|&(j, _)| movable(j)).map(|(_, c)| c * c).sum();
             if norm_sq == 0.0 {
                 continue;
             }
-            let e = dv * (excess / dv.norm() / norm_sq);
+            let e = dv * (PROJECTION_RELAXATION * excess / dv.norm() / norm_sq);
             for (j, c) in dv_coefficients(k, &h).filter(|&(j, _)| movable(j)) {
                 agent[j] -= e * c;
             }
