@@ -126,10 +126,6 @@ impl GridSdf {
         0.5 * 3.0f32.sqrt() * self.spacing_nu
     }
 
-    fn value(&self, i: usize, j: usize, k: usize) -> f32 {
-        self.values[i + self.dims[0] * (j + self.dims[1] * k)]
-    }
-
     /// The cell of `p` clamped into the region: its lower corner, the position inside it
     /// (`[0, 1]` per axis), and the clamped point.
     fn locate(&self, p: &Point) -> ([usize; 3], [f32; 3], Point) {
@@ -142,20 +138,33 @@ impl GridSdf {
         let mut u = [0f32; 3];
         for a in 0..3 {
             let s = (q[a] - self.origin[a]) / self.spacing_nu;
-            let c = (s.floor().max(0.0) as usize).min(self.dims[a] - 2);
+            // `as` truncates towards zero and saturates (NaN and below zero give 0): the
+            // floor of the clamped coordinate, without a call to `floorf`.
+            let c = (s as usize).min(self.dims[a] - 2);
             cell[a] = c;
             u[a] = (s - c as f32).clamp(0.0, 1.0);
         }
         (cell, u, q)
     }
 
-    /// The interpolant's two `x` faces (bilinear in `y, z`) of the cell at `cell`, `u`.
-    fn faces(&self, cell: [usize; 3], u: [f32; 3]) -> (f32, f32) {
+    /// The eight samples at the corners of the cell at `cell`, `[di][dj][dk]`, read once.
+    fn corners(&self, cell: [usize; 3]) -> [[[f32; 2]; 2]; 2] {
         let [i, j, k] = cell;
-        let c = |di: usize, dj: usize, dk: usize| self.value(i + di, j + dj, k + dk);
+        let row = |dj: usize, dk: usize| {
+            let at = i + self.dims[0] * (j + dj + self.dims[1] * (k + dk));
+            [self.values[at], self.values[at + 1]]
+        };
+        let (r00, r10, r01, r11) = (row(0, 0), row(1, 0), row(0, 1), row(1, 1));
+        let x = |di: usize| [[r00[di], r01[di]], [r10[di], r11[di]]];
+        [x(0), x(1)]
+    }
+
+    /// The interpolant's two `x` faces (bilinear in `y, z`) of a cell with samples `c`
+    /// ([`Self::corners`]), at `u`.
+    fn faces(c: &[[[f32; 2]; 2]; 2], u: [f32; 3]) -> (f32, f32) {
         let face = |di: usize| {
-            let y0 = lerp(c(di, 0, 0), c(di, 1, 0), u[1]);
-            let y1 = lerp(c(di, 0, 1), c(di, 1, 1), u[1]);
+            let y0 = lerp(c[di][0][0], c[di][1][0], u[1]);
+            let y1 = lerp(c[di][0][1], c[di][1][1], u[1]);
             lerp(y0, y1, u[2])
         };
         (face(0), face(1))
@@ -165,7 +174,7 @@ impl GridSdf {
     /// nearest point of the region plus the distance to it (still 1-Lipschitz).
     pub fn distance(&self, p: &Point) -> f32 {
         let (cell, u, q) = self.locate(p);
-        let (f0, f1) = self.faces(cell, u);
+        let (f0, f1) = Self::faces(&self.corners(cell), u);
         lerp(f0, f1, u[0]) + (p - q).norm()
     }
 
@@ -173,10 +182,10 @@ impl GridSdf {
     /// exact derivative of the interpolant (and of the extension outside the region).
     pub fn distance_and_gradient(&self, p: &Point) -> (f32, Vector) {
         let (cell, u, q) = self.locate(p);
-        let [i, j, k] = cell;
-        let c = |di: usize, dj: usize, dk: usize| self.value(i + di, j + dj, k + dk);
+        let cs = self.corners(cell);
+        let c = |di: usize, dj: usize, dk: usize| cs[di][dj][dk];
         // The two x faces, then along x; likewise for the gradient.
-        let (f0, f1) = self.faces(cell, u);
+        let (f0, f1) = Self::faces(&cs, u);
         let value = lerp(f0, f1, u[0]);
         let dx = (f1 - f0) / self.spacing_nu;
         let dy = {

@@ -97,3 +97,32 @@ fn refuses_bad_grids() {
     let empty = Bounds::new(Point::new(0.0, 0.0, 0.0), Point::new(0.0, 1.0, 1.0));
     assert!(matches!(GridSdf::build(&exact, &empty, 0.1), Err(GridError::Invalid { .. })));
 }
+
+/// The interpolant is the trilinear one of the samples (`x` fastest, then `y`, then `z`),
+/// to the bit: each `x` face bilinear in `y` then `z`, then along `x`.
+#[test]
+fn the_interpolant_is_the_trilinear_one_of_its_samples() {
+    let s = Scene::builtin("ice_forest").expect("scene");
+    let exact = ExactSdf::new(&s.mesh).expect("sdf");
+    let region = Bounds::new(Point::new(-0.6, -0.2, 0.0), Point::new(0.1, 0.5, 0.5));
+    let grid = GridSdf::build(&exact, &region, 0.03).expect("grid");
+    let ([nx, ny, nz], h, o, v) = (grid.dims(), grid.spacing_nu(), grid.region().min, grid.samples());
+    let at = |i: usize, j: usize, k: usize| v[i + nx * (j + ny * k)];
+    let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let mut points: Vec<Point> = (0..2000).map(|_| random_in(&grid.region(), &mut rng)).collect();
+    points.extend([grid.region().min, grid.region().max]);
+    for p in points {
+        let cell = |a: usize, n: usize| {
+            let s = (p[a] - o[a]) / h;
+            let c = (s.floor().max(0.0) as usize).min(n - 2);
+            (c, (s - c as f32).clamp(0.0, 1.0))
+        };
+        let ((i, ux), (j, uy), (k, uz)) = (cell(0, nx), cell(1, ny), cell(2, nz));
+        let face =
+            |i: usize| lerp(lerp(at(i, j, k), at(i, j + 1, k), uy), lerp(at(i, j, k + 1), at(i, j + 1, k + 1), uy), uz);
+        let want = lerp(face(i), face(i + 1), ux);
+        assert_eq!(grid.distance(&p), want, "{p:?}");
+        assert_eq!(grid.distance_and_gradient(&p).0, want, "{p:?}");
+    }
+}
