@@ -997,6 +997,70 @@ fn clusters_link_replanned_agents_and_carry_the_fixed_ones_near_them() {
     assert_eq!(clusters(&fleet, &replan, 0.15, PairSearch::AllPairs).len(), 1, "every pair links everything");
 }
 
+/// A group larger than the network plans goes through it in batches: parts of the agents
+/// it moves, split in space, each with its nearest other members as context; every agent
+/// it moves is taken from exactly one batch; a group that fits is one batch, as it is.
+#[test]
+fn a_group_beyond_the_models_agents_goes_through_the_network_in_nearest_batches() {
+    use ntm_common::Fleet;
+    use ntm_coordinator::batching::{NetworkBatch, network_batches};
+    // Ten agents hovering on a line 0.125 nu apart (index = place; distances exact in
+    // binary, so that ties are ties), and an eleventh, fixed, 1/64 nu beyond agent 9.
+    let at = |x: f32| TimedTrajectory::hover(Point::new(x, 0.0, 0.9), 0.0, 4.0).trajectory;
+    let mut trajectories: Vec<Trajectory> = (0..10).map(|i| at(-0.5 + 0.125 * i as f32)).collect();
+    trajectories.push(at(0.640625));
+    let fleet = Fleet { trajectories };
+    let mut targets = vec![true; 11];
+    targets[10] = false;
+    // Batches of 4: parts of at most 2 (halved at the median: 0-1, 2, 3-4, 5-6, 7, 8-9).
+    let got = network_batches(&fleet, &targets, 4);
+    let batch = |members: &[usize], takes: &[usize]| NetworkBatch {
+        members: members.to_vec(),
+        takes: members.iter().map(|m| takes.contains(m)).collect(),
+    };
+    assert_eq!(got.len(), 6, "{got:?}");
+    assert_eq!(got[0], batch(&[0, 1, 2, 3], &[0, 1]), "the two nearest others");
+    assert_eq!(got[1], batch(&[0, 1, 2, 3], &[2]), "1 and 3 at 0.125 nu, then 0 before 4 (a tie, by index)");
+    assert_eq!(got[5], batch(&[7, 8, 9, 10], &[8, 9]), "the fixed agent at 1/64 nu before 7 at 0.125");
+    let mut taken = vec![0; 11];
+    for b in &got {
+        assert!(b.members.len() <= 4 && b.members.windows(2).all(|w| w[0] < w[1]), "{b:?}");
+        for (&m, &t) in b.members.iter().zip(&b.takes) {
+            taken[m] += usize::from(t);
+        }
+    }
+    assert_eq!(taken, [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0], "every target once, the fixed agent never");
+    // A group that fits: one batch of every member, in order.
+    assert_eq!(
+        network_batches(&fleet, &targets, 11),
+        vec![batch(&(0..11).collect::<Vec<_>>(), &(0..10).collect::<Vec<_>>())]
+    );
+    // Nothing to move: no batch.
+    assert_eq!(network_batches(&fleet, &[false; 11], 4), Vec::new());
+}
+
+/// A round's cluster larger than the model's `n_max` still goes through the network (in
+/// batches): 80 airborne drones 0.12 nu apart, one cluster, all moving the same way over
+/// the roofs; what they are told to follow is safe, and most are.
+#[test]
+fn a_cluster_beyond_the_models_agents_is_planned_with_the_network() {
+    let p = planner();
+    let n_max = p.model_n_max().expect("a model");
+    let agents: Vec<RoundAgent> = (0..80)
+        .map(|k| {
+            let start = Point::new(-0.54 + 0.12 * (k % 10) as f32, -0.42 + 0.12 * (k / 10) as f32, 0.9);
+            agent(&format!("d{k:02}"), start, start + Vector::new(0.3, 0.0, 0.0), false)
+        })
+        .collect();
+    assert!(agents.len() > n_max, "beyond the bundled model's n_max");
+    let outcome = p.round(&agents, 1.0, None).expect("round");
+    assert!(outcome.used_network, "the network ran on the cluster");
+    assert!(outcome.network_s > 0.0);
+    assert_follows_are_safe(p, &agents, 1.0, &outcome.decisions);
+    let follows = outcome.decisions.iter().filter(|d| matches!(d.decision, Decision::Follow(_))).count();
+    assert!(follows >= agents.len() / 2, "{follows} of {} follow", agents.len());
+}
+
 /// A cluster is planned as if the rest of the fleet were not there: two head-on pairs far
 /// apart give each pair the same plans, to the bit, as that pair alone.
 #[test]
