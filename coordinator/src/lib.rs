@@ -5,8 +5,6 @@
 //! # Layout
 //! - [`planner`]: one planning round without the network (truths, proposals, NTM,
 //!   optimizer, gate, hold / keep-last decisions) and the one-shot plan service.
-//! - [`batching`]: which agents the network sees at once when a group of a round is
-//!   larger than the model plans.
 //! - [`fleet`]: membership by liveliness, intent validation (rejections with reasons),
 //!   what each agent is committed to fly, plan sequence numbers, the mission clock.
 //! - [`run`]: the network loop: declares the subscribers, the queryable and the
@@ -22,7 +20,6 @@
 //!
 //! The binary (`src/main.rs`) opens the session and calls [`run`].
 
-pub mod batching;
 pub mod cli;
 pub mod fleet;
 pub mod planner;

@@ -14,8 +14,7 @@
 //!    agents' truths sampled on the grid.
 //! 4. Per cluster ([`Grouping`]: replanned agents whose proposals come within reach of
 //!    each other, with the fixed agents near them), the clusters in parallel: NTM
-//!    de-conflict (Alg. 1, the proposals in place of lines; a cluster larger than the
-//!    model's `n_max` in batches, [`network_batches`]), then the optimizer (Alg. 2,
+//!    de-conflict (Alg. 1, the proposals in place of lines), then the optimizer (Alg. 2,
 //!    with the drones' kinematic limits as a term) moving only the cluster's replanned
 //!    agents (`refine_steps`, or `fallback_steps` when an A* proposal is in the cluster).
 //!    A quiet part of the fleet costs nothing here.
@@ -40,7 +39,6 @@
 
 use std::time::Instant;
 
-use crate::batching::network_batches;
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{
@@ -254,8 +252,7 @@ pub struct RoundOutcome {
     pub ecr_after: f64,
     /// Inter-agent collision rate after the round.
     pub icr_after: f64,
-    /// Whether the network ran (false without a model, or with no replanned agent it may
-    /// move: every one has an A* proposal).
+    /// Whether the network ran (false without a model or above its agent limit).
     pub used_network: bool,
     /// Optimizer steps taken.
     pub steps: usize,
@@ -401,12 +398,6 @@ impl Planner {
     /// The distances every plan keeps (the settings' thresholds plus the tracking margin).
     pub fn gate_thresholds(&self) -> &Thresholds {
         &self.gate
-    }
-
-    /// The most agents the loaded model plans at once (its `n_max`; `None` without a
-    /// model): larger clusters go through it in batches ([`network_batches`]).
-    pub fn model_n_max(&self) -> Option<usize> {
-        Some(self.ntm.as_ref()?.meta().n_max)
     }
 
     /// Which planner runs.
@@ -573,9 +564,8 @@ impl Planner {
     }
 
     /// Step 4 for the agents `members` (indices into the round, ascending): the network on
-    /// them (when a model is loaded; in batches of at most its `n_max`, [`network_batches`],
-    /// when they are more), its output in place of the replanned agents' line proposals,
-    /// then the optimizer moving only the
+    /// them (when a model is loaded and they are within its agent limit), its output in
+    /// place of the replanned agents' line proposals, then the optimizer moving only the
     /// replanned ones (`refine_steps`, or `fallback_steps` when one has an A* proposal),
     /// each from its entry velocity (`entries`, per agent of the round).
     fn refine_group(
@@ -591,29 +581,16 @@ impl Planner {
         let escalated: Vec<bool> = members.iter().map(|&i| proposals.escalated[i]).collect();
         let mut input = fleet.clone();
         let (mut network_s, mut used_network) = (0.0, false);
-        if let Some(ntm) = &self.ntm {
-            // The network moves the replanned agents that have no A* proposal, in batches
-            // of at most its n_max when the group is larger.
+        if let Some(ntm) = self.ntm.as_ref().filter(|m| members.len() <= m.meta().n_max) {
             let t = Instant::now();
-            let targets: Vec<bool> = movable.iter().zip(&escalated).map(|(&m, &e)| m && !e).collect();
-            let batches = network_batches(&fleet, &targets, ntm.meta().n_max);
-            let outputs: Vec<Result<Fleet, ntm_network::NtmError>> = batches
-                .par_iter()
-                .map(|b| {
-                    ntm.coordinate(&Fleet {
-                        trajectories: b.members.iter().map(|&k| fleet.trajectories[k].clone()).collect(),
-                    })
-                })
-                .collect();
+            let raw = ntm.coordinate(&fleet)?;
             network_s = t.elapsed().as_secs_f64();
-            used_network = !batches.is_empty();
-            for (b, raw) in batches.iter().zip(outputs) {
-                for ((&k, &takes), trajectory) in b.members.iter().zip(&b.takes).zip(raw?.trajectories) {
-                    if takes {
-                        // The first segment stays the proposal's: it continues the agent's
-                        // velocity, which the network does not know.
-                        input.trajectories[k] = with_second_row_of(trajectory, &fleet.trajectories[k])?;
-                    }
+            used_network = true;
+            for (k, trajectory) in raw.trajectories.into_iter().enumerate() {
+                if movable[k] && !escalated[k] {
+                    // The first segment stays the proposal's: it continues the agent's
+                    // velocity, which the network does not know.
+                    input.trajectories[k] = with_second_row_of(trajectory, &fleet.trajectories[k])?;
                 }
             }
         }
