@@ -196,16 +196,55 @@ impl FleetCheck {
 
 /// Runs the environment and inter-agent checks on every agent of `fleet`.
 pub fn check_fleet(fleet: &Fleet, sdf: &ExactSdf, bounds: &Bounds, th: &Thresholds, mode: CheckMode) -> FleetCheck {
-    let t = &fleet.trajectories;
-    let env = t.iter().map(|tr| env_collides(tr, sdf, bounds, th.safety_distance_nu, mode)).collect();
+    check_fleet_of(fleet, &vec![true; fleet.len()], sdf, bounds, th, mode)
+}
+
+/// [`check_fleet`] for the agents whose `checked` flag is set (one flag per agent): their
+/// environment checks, and every pair with at least one of them. The others are only
+/// obstacles: their own environment is not checked (reported as no collision) and pairs
+/// of two of them are not looked at — what a refinement that moves only the checked
+/// agents can change. Flags beyond the fleet are ignored, missing ones read as unset.
+pub fn check_fleet_of(
+    fleet: &Fleet,
+    checked: &[bool],
+    sdf: &ExactSdf,
+    bounds: &Bounds,
+    th: &Thresholds,
+    mode: CheckMode,
+) -> FleetCheck {
     let slack_s = match mode {
         CheckMode::Waypoints => th.inter_time_s,
         CheckMode::Continuous => 0.0,
     };
-    let agents: Vec<[&Trajectory; 1]> = t.iter().map(|tr| [tr]).collect();
+    let agents: Vec<[&Trajectory; 1]> = fleet.trajectories.iter().map(|tr| [tr]).collect();
+    let candidates = crate::broad_phase::agent_pairs(&agents, th.inter_distance_nu, slack_s);
+    check_fleet_among(fleet, checked, &candidates, sdf, bounds, th, mode)
+}
+
+/// [`check_fleet_of`] with the pairs to look at given: `candidates` (`(i, k)`, `i < k`,
+/// ascending) must hold every pair of the fleet that comes closer than the inter-agent
+/// distance (a broad phase the caller has already run, e.g. on a common time grid); the
+/// result is then [`check_fleet_of`]'s. Pairs outside the fleet are ignored.
+pub fn check_fleet_among(
+    fleet: &Fleet,
+    checked: &[bool],
+    candidates: &[(usize, usize)],
+    sdf: &ExactSdf,
+    bounds: &Bounds,
+    th: &Thresholds,
+    mode: CheckMode,
+) -> FleetCheck {
+    let t = &fleet.trajectories;
+    let is_checked = |i: usize| checked.get(i).copied().unwrap_or(false);
+    let env = t
+        .iter()
+        .enumerate()
+        .map(|(i, tr)| is_checked(i) && env_collides(tr, sdf, bounds, th.safety_distance_nu, mode))
+        .collect();
     let mut inter = vec![false; t.len()];
     let mut pairs = Vec::new();
-    for (i, k) in crate::broad_phase::agent_pairs(&agents, th.inter_distance_nu, slack_s) {
+    let wanted = |&&(i, k): &&(usize, usize)| i < k && k < t.len() && (is_checked(i) || is_checked(k));
+    for &(i, k) in candidates.iter().filter(wanted) {
         if pair_collides(&t[i], &t[k], th, mode) {
             inter[i] = true;
             inter[k] = true;

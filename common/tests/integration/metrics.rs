@@ -1,5 +1,5 @@
 use ntm_common::metrics::{
-    CheckMode, Thresholds, check_fleet, closest_approach_nu, evaluate, pair_collides, segment_collides,
+    CheckMode, Thresholds, check_fleet, check_fleet_of, closest_approach_nu, evaluate, pair_collides, segment_collides,
 };
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory};
 
@@ -61,6 +61,33 @@ fn a_segment_through_a_thin_wall_is_caught_only_by_the_continuous_check() {
     assert_eq!(waypoints.env, vec![false, false]);
     assert_eq!(continuous.env, vec![true, false]);
     assert!(!continuous.valid(0) && continuous.valid(1) && !continuous.all_valid());
+}
+
+#[test]
+fn a_fleet_checked_for_some_agents_checks_only_what_involves_them() {
+    let sdf = ExactSdf::new(&wall()).expect("wall");
+    // Agent 0 crosses the wall; agents 1 and 2 cross each other; agent 3 flies clear.
+    let fleet = Fleet {
+        trajectories: vec![
+            t(&[[0.0, -0.3, 0.0, 0.2], [1.0, 0.3, 0.0, 0.2]]),
+            t(&[[0.0, -0.5, 0.7, 0.8], [1.0, 0.5, 0.7, 0.8]]),
+            t(&[[0.0, 0.0, 0.45, 0.8], [1.0, 0.0, 0.95, 0.8]]),
+            t(&[[0.0, 0.5, -0.8, 0.8], [1.0, 0.6, -0.8, 0.8]]),
+        ],
+    };
+    let (th, mode) = (Thresholds::default(), CheckMode::Continuous);
+    let all = check_fleet(&fleet, &sdf, &volume(), &th, mode);
+    assert_eq!((all.env.clone(), all.pairs.clone()), (vec![true, false, false, false], vec![(1, 2)]));
+    assert_eq!(check_fleet_of(&fleet, &[true; 4], &sdf, &volume(), &th, mode), all);
+    // Agent 3 alone: the wall and the crossing are not its business.
+    let clear = check_fleet_of(&fleet, &[false, false, false, true], &sdf, &volume(), &th, mode);
+    assert!(clear.all_valid(), "{clear:?}");
+    // Agent 2: its pair with agent 1 counts (for both), agent 0's wall does not.
+    let crossing = check_fleet_of(&fleet, &[false, false, true, false], &sdf, &volume(), &th, mode);
+    assert_eq!(
+        (crossing.env, crossing.inter, crossing.pairs),
+        (vec![false; 4], vec![false, true, true, false], vec![(1, 2)])
+    );
 }
 
 #[test]

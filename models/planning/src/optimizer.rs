@@ -51,7 +51,7 @@
 use ntm_common::broad_phase::PairSearch;
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{Limits, corner_half_widths_s, corners, profile};
-use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet};
+use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, check_fleet_among, check_fleet_of};
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory, Vector, Waypoint};
 use rayon::prelude::*;
 
@@ -203,7 +203,10 @@ impl OptimizerConfig {
 pub struct Refined {
     /// The refined fleet (the input's times, endpoints fixed).
     pub fleet: Fleet,
-    /// The continuous checks of the result: per agent, the safety gate.
+    /// The continuous checks of the result: per agent, the safety gate. Of a refinement
+    /// that moves only some agents, the checks those can change: each movable agent's
+    /// environment and every pair with a movable agent (see
+    /// [`ntm_common::metrics::check_fleet_of`]); a fixed agent counts only as an obstacle.
     pub check: FleetCheck,
     /// Gradient steps taken.
     pub steps: usize,
@@ -258,6 +261,12 @@ impl<'a> Optimizer<'a> {
     /// [`Self::refine`] moving only the agents whose `movable` flag is set; the others are
     /// constraints (the coordinator keeps agents that already fly safe plans fixed).
     /// `movable` has one flag per agent.
+    ///
+    /// # Performance
+    /// The work follows the movable agents: the fixed agents' own terms and the pairs of
+    /// two fixed agents are constant and never computed, and the checks look only at what
+    /// the movable agents can change ([`Refined::check`]); so stopping early does not wait
+    /// on a fixed agent the steps cannot move.
     pub fn refine_some(&self, fleet: &Fleet, movable: &[bool], max_steps: usize) -> Result<Refined, OptimizerError> {
         self.refine_until(fleet, movable, max_steps, None)
     }
@@ -301,11 +310,12 @@ impl<'a> Optimizer<'a> {
         let mut check = None;
         self.project(&mut p, movable, &times, entry_nu_per_s);
         while steps < max_steps && deadline.is_none_or(|d| std::time::Instant::now() < d) {
-            let lg = self.loss_and_gradient(&p, &times, entry_nu_per_s);
+            let close = self.close_segments(&p, movable);
+            let lg = self.terms(&p, &times, entry_nu_per_s, movable, close.as_deref());
             let due = lg.active == 0 || (self.cfg.check_every > 0 && steps % self.cfg.check_every == 0);
             if due && steps >= self.cfg.min_steps {
                 let candidate = to_fleet(&p, &times)?;
-                let c = self.check(&candidate);
+                let c = self.check_movable(&candidate, movable, close.as_deref());
                 if c.all_valid() && self.flyable(&candidate, movable, entry_nu_per_s) {
                     check = Some(c);
                     break;
@@ -326,13 +336,45 @@ impl<'a> Optimizer<'a> {
             self.project(&mut p, movable, &times, entry_nu_per_s);
         }
         let fleet = to_fleet(&p, &times)?;
-        let check = check.unwrap_or_else(|| self.check(&fleet));
+        let check =
+            check.unwrap_or_else(|| self.check_movable(&fleet, movable, self.close_segments(&p, movable).as_deref()));
         Ok(Refined { fleet, check, steps })
     }
 
     /// [`Self::refine`] on many fleets, in parallel; results in input order.
     pub fn refine_batch(&self, fleets: &[Fleet], max_steps: usize) -> Vec<Result<Refined, OptimizerError>> {
         fleets.par_iter().map(|f| self.refine(f, max_steps)).collect()
+    }
+
+    /// The checks a refinement moving the `movable` agents of `fleet` can change (see
+    /// [`Refined::check`]), its pairs from `close` ([`Self::close_segments`] at the same
+    /// positions) when there is one, else from the checks' own broad phase.
+    fn check_movable(&self, fleet: &Fleet, movable: &[bool], close: Option<&[(usize, usize, usize)]>) -> FleetCheck {
+        let (sdf, bounds, th, mode) = (self.exact, &self.bounds, &self.cfg.thresholds, CheckMode::Continuous);
+        match close {
+            Some(close) => {
+                let mut pairs: Vec<(usize, usize)> = close.iter().map(|&(i, k, _)| (i, k)).collect();
+                pairs.dedup();
+                check_fleet_among(fleet, movable, &pairs, sdf, bounds, th, mode)
+            }
+            None => check_fleet_of(fleet, movable, sdf, bounds, th, mode),
+        }
+    }
+
+    /// With the broad phase ([`PairSearch::BroadPhase`]): the `(agent, other agent,
+    /// segment)` triples, ascending, of the pairs with a `movable` agent whose segments on
+    /// the common time grid come within reach of the inter-agent term (and of the
+    /// inter-agent check: the larger of the two distances). They hold every pair the term
+    /// adds to and every pair closer than the check's distance, so the checks of the same
+    /// positions can look at these pairs alone. `None` for [`PairSearch::AllPairs`].
+    fn close_segments(&self, p: &[Vec<Vector>], movable: &[bool]) -> Option<Vec<(usize, usize, usize)>> {
+        let th = &self.cfg.thresholds;
+        let reach_nu = (th.inter_distance_nu + self.cfg.inter_margin_nu).max(th.inter_distance_nu);
+        let is_movable = |i: usize| movable.get(i).copied().unwrap_or(false);
+        match self.cfg.pairs {
+            PairSearch::BroadPhase => Some(close_segments(p, reach_nu, is_movable)),
+            PairSearch::AllPairs => None,
+        }
     }
 
     /// The first waypoint a step moves: 1, or 2 with the kinematic term (the first segment
@@ -361,16 +403,49 @@ impl<'a> Optimizer<'a> {
     /// times `times_s` (s, shared by every agent), agent `i` entering at
     /// `entry_nu_per_s[i]` (nu/s; only the kinematic term reads the times and velocities).
     pub fn loss_and_gradient(&self, p: &[Vec<Vector>], times_s: &[f32], entry_nu_per_s: &[Vector]) -> LossAndGradient {
+        self.loss_and_gradient_of(p, times_s, entry_nu_per_s, &vec![true; p.len()])
+    }
+
+    /// [`Self::loss_and_gradient`] of the terms that depend on the agents whose `movable`
+    /// flag is set (one flag per agent): a movable agent's own terms and every pair with
+    /// a movable agent. The rest of `J` is constant while only those agents move, so it
+    /// is left out of the loss and of `active`, and the fixed agents' gradient rows are
+    /// zero; the movable agents' rows are those of the whole `J`, to the bit.
+    pub fn loss_and_gradient_of(
+        &self,
+        p: &[Vec<Vector>],
+        times_s: &[f32],
+        entry_nu_per_s: &[Vector],
+        movable: &[bool],
+    ) -> LossAndGradient {
+        self.terms(p, times_s, entry_nu_per_s, movable, self.close_segments(p, movable).as_deref())
+    }
+
+    /// [`Self::loss_and_gradient_of`] with the pairs' segments `close` from
+    /// [`Self::close_segments`] at `p` (every pair and segment when `None`).
+    fn terms(
+        &self,
+        p: &[Vec<Vector>],
+        times_s: &[f32],
+        entry_nu_per_s: &[Vector],
+        movable: &[bool],
+        close: Option<&[(usize, usize, usize)]>,
+    ) -> LossAndGradient {
+        let is_movable = |i: usize| movable.get(i).copied().unwrap_or(false);
         let cfg = &self.cfg;
         let w = cfg.weights;
         let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
         let inter_target = cfg.thresholds.inter_distance_nu + cfg.inter_margin_nu;
         let inner = self.bounds.shrunk(cfg.thresholds.safety_distance_nu);
         let k = cfg.samples_per_segment.max(1);
-        // The terms of one agent alone: (loss, active constraints, its gradient row).
-        let alone = |(agent, entry): (&Vec<Vector>, &Vector)| -> (f32, usize, Vec<Vector>) {
+        // The terms of one agent alone: (loss, active constraints, its gradient row);
+        // nothing for a fixed agent.
+        let alone = |(i, (agent, entry)): (usize, (&Vec<Vector>, &Vector))| -> (f32, usize, Vec<Vector>) {
             let (mut loss, mut active) = (0.0f32, 0usize);
             let mut grad = vec![Vector::zeros(); agent.len()];
+            if !is_movable(i) {
+                return (loss, active, grad);
+            }
             if let Some(kin) = &cfg.kinematics {
                 let (l, a) = kinematic_term(kin, agent, times_s, *entry, &mut grad);
                 loss += l;
@@ -415,9 +490,9 @@ impl<'a> Optimizer<'a> {
         // Each agent's row depends on that agent alone, so computing rows in parallel gives
         // the same gradient to the bit (only the summed loss may round differently).
         let rows: Vec<(f32, usize, Vec<Vector>)> = if p.len() >= PARALLEL_AGENTS {
-            p.par_iter().zip(entry_nu_per_s).map(alone).collect()
+            p.par_iter().zip(entry_nu_per_s).enumerate().map(alone).collect()
         } else {
-            p.iter().zip(entry_nu_per_s).map(alone).collect()
+            p.iter().zip(entry_nu_per_s).enumerate().map(alone).collect()
         };
         let (mut loss, mut active) = (0.0f32, 0usize);
         let mut grad: Positions = Vec::with_capacity(p.len());
@@ -426,10 +501,14 @@ impl<'a> Optimizer<'a> {
             active += a;
             grad.push(g);
         }
-        // Inter-agent: closest approach on every common interval. The broad phase gives
-        // the pairs whose segments come within reach of each other there (the others add
-        // nothing), in the order of the all-pairs loop, so both sum alike.
+        // Inter-agent: closest approach on every common interval of a pair with a movable
+        // agent. The broad phase gives the pairs whose segments come within reach of each
+        // other there (the others add nothing), in the order of the all-pairs loop, so
+        // both sum alike.
         let mut pair_term = |i: usize, kk: usize, j: usize| {
+            if !is_movable(i) && !is_movable(kk) {
+                return;
+            }
             let r0 = p[i][j] - p[kk][j];
             let r1 = p[i][j + 1] - p[kk][j + 1];
             let dr = r1 - r0;
@@ -447,18 +526,22 @@ impl<'a> Optimizer<'a> {
             // motion, the direction that opens a miss distance.
             let dir = if d > 1e-7 { r / d } else { miss_direction(&dr) };
             let g = dir * (-2.0 * w.inter * psi);
-            grad[i][j] += g * (1.0 - u);
-            grad[i][j + 1] += g * u;
-            grad[kk][j] -= g * (1.0 - u);
-            grad[kk][j + 1] -= g * u;
+            if is_movable(i) {
+                grad[i][j] += g * (1.0 - u);
+                grad[i][j + 1] += g * u;
+            }
+            if is_movable(kk) {
+                grad[kk][j] -= g * (1.0 - u);
+                grad[kk][j + 1] -= g * u;
+            }
         };
-        match cfg.pairs {
-            PairSearch::BroadPhase => {
-                for (i, kk, j) in close_segments(p, inter_target) {
+        match close {
+            Some(close) => {
+                for &(i, kk, j) in close {
                     pair_term(i, kk, j);
                 }
             }
-            PairSearch::AllPairs => {
+            None => {
                 for i in 0..p.len() {
                     for kk in i + 1..p.len() {
                         for j in 0..p[i].len() - 1 {
@@ -569,9 +652,10 @@ fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], ent
 }
 
 /// The `(agent, other agent, segment)` triples, ascending, whose segments (waypoints `j`
-/// to `j + 1` of a common time grid) come within `reach_nu` of each other: each segment's
-/// box grown by half the reach, the overlapping pairs by the broad phase.
-fn close_segments(p: &[Vec<Vector>], reach_nu: f32) -> Vec<(usize, usize, usize)> {
+/// to `j + 1` of a common time grid) come within `reach_nu` of each other, of the pairs
+/// with at least one agent that `wanted`: each segment's box grown by half the reach, the
+/// overlapping pairs by the broad phase.
+fn close_segments(p: &[Vec<Vector>], reach_nu: f32, wanted: impl Fn(usize) -> bool) -> Vec<(usize, usize, usize)> {
     let segments = p.first().map_or(0, |a| a.len().saturating_sub(1));
     let mut close = Vec::new();
     for j in 0..segments {
@@ -579,7 +663,8 @@ fn close_segments(p: &[Vec<Vector>], reach_nu: f32) -> Vec<(usize, usize, usize)
             .iter()
             .map(|a| ntm_common::broad_phase::box_of([Point::from(a[j]), Point::from(a[j + 1])], reach_nu / 2.0))
             .collect();
-        close.extend(ntm_common::broad_phase::overlapping_pairs(&boxes).into_iter().map(|(i, k)| (i, k, j)));
+        let pairs = ntm_common::broad_phase::overlapping_pairs(&boxes).into_iter();
+        close.extend(pairs.filter(|&(i, k)| wanted(i) || wanted(k)).map(|(i, k)| (i, k, j)));
     }
     close.sort_unstable();
     close

@@ -1,5 +1,6 @@
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{Limits, profile};
+use ntm_common::metrics::{CheckMode, check_fleet_of};
 use ntm_common::{ExactSdf, Fleet, Point, Scene, Trajectory, Vector};
 use ntm_planning::optimizer::{KinematicTerm, Optimizer, OptimizerConfig, OptimizerError};
 
@@ -155,6 +156,7 @@ fn refinement_separates_crossing_agents_and_clears_obstacles() {
     assert!(!before.all_valid() && before.inter[0] && before.inter[1] && before.env[2], "{before:?}");
     let out = opt.refine(&fleet, 1500).expect("refine");
     assert!(out.check.all_valid(), "after {} steps: {:?}", out.steps, out.check);
+    assert_eq!(out.check, opt.check(&out.fleet), "the refinement's own checks are the gate's");
     for (a, b) in fleet.trajectories.iter().zip(&out.fleet.trajectories) {
         assert_eq!(a.first(), b.first(), "the first waypoint is fixed");
         assert_eq!(a.last(), b.last(), "the goal is fixed");
@@ -180,4 +182,66 @@ fn zero_steps_is_the_safety_gate_alone_and_bad_fleets_are_refused() {
         trajectories: vec![fleet.trajectories[0].clone(), fleet.trajectories[1].resampled(16).expect("resample")],
     };
     assert_eq!(opt.refine(&uneven, 10).err(), Some(OptimizerError::TimeGridsDiffer { agent: 1 }));
+}
+
+/// Above the roofs agent 0 (movable) meets agent 1 (fixed) head-on; low down agents 2 and
+/// 3 (fixed) fly through buildings and into each other: constraints no step of agent 0's
+/// can change.
+fn one_movable_among_broken_fixed_agents() -> (Fleet, [bool; 4]) {
+    let fleet = Fleet {
+        trajectories: vec![
+            line([-0.5, 0.0, 0.9], [0.5, 0.0, 0.9]),
+            line([0.5, 0.0, 0.9], [-0.5, 0.0, 0.9]),
+            line([-0.95, -0.594, 0.06], [0.95, -0.594, 0.06]),
+            line([0.95, -0.594, 0.06], [-0.95, -0.594, 0.06]),
+        ],
+    };
+    (fleet, [true, false, false, false])
+}
+
+#[test]
+fn the_movable_agents_terms_give_the_whole_losss_rows_and_nothing_else() {
+    let w = world();
+    let opt = Optimizer::new(&w.grid, &w.exact, w.scene.bounds, OptimizerConfig::default());
+    let (fleet, movable) = one_movable_among_broken_fixed_agents();
+    let (p, t) = (positions(&fleet.trajectories), times(&fleet.trajectories[0]));
+    let entry = [Vector::zeros(); 4];
+    let whole = opt.loss_and_gradient(&p, &t, &entry);
+    let some = opt.loss_and_gradient_of(&p, &t, &entry, &movable);
+    assert_eq!(some.gradient[0], whole.gradient[0], "the movable row, to the bit");
+    assert!(whole.gradient[1..].iter().all(|row| row.iter().any(|g| g.norm() > 0.0)), "the fixture's fixed rows");
+    assert!(some.gradient[1..].iter().flatten().all(|g| *g == Vector::zeros()), "fixed rows are zero");
+    assert!(0 < some.active && some.active < whole.active, "{} of {}", some.active, whole.active);
+    // What is left out does not depend on the movable agent: moving it changes both losses alike.
+    let mut moved = p.clone();
+    for q in &mut moved[0][1..31] {
+        q.y += 0.03;
+    }
+    let (whole_moved, some_moved) =
+        (opt.loss_and_gradient(&moved, &t, &entry), opt.loss_and_gradient_of(&moved, &t, &entry, &movable));
+    let left_out = |w: f32, s: f32| w - s;
+    let (before, after) = (left_out(whole.loss, some.loss), left_out(whole_moved.loss, some_moved.loss));
+    assert!(before > 0.0 && (before - after).abs() <= 1e-4 * before, "{before} vs {after}");
+    assert!(some_moved.loss != some.loss, "the fixture's move changes the movable terms");
+}
+
+#[test]
+fn fixed_agents_the_steps_cannot_move_do_not_keep_a_refinement_going() {
+    let w = world();
+    let opt = Optimizer::new(&w.grid, &w.exact, w.scene.bounds, OptimizerConfig::refinement(Default::default()));
+    let (fleet, movable) = one_movable_among_broken_fixed_agents();
+    let out = opt.refine_some(&fleet, &movable, 1500).expect("refine");
+    assert!(out.steps < 1500 && out.check.all_valid(), "after {} steps: {:?}", out.steps, out.check);
+    assert_eq!(out.fleet.trajectories[1..], fleet.trajectories[1..], "fixed agents stay");
+    let th = OptimizerConfig::refinement(Default::default()).thresholds;
+    let own = check_fleet_of(&out.fleet, &movable, &w.exact, &w.scene.bounds, &th, CheckMode::Continuous);
+    assert_eq!(out.check, own, "the refinement's checks are those of its movable agents");
+    // Stopped at 0 steps, the same checks find agent 0's meeting with agent 1 (and only it).
+    let gate = opt.refine_some(&fleet, &movable, 0).expect("gate");
+    let own = check_fleet_of(&fleet, &movable, &w.exact, &w.scene.bounds, &th, CheckMode::Continuous);
+    assert_eq!((gate.check.pairs.clone(), gate.check), (vec![(0, 1)], own));
+    // The whole fleet's check still finds what the fixed agents do, and only that.
+    let whole = opt.check(&out.fleet);
+    assert!(whole.valid(0) && whole.valid(1) && whole.env[2] && whole.env[3], "{whole:?}");
+    assert_eq!(whole.pairs, vec![(2, 3)]);
 }
