@@ -50,18 +50,58 @@ fn all_pairs(ids: &[usize]) -> Vec<(usize, usize)> {
 /// The pairs `(i, k)`, `i < k`, whose boxes overlap (closed boxes: touching counts), in
 /// ascending order. `None` is a box that overlaps nothing (an agent absent from a window).
 pub fn overlapping_pairs(boxes: &[Option<Bounds>]) -> Vec<(usize, usize)> {
-    let mut order: Vec<(usize, Bounds)> = boxes.iter().enumerate().filter_map(|(i, b)| Some((i, (*b)?))).collect();
-    order.sort_by(|(_, a), (_, b)| a.min.x.total_cmp(&b.min.x));
-    let mut pairs = Vec::new();
-    for (n, (i, bi)) in order.iter().enumerate() {
-        for (k, bk) in order[n + 1..].iter().take_while(|(_, bk)| bk.min.x <= bi.max.x) {
-            if (1..3).all(|a| bi.min[a] <= bk.max[a] && bk.min[a] <= bi.max[a]) {
-                pairs.push((*i.min(k), *i.max(k)));
-            }
-        }
-    }
+    let sorted = SortedBoxes::new(boxes.iter().enumerate().filter_map(|(i, b)| Some((i, (*b)?))));
+    let mut pairs: Vec<(usize, usize)> = sorted.pairs_within().map(|(i, k)| (i.min(k), i.max(k))).collect();
     pairs.sort_unstable();
     pairs
+}
+
+/// Boxes with ids, sorted along `x` for sweep and prune: built once for boxes that stay
+/// (agents that do not move), then swept against others as often as those change.
+#[derive(Clone, Debug, Default)]
+pub struct SortedBoxes {
+    /// `(id, box)`, ascending by the box's `min.x`.
+    order: Vec<(usize, Bounds)>,
+}
+
+impl SortedBoxes {
+    /// `boxes` (`(id, box)`) sorted.
+    pub fn new(boxes: impl IntoIterator<Item = (usize, Bounds)>) -> Self {
+        let mut order: Vec<(usize, Bounds)> = boxes.into_iter().collect();
+        order.sort_by(|(_, a), (_, b)| a.min.x.total_cmp(&b.min.x));
+        Self { order }
+    }
+
+    /// The pairs of ids of two of these boxes that overlap, each once, in no set order.
+    pub fn pairs_within(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.order.iter().enumerate().flat_map(move |(n, (i, bi))| {
+            let later = self.order[n + 1..].iter().take_while(|(_, bk)| bk.min.x <= bi.max.x);
+            later.filter(|(_, bk)| overlap_yz(bi, bk)).map(move |(k, _)| (*i, *k))
+        })
+    }
+
+    /// The pairs `(id here, id there)` of a box here and a box of `other` that overlap,
+    /// each once, in no set order: the two sorted lists swept together, so pairs within
+    /// one list are never looked at.
+    pub fn pairs_with<'a>(&'a self, other: &'a SortedBoxes) -> impl Iterator<Item = (usize, usize)> + 'a {
+        // Each pair is found from the box with the smaller `min.x` (ties: from this list's).
+        let from_here = self.order.iter().flat_map(move |(i, bi)| {
+            let start = other.order.partition_point(|(_, b)| b.min.x < bi.min.x);
+            let near = other.order[start..].iter().take_while(|(_, b)| b.min.x <= bi.max.x);
+            near.filter(|(_, b)| overlap_yz(bi, b)).map(move |(k, _)| (*i, *k))
+        });
+        let from_there = other.order.iter().flat_map(move |(k, bk)| {
+            let start = self.order.partition_point(|(_, b)| b.min.x <= bk.min.x);
+            let near = self.order[start..].iter().take_while(|(_, b)| b.min.x <= bk.max.x);
+            near.filter(|(_, b)| overlap_yz(bk, b)).map(move |(i, _)| (*i, *k))
+        });
+        from_here.chain(from_there)
+    }
+}
+
+/// Whether two boxes overlap along `y` and `z` (closed: touching counts).
+fn overlap_yz(a: &Bounds, b: &Bounds) -> bool {
+    (1..3).all(|axis| a.min[axis] <= b.max[axis] && b.min[axis] <= a.max[axis])
 }
 
 /// The box of `points`, grown by `margin_nu` (`None` for no points).
@@ -131,6 +171,54 @@ mod tests {
         assert_eq!(overlapping_pairs(&[unit(0.0), unit(1.0), unit(2.5), None]), vec![(0, 1)]);
         let high = Some(Bounds::new(Point::new(0.5, 0.0, 5.0), Point::new(0.7, 1.0, 6.0)));
         assert!(overlapping_pairs(&[unit(0.0), high]).is_empty(), "overlap along x only is no overlap");
+    }
+
+    /// Two sorted lists swept together find exactly the overlapping pairs across them, each
+    /// once (against every pair of random boxes, some with equal `min.x`).
+    #[test]
+    fn pairs_across_two_lists_are_the_overlapping_ones_each_once() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..50 {
+            let n = rng.gen_range(0..60);
+            let boxes: Vec<Bounds> = (0..n)
+                .map(|_| {
+                    let min = Point::new(
+                        (rng.gen_range(0..20) as f32) / 10.0,
+                        rng.gen_range(0.0..2.0),
+                        rng.gen_range(0.0..1.0),
+                    );
+                    let size = [rng.gen_range(0.0..0.4), rng.gen_range(0.0..0.4), rng.gen_range(0.0..0.4)];
+                    Bounds::new(min, min + crate::Vector::from(size))
+                })
+                .collect();
+            let here: Vec<bool> = (0..n).map(|_| rng.gen_bool(0.3)).collect();
+            let list = |side: bool| SortedBoxes::new((0..n).filter(|&i| here[i] == side).map(|i| (i, boxes[i])));
+            let (a, b) = (list(true), list(false));
+            let mut across: Vec<(usize, usize)> = a.pairs_with(&b).collect();
+            across.sort_unstable();
+            let overlap = |i: usize, k: usize| {
+                let (bi, bk) = (&boxes[i], &boxes[k]);
+                bi.min.x <= bk.max.x && bk.min.x <= bi.max.x && overlap_yz(bi, bk)
+            };
+            let expected: Vec<(usize, usize)> = (0..n)
+                .filter(|&i| here[i])
+                .flat_map(|i| (0..n).filter(|&k| !here[k]).map(move |k| (i, k)))
+                .filter(|&(i, k)| overlap(i, k))
+                .collect();
+            assert_eq!(across, expected);
+            // With the pairs within each list: the pairs of all boxes, as `overlapping_pairs` gives them.
+            let mut all: Vec<(usize, usize)> = across
+                .into_iter()
+                .chain(a.pairs_within())
+                .chain(b.pairs_within())
+                .map(|(i, k)| (i.min(k), i.max(k)))
+                .collect();
+            all.sort_unstable();
+            let every: Vec<(usize, usize)> =
+                (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k))).filter(|&(i, k)| overlap(i, k)).collect();
+            assert_eq!(all, every);
+            assert_eq!(overlapping_pairs(&boxes.iter().copied().map(Some).collect::<Vec<_>>()), every);
+        }
     }
 
     #[test]

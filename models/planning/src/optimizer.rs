@@ -48,7 +48,7 @@
 //! trajectory takes over), so the input must already have it so (the coordinator's do). Steps are
 //! Adam-normalized gradient steps (Kingma & Ba 2015) of `learning_rate_nu`.
 
-use ntm_common::broad_phase::PairSearch;
+use ntm_common::broad_phase::{PairSearch, SortedBoxes};
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{Limits, corner_half_widths_s, corners, profile};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, check_fleet_among, check_fleet_of};
@@ -309,8 +309,10 @@ impl<'a> Optimizer<'a> {
         let mut steps = 0;
         let mut check = None;
         self.project(&mut p, movable, &times, entry_nu_per_s);
+        // The fixed agents never move: their boxes serve every step.
+        let fixed = self.fixed_boxes(&p, movable);
         while steps < max_steps && deadline.is_none_or(|d| std::time::Instant::now() < d) {
-            let close = self.close_segments(&p, movable);
+            let close = self.close_segments(&p, movable, fixed.as_deref());
             let lg = self.terms(&p, &times, entry_nu_per_s, movable, close.as_deref());
             let due = lg.active == 0 || (self.cfg.check_every > 0 && steps % self.cfg.check_every == 0);
             if due && steps >= self.cfg.min_steps {
@@ -336,8 +338,9 @@ impl<'a> Optimizer<'a> {
             self.project(&mut p, movable, &times, entry_nu_per_s);
         }
         let fleet = to_fleet(&p, &times)?;
-        let check =
-            check.unwrap_or_else(|| self.check_movable(&fleet, movable, self.close_segments(&p, movable).as_deref()));
+        let check = check.unwrap_or_else(|| {
+            self.check_movable(&fleet, movable, self.close_segments(&p, movable, fixed.as_deref()).as_deref())
+        });
         Ok(Refined { fleet, check, steps })
     }
 
@@ -366,15 +369,42 @@ impl<'a> Optimizer<'a> {
     /// the common time grid come within reach of the inter-agent term (and of the
     /// inter-agent check: the larger of the two distances). They hold every pair the term
     /// adds to and every pair closer than the check's distance, so the checks of the same
-    /// positions can look at these pairs alone. `None` for [`PairSearch::AllPairs`].
-    fn close_segments(&self, p: &[Vec<Vector>], movable: &[bool]) -> Option<Vec<(usize, usize, usize)>> {
-        let th = &self.cfg.thresholds;
-        let reach_nu = (th.inter_distance_nu + self.cfg.inter_margin_nu).max(th.inter_distance_nu);
-        let is_movable = |i: usize| movable.get(i).copied().unwrap_or(false);
-        match self.cfg.pairs {
-            PairSearch::BroadPhase => Some(close_segments(p, reach_nu, is_movable)),
-            PairSearch::AllPairs => None,
+    /// positions can look at these pairs alone. `fixed` is [`Self::fixed_boxes`] of the
+    /// same fixed positions, `None` with [`PairSearch::AllPairs`] (then so is the result).
+    fn close_segments(
+        &self,
+        p: &[Vec<Vector>],
+        movable: &[bool],
+        fixed: Option<&[SortedBoxes]>,
+    ) -> Option<Vec<(usize, usize, usize)>> {
+        let fixed = fixed?;
+        let mut close = Vec::new();
+        for (j, fixed) in fixed.iter().enumerate() {
+            let moving = SortedBoxes::new(segment_boxes(p, j, self.pair_reach_nu(), |i| is_set(movable, i)));
+            let pairs = moving.pairs_within().chain(moving.pairs_with(fixed));
+            close.extend(pairs.map(|(i, k)| (i.min(k), i.max(k), j)));
         }
+        close.sort_unstable();
+        Some(close)
+    }
+
+    /// With the broad phase: per segment of the common time grid, the boxes of the agents
+    /// that are not `movable` (grown by half of [`Self::pair_reach_nu`]), for
+    /// [`Self::close_segments`]; `None` for [`PairSearch::AllPairs`].
+    fn fixed_boxes(&self, p: &[Vec<Vector>], movable: &[bool]) -> Option<Vec<SortedBoxes>> {
+        if self.cfg.pairs == PairSearch::AllPairs {
+            return None;
+        }
+        let segments = p.first().map_or(0, |a| a.len().saturating_sub(1));
+        let reach_nu = self.pair_reach_nu();
+        Some((0..segments).map(|j| SortedBoxes::new(segment_boxes(p, j, reach_nu, |i| !is_set(movable, i)))).collect())
+    }
+
+    /// The reach of the pair search: that of the inter-agent term, or the check's distance
+    /// if larger.
+    fn pair_reach_nu(&self) -> f32 {
+        let th = &self.cfg.thresholds;
+        (th.inter_distance_nu + self.cfg.inter_margin_nu).max(th.inter_distance_nu)
     }
 
     /// The first waypoint a step moves: 1, or 2 with the kinematic term (the first segment
@@ -418,7 +448,8 @@ impl<'a> Optimizer<'a> {
         entry_nu_per_s: &[Vector],
         movable: &[bool],
     ) -> LossAndGradient {
-        self.terms(p, times_s, entry_nu_per_s, movable, self.close_segments(p, movable).as_deref())
+        let fixed = self.fixed_boxes(p, movable);
+        self.terms(p, times_s, entry_nu_per_s, movable, self.close_segments(p, movable, fixed.as_deref()).as_deref())
     }
 
     /// [`Self::loss_and_gradient_of`] with the pairs' segments `close` from
@@ -431,7 +462,7 @@ impl<'a> Optimizer<'a> {
         movable: &[bool],
         close: Option<&[(usize, usize, usize)]>,
     ) -> LossAndGradient {
-        let is_movable = |i: usize| movable.get(i).copied().unwrap_or(false);
+        let is_movable = |i: usize| is_set(movable, i);
         let cfg = &self.cfg;
         let w = cfg.weights;
         let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
@@ -651,23 +682,20 @@ fn project_agent(kin: &KinematicTerm, agent: &mut [Vector], times_s: &[f32], ent
     }
 }
 
-/// The `(agent, other agent, segment)` triples, ascending, whose segments (waypoints `j`
-/// to `j + 1` of a common time grid) come within `reach_nu` of each other, of the pairs
-/// with at least one agent that `wanted`: each segment's box grown by half the reach, the
-/// overlapping pairs by the broad phase.
-fn close_segments(p: &[Vec<Vector>], reach_nu: f32, wanted: impl Fn(usize) -> bool) -> Vec<(usize, usize, usize)> {
-    let segments = p.first().map_or(0, |a| a.len().saturating_sub(1));
-    let mut close = Vec::new();
-    for j in 0..segments {
-        let boxes: Vec<_> = p
-            .iter()
-            .map(|a| ntm_common::broad_phase::box_of([Point::from(a[j]), Point::from(a[j + 1])], reach_nu / 2.0))
-            .collect();
-        let pairs = ntm_common::broad_phase::overlapping_pairs(&boxes).into_iter();
-        close.extend(pairs.filter(|&(i, k)| wanted(i) || wanted(k)).map(|(i, k)| (i, k, j)));
-    }
-    close.sort_unstable();
-    close
+/// The boxes `(agent, box)` of segment `j` (waypoints `j` to `j + 1` of a common time
+/// grid) of the agents that are `wanted`, each grown by half of `reach_nu`: two segments
+/// within `reach_nu` of each other at the same time have overlapping boxes.
+fn segment_boxes(p: &[Vec<Vector>], j: usize, reach_nu: f32, wanted: impl Fn(usize) -> bool) -> Vec<(usize, Bounds)> {
+    let boxes = p.iter().enumerate().filter(|(i, _)| wanted(*i)).filter_map(|(i, a)| {
+        let b = ntm_common::broad_phase::box_of([Point::from(a[j]), Point::from(a[j + 1])], reach_nu / 2.0)?;
+        Some((i, b))
+    });
+    boxes.collect()
+}
+
+/// Whether flag `i` is set (a missing flag is not).
+fn is_set(flags: &[bool], i: usize) -> bool {
+    flags.get(i).copied().unwrap_or(false)
 }
 
 /// Fleets at least this large compute their agents' own terms in parallel (smaller ones:
