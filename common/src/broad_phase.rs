@@ -40,6 +40,29 @@ impl PairSearch {
             Self::AllPairs => all_pairs(&(0..agents.len()).collect::<Vec<_>>()),
         }
     }
+
+    /// [`agent_pairs_of`], or every pair of agents with a `wanted` one.
+    pub fn agent_pairs_of<'a, M: AsRef<[&'a Trajectory]>>(
+        self,
+        agents: &[M],
+        wanted: &[bool],
+        reach_nu: f32,
+        slack_s: f32,
+    ) -> Vec<(usize, usize)> {
+        match self {
+            Self::BroadPhase => agent_pairs_of(agents, wanted, reach_nu, slack_s),
+            Self::AllPairs => {
+                let mut pairs = all_pairs(&(0..agents.len()).collect::<Vec<_>>());
+                pairs.retain(|&(i, k)| is_set(wanted, i) || is_set(wanted, k));
+                pairs
+            }
+        }
+    }
+}
+
+/// Whether flag `i` is set (a missing flag is not).
+fn is_set(flags: &[bool], i: usize) -> bool {
+    flags.get(i).copied().unwrap_or(false)
 }
 
 /// Every pair `(i, k)`, `i < k`, of `ids` (ascending).
@@ -122,6 +145,17 @@ pub const WINDOWS: usize = 32;
 /// trajectories of two agents closer than `reach_nu` at times at most `slack_s` apart is
 /// in the result.
 pub fn agent_pairs<'a, M: AsRef<[&'a Trajectory]>>(agents: &[M], reach_nu: f32, slack_s: f32) -> Vec<(usize, usize)> {
+    agent_pairs_of(agents, &vec![true; agents.len()], reach_nu, slack_s)
+}
+
+/// [`agent_pairs`] of the pairs with at least one agent whose `wanted` flag is set (one flag
+/// per agent; a missing one reads as unset): pairs of two others are never looked at.
+pub fn agent_pairs_of<'a, M: AsRef<[&'a Trajectory]>>(
+    agents: &[M],
+    wanted: &[bool],
+    reach_nu: f32,
+    slack_s: f32,
+) -> Vec<(usize, usize)> {
     let spans = agents.iter().flat_map(|m| m.as_ref()).map(|t| (t.first().t_s, t.last().t_s));
     let Some((lo, hi)) = spans.reduce(|(a, b), (c, d)| (a.min(c), b.max(d))) else {
         return Vec::new();
@@ -130,11 +164,12 @@ pub fn agent_pairs<'a, M: AsRef<[&'a Trajectory]>>(agents: &[M], reach_nu: f32, 
     let mut pairs = Vec::new();
     for w in 0..WINDOWS {
         let (w0, w1) = (lo + window_s * w as f32 - slack_s, lo + window_s * (w + 1) as f32 + slack_s);
-        let boxes: Vec<Option<Bounds>> = agents
-            .iter()
-            .map(|motions| box_of(motions.as_ref().iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0))
-            .collect();
-        pairs.extend(overlapping_pairs(&boxes));
+        let boxes = agents.iter().enumerate().filter_map(|(i, motions)| {
+            Some((i, box_of(motions.as_ref().iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0)?))
+        });
+        let (mine, others): (Vec<_>, Vec<_>) = boxes.partition(|(i, _)| is_set(wanted, *i));
+        let (mine, others) = (SortedBoxes::new(mine), SortedBoxes::new(others));
+        pairs.extend(mine.pairs_within().chain(mine.pairs_with(&others)).map(|(i, k)| (i.min(k), i.max(k))));
     }
     pairs.sort_unstable();
     pairs.dedup();
@@ -254,6 +289,11 @@ mod tests {
             let reach = 0.3;
             let agents: Vec<Vec<&Trajectory>> = trajectories.iter().map(|t| vec![t]).collect();
             let found = agent_pairs(&agents, reach, 0.0);
+            // Of some agents: the pairs with one of them, and only those.
+            let wanted: Vec<bool> = (0..n).map(|_| rng.gen_bool(0.3)).collect();
+            let mut of_some = found.clone();
+            of_some.retain(|&(i, k)| wanted[i] || wanted[k]);
+            assert_eq!(agent_pairs_of(&agents, &wanted, reach, 0.0), of_some);
             for i in 0..n {
                 for k in i + 1..n {
                     let close = crate::metrics::closest_approach_nu(&trajectories[i], &trajectories[k])

@@ -217,7 +217,7 @@ pub fn check_fleet_of(
         CheckMode::Continuous => 0.0,
     };
     let agents: Vec<[&Trajectory; 1]> = fleet.trajectories.iter().map(|tr| [tr]).collect();
-    let candidates = crate::broad_phase::agent_pairs(&agents, th.inter_distance_nu, slack_s);
+    let candidates = crate::broad_phase::agent_pairs_of(&agents, checked, th.inter_distance_nu, slack_s);
     check_fleet_among(fleet, checked, &candidates, sdf, bounds, th, mode)
 }
 

@@ -846,7 +846,7 @@ pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch
     let n = replan.len();
     let motions: Vec<[&Trajectory; 1]> = fleet.trajectories.iter().map(|t| [t]).collect();
     let (mut linked, mut fixed_near) = (vec![Vec::new(); n], vec![Vec::new(); n]);
-    for (i, k) in pairs.agent_pairs(&motions, reach_nu, 0.0) {
+    for (i, k) in pairs.agent_pairs_of(&motions, replan, reach_nu, 0.0) {
         match (replan[i], replan[k]) {
             (true, true) => {
                 linked[i].push(k);
@@ -854,7 +854,7 @@ pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch
             }
             (true, false) => fixed_near[i].push(k),
             (false, true) => fixed_near[k].push(i),
-            (false, false) => {}
+            (false, false) => {} // not searched: a fixed agent links nobody
         }
     }
     let mut seen = vec![false; n];
