@@ -53,15 +53,16 @@ impl PairSearch {
             Self::BroadPhase => agent_pairs_of(agents, wanted, reach_nu, slack_s),
             Self::AllPairs => {
                 let mut pairs = all_pairs(&(0..agents.len()).collect::<Vec<_>>());
-                pairs.retain(|&(i, k)| is_set(wanted, i) || is_set(wanted, k));
+                pairs.retain(|&(i, k)| is_wanted(wanted, i) || is_wanted(wanted, k));
                 pairs
             }
         }
     }
 }
 
-/// Whether flag `i` is set (a missing flag is not).
-fn is_set(flags: &[bool], i: usize) -> bool {
+/// Whether agent `i`'s flag in `flags` (one per agent, as the `_of` searches take them) is
+/// set; a missing flag is not.
+pub fn is_wanted(flags: &[bool], i: usize) -> bool {
     flags.get(i).copied().unwrap_or(false)
 }
 
@@ -74,7 +75,7 @@ fn all_pairs(ids: &[usize]) -> Vec<(usize, usize)> {
 /// ascending order. `None` is a box that overlaps nothing (an agent absent from a window).
 pub fn overlapping_pairs(boxes: &[Option<Bounds>]) -> Vec<(usize, usize)> {
     let sorted = SortedBoxes::new(boxes.iter().enumerate().filter_map(|(i, b)| Some((i, (*b)?))));
-    let mut pairs: Vec<(usize, usize)> = sorted.pairs_within().map(|(i, k)| (i.min(k), i.max(k))).collect();
+    let mut pairs: Vec<(usize, usize)> = sorted.pairs_of(&SortedBoxes::default()).collect();
     pairs.sort_unstable();
     pairs
 }
@@ -119,6 +120,12 @@ impl SortedBoxes {
             near.filter(|(_, b)| overlap_yz(bk, b)).map(move |(i, _)| (*i, *k))
         });
         from_here.chain(from_there)
+    }
+
+    /// The pairs `(i, k)`, `i < k`, of overlapping boxes with at least one box here: the
+    /// pairs within these boxes and those with a box of `others`, each once, in no set order.
+    pub fn pairs_of<'a>(&'a self, others: &'a SortedBoxes) -> impl Iterator<Item = (usize, usize)> + 'a {
+        self.pairs_within().chain(self.pairs_with(others)).map(|(i, k)| (i.min(k), i.max(k)))
     }
 }
 
@@ -167,9 +174,8 @@ pub fn agent_pairs_of<'a, M: AsRef<[&'a Trajectory]>>(
         let boxes = agents.iter().enumerate().filter_map(|(i, motions)| {
             Some((i, box_of(motions.as_ref().iter().flat_map(|t| positions_in(t, w0, w1)), reach_nu / 2.0)?))
         });
-        let (mine, others): (Vec<_>, Vec<_>) = boxes.partition(|(i, _)| is_set(wanted, *i));
-        let (mine, others) = (SortedBoxes::new(mine), SortedBoxes::new(others));
-        pairs.extend(mine.pairs_within().chain(mine.pairs_with(&others)).map(|(i, k)| (i.min(k), i.max(k))));
+        let (mine, others): (Vec<_>, Vec<_>) = boxes.partition(|(i, _)| is_wanted(wanted, *i));
+        pairs.extend(SortedBoxes::new(mine).pairs_of(&SortedBoxes::new(others)));
     }
     pairs.sort_unstable();
     pairs.dedup();

@@ -235,7 +235,7 @@ pub fn check_fleet_among(
     mode: CheckMode,
 ) -> FleetCheck {
     let t = &fleet.trajectories;
-    let is_checked = |i: usize| checked.get(i).copied().unwrap_or(false);
+    let is_checked = |i: usize| crate::broad_phase::is_wanted(checked, i);
     let env = t
         .iter()
         .enumerate()

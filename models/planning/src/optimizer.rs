@@ -48,7 +48,7 @@
 //! trajectory takes over), so the input must already have it so (the coordinator's do). Steps are
 //! Adam-normalized gradient steps (Kingma & Ba 2015) of `learning_rate_nu`.
 
-use ntm_common::broad_phase::{PairSearch, SortedBoxes};
+use ntm_common::broad_phase::{PairSearch, SortedBoxes, is_wanted};
 use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{Limits, corner_half_widths_s, corners, profile};
 use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, check_fleet_among, check_fleet_of};
@@ -380,9 +380,8 @@ impl<'a> Optimizer<'a> {
         let fixed = fixed?;
         let mut close = Vec::new();
         for (j, fixed) in fixed.iter().enumerate() {
-            let moving = SortedBoxes::new(segment_boxes(p, j, self.pair_reach_nu(), |i| is_set(movable, i)));
-            let pairs = moving.pairs_within().chain(moving.pairs_with(fixed));
-            close.extend(pairs.map(|(i, k)| (i.min(k), i.max(k), j)));
+            let moving = SortedBoxes::new(segment_boxes(p, j, self.pair_reach_nu(), |i| is_wanted(movable, i)));
+            close.extend(moving.pairs_of(fixed).map(|(i, k)| (i, k, j)));
         }
         close.sort_unstable();
         Some(close)
@@ -397,7 +396,11 @@ impl<'a> Optimizer<'a> {
         }
         let segments = p.first().map_or(0, |a| a.len().saturating_sub(1));
         let reach_nu = self.pair_reach_nu();
-        Some((0..segments).map(|j| SortedBoxes::new(segment_boxes(p, j, reach_nu, |i| !is_set(movable, i)))).collect())
+        Some(
+            (0..segments)
+                .map(|j| SortedBoxes::new(segment_boxes(p, j, reach_nu, |i| !is_wanted(movable, i))))
+                .collect(),
+        )
     }
 
     /// The reach of the pair search: that of the inter-agent term, or the check's distance
@@ -462,7 +465,7 @@ impl<'a> Optimizer<'a> {
         movable: &[bool],
         close: Option<&[(usize, usize, usize)]>,
     ) -> LossAndGradient {
-        let is_movable = |i: usize| is_set(movable, i);
+        let is_movable = |i: usize| is_wanted(movable, i);
         let cfg = &self.cfg;
         let w = cfg.weights;
         let env_target = cfg.thresholds.safety_distance_nu + cfg.env_margin_nu;
@@ -691,11 +694,6 @@ fn segment_boxes(p: &[Vec<Vector>], j: usize, reach_nu: f32, wanted: impl Fn(usi
         Some((i, b))
     });
     boxes.collect()
-}
-
-/// Whether flag `i` is set (a missing flag is not).
-fn is_set(flags: &[bool], i: usize) -> bool {
-    flags.get(i).copied().unwrap_or(false)
 }
 
 /// Fleets at least this large compute their agents' own terms in parallel (smaller ones:
