@@ -44,7 +44,7 @@ use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{
     Limits, Profile, brake_along, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s,
 };
-use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet, env_collides, pair_collides};
+use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet_of, env_collides, pair_collides};
 use ntm_common::trajectory::TrajectoryError;
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Vector, Waypoint};
 use ntm_network::Ntm;
@@ -459,7 +459,11 @@ impl Planner {
         let gated = self.safety_gate(&gate_agents);
         log_refusals(agents, &candidates, &entries, &gated.verdicts);
         outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, t0_s);
-        outcome.record_after(&self.check(&gated.committed, &gated.stays_down));
+        let after = match truths.extended {
+            false => self.check_after(&before, &gated.committed, &gated.stays_down, &replan),
+            true => self.check(&gated.committed, &gated.stays_down),
+        };
+        outcome.record_after(&after);
         Ok(outcome)
     }
 
@@ -478,7 +482,7 @@ impl Planner {
             .map(TimedTrajectory::end_s)
             .fold(t0_s + f64::from(longest_horizon_s), f64::max);
         let trajectories = agents.iter().map(|a| a.committed.remainder(t0_s, until_s)).collect();
-        Truths { t0_s, until_s, trajectories }
+        Truths { t0_s, until_s, trajectories, extended: false }
     }
 
     /// Step 3: proposals on one grid over a common horizon (the truths are extended to
@@ -776,16 +780,48 @@ impl Planner {
     /// The continuous checks of `trajectories`, leaving out pairs with an agent on the
     /// ground (`grounded[i]`): it is not in the airspace.
     fn check(&self, trajectories: &[Trajectory], grounded: &[bool]) -> FleetCheck {
-        let fleet = Fleet { trajectories: trajectories.to_vec() };
-        let mut c = check_fleet(&fleet, &self.exact, &self.scene.bounds, &self.gate, CheckMode::Continuous);
-        c.pairs.retain(|&(i, k)| !grounded[i] && !grounded[k]);
-        c.inter = vec![false; trajectories.len()];
-        for &(i, k) in &c.pairs {
-            c.inter[i] = true;
-            c.inter[k] = true;
-        }
-        c
+        self.check_of(trajectories, grounded, &vec![true; trajectories.len()])
     }
+
+    /// [`Self::check`] of the agents whose `checked` flag is set: their own checks and
+    /// their pairs (see [`check_fleet_of`]).
+    fn check_of(&self, trajectories: &[Trajectory], grounded: &[bool], checked: &[bool]) -> FleetCheck {
+        let fleet = Fleet { trajectories: trajectories.to_vec() };
+        let c = check_fleet_of(&fleet, checked, &self.exact, &self.scene.bounds, &self.gate, CheckMode::Continuous);
+        with_pairs(c.env, c.pairs.into_iter().filter(|&(i, k)| !grounded[i] && !grounded[k]).collect())
+    }
+
+    /// [`Self::check`] of the committed motions after the gate (`committed`, `stays_down`),
+    /// knowing `before`, the check of the truths: only the replanned agents (`replan`) can
+    /// have changed, so they are checked afresh with their pairs, and the fixed agents'
+    /// own checks and pairs among themselves are `before`'s (their motions, and whether
+    /// they are down, are the truths'). The same as [`Self::check`] when the truths are
+    /// those `before` checked.
+    fn check_after(
+        &self,
+        before: &FleetCheck,
+        committed: &[Trajectory],
+        stays_down: &[bool],
+        replan: &[bool],
+    ) -> FleetCheck {
+        let fresh = self.check_of(committed, stays_down, replan);
+        let env = (0..committed.len()).map(|i| if replan[i] { fresh.env[i] } else { before.env[i] }).collect();
+        let kept = before.pairs.iter().copied().filter(|&(i, k)| !replan[i] && !replan[k]);
+        let mut pairs: Vec<(usize, usize)> = kept.chain(fresh.pairs).collect();
+        pairs.sort_unstable();
+        with_pairs(env, pairs)
+    }
+}
+
+/// A fleet check of `env` (per agent) and the colliding `pairs` (`(i, k)`, `i < k`,
+/// ascending), each agent's `inter` flag from the pairs.
+fn with_pairs(env: Vec<bool>, pairs: Vec<(usize, usize)>) -> FleetCheck {
+    let mut inter = vec![false; env.len()];
+    for &(i, k) in &pairs {
+        inter[i] = true;
+        inter[k] = true;
+    }
+    FleetCheck { env, inter, pairs }
 }
 
 /// Every agent's truth from the round's start on: what it flies if nothing changes.
@@ -798,6 +834,9 @@ struct Truths {
     until_s: f64,
     /// Per agent: times relative to `t0_s` (s), positions in the scene frame (nu).
     trajectories: Vec<Trajectory>,
+    /// Whether [`Truths::reach`] has made them anew since [`Planner::truths`] (then they
+    /// are not the motions the round's first check looked at).
+    extended: bool,
 }
 
 impl Truths {
@@ -807,6 +846,7 @@ impl Truths {
         let ends_s = self.trajectories.iter().map(|t| self.t0_s + f64::from(t.last().t_s)).fold(self.t0_s, f64::max);
         if self.until_s > ends_s {
             self.trajectories = agents.iter().map(|a| a.committed.remainder(self.t0_s, self.until_s)).collect();
+            self.extended = true;
         }
     }
 }
@@ -899,11 +939,15 @@ enum Near {
     Prior(usize),
 }
 
-/// Per agent, the other agents and priors whose motions may come within `reach_nu` of any
-/// motion the gate may commit it to (its candidate or its fallback): the broad phase, so
-/// that the gate's pair checks look at these alone.
+/// Per agent with a candidate, the other agents and priors whose motions may come within
+/// `reach_nu` of any motion the gate may commit it to (its candidate or its fallback): the
+/// broad phase, so that the gate's pair checks look at these alone. A fixed agent's list
+/// holds only the agents with a candidate near it: the gate checks a pair only from an
+/// agent with a candidate (only such an agent can pass or be refused), so pairs of two fixed
+/// agents, or of a fixed agent and a prior, are never searched.
 fn gate_neighbours(agents: &[GateAgent<'_>], reach_nu: f32, pairs: PairSearch) -> Vec<Vec<Near>> {
     let n = agents.len();
+    let gated: Vec<bool> = agents.iter().map(|a| a.candidate.is_some()).collect();
     let with_prior: Vec<usize> = (0..n).filter(|&j| agents[j].prior.is_some()).collect();
     let motions: Vec<Vec<&Trajectory>> = agents
         .iter()
@@ -911,14 +955,15 @@ fn gate_neighbours(agents: &[GateAgent<'_>], reach_nu: f32, pairs: PairSearch) -
         .chain(with_prior.iter().filter_map(|&j| agents[j].prior).map(|p| vec![p]))
         .collect();
     let mut near = vec![Vec::new(); n];
-    for (a, b) in pairs.agent_pairs(&motions, reach_nu, 0.0) {
+    // Priors come after the agents: their flags read as unset.
+    for (a, b) in pairs.agent_pairs_of(&motions, &gated, reach_nu, 0.0) {
         match (a < n, b < n) {
             (true, true) => {
                 near[a].push(Near::Agent(b));
                 near[b].push(Near::Agent(a));
             }
             (true, false) if with_prior[b - n] != a => near[a].push(Near::Prior(with_prior[b - n])),
-            _ => {} // an agent and its own prior, or two priors: never checked
+            _ => {} // an agent and its own prior: never checked
         }
     }
     near
@@ -1045,4 +1090,46 @@ fn entry_share(path: &[Point], entry: Vector, horizon_s: f32) -> f64 {
     let length = path_length(path);
     let along = (path[1] - path[0]).try_normalize(1e-9).map_or(0.0, |d| entry.dot(&d));
     if length > 0.0 { f64::from(along * horizon_s / length) } else { 0.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The check after a round, which takes the fixed agents' checks from the check
+    /// before it, is the whole check of the committed motions: seeded lines, some through
+    /// the buildings (below the roofs) and some crossing, a third replanned (their motions
+    /// changed), some down.
+    #[test]
+    fn the_check_after_the_gate_is_the_whole_check() {
+        let scene = Scene::load("building_forest").expect("scene");
+        let p = Planner::new(scene, None, PlannerSettings::default()).expect("planner");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut line = || {
+            let mut at = || {
+                let z = if rng.gen_bool(0.2) { 0.3 } else { 0.9 };
+                Point::new(rng.gen_range(-0.7..0.7), rng.gen_range(-0.7..0.7), z)
+            };
+            let (a, b) = (at(), at());
+            Trajectory::line(a, b, 16, 10.0).expect("line")
+        };
+        let n = 60;
+        let truths: Vec<Trajectory> = (0..n).map(|_| line()).collect();
+        let replan: Vec<bool> = (0..n).map(|i| i % 3 == 0).collect();
+        let committed: Vec<Trajectory> =
+            truths.iter().enumerate().map(|(i, t)| if replan[i] { line() } else { t.clone() }).collect();
+        let grounded: Vec<bool> = (0..n).map(|i| i % 7 == 1).collect();
+        // A replanned agent sent up is no longer down; one refused stays down.
+        let stays_down: Vec<bool> = (0..n).map(|i| grounded[i] && !(replan[i] && i % 2 == 0)).collect();
+        let before = p.check(&truths, &grounded);
+        let after = p.check_after(&before, &committed, &stays_down, &replan);
+        let whole = p.check(&committed, &stays_down);
+        assert_eq!(after, whole);
+        let fixed_pairs = whole.pairs.iter().filter(|&&(i, k)| !replan[i] && !replan[k]).count();
+        let fixed_env = (0..n).filter(|&i| !replan[i] && whole.env[i]).count();
+        let moved_env = (0..n).filter(|&i| replan[i] && whole.env[i]).count();
+        assert!(fixed_pairs > 0 && whole.pairs.len() > fixed_pairs, "pairs of both kinds: {:?}", whole.pairs);
+        assert!(fixed_env > 0 && moved_env > 0, "environment collisions of both kinds: {:?}", whole.env);
+    }
 }

@@ -978,6 +978,44 @@ fn the_broad_phase_decides_as_every_pair_does() {
     assert!(follows > 0 && follows < agents.len(), "{follows} of {} follow: the gate refused some", agents.len());
 }
 
+/// The gate's broad phase (which searches only the pairs with an agent that has a
+/// candidate) changes which pairs are looked at, never a verdict: a crowd of seeded
+/// crossing lines — fixed agents, candidates with and without priors, some on their pads —
+/// gated with the broad phase and with every pair, gives the same verdicts and commitments,
+/// and the pair checks mattered (some candidates conflict, some pass).
+#[test]
+fn the_gate_decides_with_its_broad_phase_as_with_every_pair() {
+    use ntm_common::broad_phase::PairSearch;
+    use rand::{Rng, SeedableRng};
+    let broad = planner();
+    let every_pair = {
+        let mut c = config("t");
+        c.settings.pairs = PairSearch::AllPairs;
+        ntm_coordinator::load_planner(&c).expect("planner")
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut xy = || [rng.gen_range(-0.7..0.7f32), rng.gen_range(-0.7..0.7f32)];
+    let n = 48;
+    let lines: Vec<Trajectory> = (0..n).map(|_| line(xy(), xy())).collect();
+    let stays: Vec<Trajectory> =
+        lines.iter().map(|l| TimedTrajectory::hover(l.first().position, 0.0, 10.0).trajectory).collect();
+    let priors: Vec<Trajectory> = (0..n).map(|_| line(xy(), xy())).collect();
+    let agents: Vec<GateAgent<'_>> = (0..n)
+        .map(|i| match i % 4 {
+            0 => gate_agent(None, &lines[i], false),
+            1 => gate_agent(Some(&lines[i]), &stays[i], i % 8 == 1),
+            2 => GateAgent { prior: Some(&priors[i]), ..gate_agent(Some(&lines[i]), &stays[i], false) },
+            _ => GateAgent { prior: Some(&priors[i]), ..gate_agent(None, &stays[i], false) },
+        })
+        .collect();
+    let (a, b) = (broad.safety_gate(&agents), every_pair.safety_gate(&agents));
+    assert_eq!(a.verdicts, b.verdicts);
+    assert_eq!(a.committed, b.committed);
+    assert_eq!(a.stays_down, b.stays_down);
+    let count = |v: GateVerdict| a.verdicts.iter().filter(|&&x| x == v).count();
+    assert!(count(GateVerdict::Conflicts) > 0 && count(GateVerdict::Passed) > 0, "{:?}", a.verdicts);
+}
+
 /// Clusters link replanned agents whose proposals come within reach, directly or through
 /// each other, never through a fixed agent, and carry the fixed agents near them.
 #[test]
