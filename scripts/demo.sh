@@ -6,6 +6,8 @@
 # $OUT/flown.png. Exit status: 0 when every drone arrived without a collision.
 #
 #   scripts/demo.sh                 # OUT=demo-out PORT=7447 AGENTS=64 SPEEDUP=10 SEED=1
+#                                   # RETARGETS=AGENTS/8 (drones sent back to their
+#                                   # start in flight: the report's replan latency)
 #   SECURE=1 scripts/demo.sh        # the same over the secured profile (WIRE.md, *Security*):
 #                                   # credentials in $OUT/credentials, mTLS, per-drone rules
 #   REGIONS=3 scripts/demo.sh       # the sky split among 3 coordinators (WIRE.md, *Regions*):
@@ -17,6 +19,7 @@ PORT=${PORT:-7447}
 AGENTS=${AGENTS:-64}
 SPEEDUP=${SPEEDUP:-10}
 SEED=${SEED:-1}
+RETARGETS=${RETARGETS:-$((AGENTS / 8))}
 ENV=${ENV_NAME:-building_forest}
 REGIONS=${REGIONS:-1}
 if [ "$REGIONS" -gt 1 ] && [ "${SECURE:-0}" = 1 ]; then
@@ -71,5 +74,5 @@ for k in $(seq 1 $((REGIONS - 1))); do
     COORDINATORS+=($!)
 done
 
-"$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" "${SWARM_ZENOH[@]}" \
+"$BIN/agent-sim" --env "$ENV" --agents "$AGENTS" --seed "$SEED" --speedup "$SPEEDUP" --retargets "$RETARGETS" "${SWARM_ZENOH[@]}" \
     --report "$OUT/report.json" --png "$OUT/flown.png" --timeout-s 300

@@ -139,6 +139,11 @@ pub struct SwarmArgs {
     /// Wall ms between two unprompted intents of a drone.
     #[arg(long, default_value_t = 1000)]
     pub intent_period_ms: u64,
+    /// Send this many drones (drawn from --seed) back to their start in flight, each at a
+    /// drawn mission time between 2 and 12 s, as an operator's goal command would: the
+    /// report's replan latency.
+    #[arg(long, default_value_t = 0)]
+    pub retargets: usize,
     /// Give up after this many wall seconds.
     #[arg(long, default_value_t = 600.0)]
     pub timeout_s: f64,
@@ -255,6 +260,7 @@ impl SwarmArgs {
             timeout: Duration::from_secs_f64(positive("timeout-s", self.timeout_s)?),
             joins: Vec::new(),
             departures: Vec::new(),
+            retargets: Vec::new(),
         })
     }
 }

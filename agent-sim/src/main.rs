@@ -64,6 +64,7 @@ async fn run_swarm(a: &SwarmArgs) -> anyhow::Result<bool> {
         (None, Some(n)) if n > 0 => scenario::sample_missions(&scene, &sdf, n, a.seed, &a.id_prefix)?,
         _ => anyhow::bail!("give --agents N (N > 0) or --scenario FILE"),
     };
+    config.retargets = scenario::draw_retargets(config.missions.len(), a.retargets, a.seed)?;
     let mut sessions = Vec::with_capacity(config.missions.len());
     for m in &config.missions {
         let session = net::open(&a.zenoh_for(&m.id)).await;

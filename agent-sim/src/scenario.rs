@@ -50,6 +50,33 @@ pub fn sample_missions(
         .collect()
 }
 
+/// Mission times (s) between which drawn retargets happen: after a take-off burst has
+/// been planned, while most drones are still flying.
+pub const RETARGET_WINDOW_S: (f64, f64) = (2.0, 12.0);
+
+/// `k` of `n` drones, distinct, drawn from `seed`, each with a mission time drawn in
+/// [`RETARGET_WINDOW_S`]: `(index, time s)` for [`crate::swarm::SwarmConfig::retargets`].
+/// The draws are their own stream: the missions drawn from the same seed stay as they are.
+pub fn draw_retargets(n: usize, k: usize, seed: u64) -> Result<Vec<(usize, f64)>, SimError> {
+    use rand::Rng;
+    if k > n {
+        return Err(SimError::Config(format!("{k} retargets for {n} drones")));
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(RETARGET_STREAM);
+    let (from_s, to_s) = RETARGET_WINDOW_S;
+    let mut picked: Vec<(usize, f64)> =
+        rand::seq::index::sample(&mut rng, n, k).into_iter().map(|i| (i, 0.0)).collect();
+    picked.sort_unstable_by_key(|&(i, _)| i);
+    for (_, t) in &mut picked {
+        *t = rng.gen_range(from_s..to_s);
+    }
+    Ok(picked)
+}
+
+/// The ChaCha stream of [`draw_retargets`] (the missions use stream 0).
+const RETARGET_STREAM: u64 = 1;
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct File {
@@ -159,4 +186,23 @@ fn parse_missions(
         missions.push(Mission { id, start: points[0], goal: points[1] });
     }
     Ok(missions)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn retargets_are_distinct_drones_in_the_window_and_the_same_for_a_seed() {
+        let drawn = draw_retargets(64, 8, 3).expect("8 of 64");
+        assert_eq!(drawn.len(), 8);
+        assert!(drawn.windows(2).all(|w| w[0].0 < w[1].0), "distinct, ascending: {drawn:?}");
+        let (from_s, to_s) = RETARGET_WINDOW_S;
+        assert!(drawn.iter().all(|&(i, t)| i < 64 && (from_s..to_s).contains(&t)), "{drawn:?}");
+        assert_eq!(draw_retargets(64, 8, 3).expect("again"), drawn, "same seed, same draw");
+        assert_ne!(draw_retargets(64, 8, 4).expect("another seed"), drawn);
+        assert_eq!(draw_retargets(4, 4, 0).expect("all").len(), 4);
+        assert!(draw_retargets(64, 0, 3).expect("none").is_empty());
+        assert!(matches!(draw_retargets(4, 5, 0), Err(SimError::Config(_))), "more than the drones");
+    }
 }

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use ntm_common::cli::error_chain;
 use ntm_common::metrics::Thresholds;
 use ntm_common::stats::Spread;
-use ntm_common::{ExactSdf, Scene};
+use ntm_common::{ExactSdf, Point, Scene};
 use ntm_net::{self as net, Urgency};
 use ntm_wire::{
     self as wire, AgentMode, AgentState, CoordinatorStatus, FleetKeys, GoalCommand, Id, Limits, Plan, PlanAction,
@@ -79,6 +79,10 @@ pub struct SwarmConfig {
     pub joins: Vec<(usize, f64)>,
     /// Drones that leave mid-mission: `(index, mission time s)`.
     pub departures: Vec<(usize, f64)>,
+    /// Drones sent back to their start in flight, as an operator's goal command would:
+    /// `(index, mission time s)`; one still on its pad then is sent once it flies a plan,
+    /// one that has arrived by then is not. What the report's replan latency measures.
+    pub retargets: Vec<(usize, f64)>,
 }
 
 /// What happened, for the report and the tests.
@@ -125,6 +129,11 @@ pub struct SwarmReport {
     /// plan, one sample per drone (wall ms): admission, the first round's wait for the
     /// mission clock included.
     pub first_plan_ms: Option<Spread>,
+    /// Goals changed in flight (goal commands taken, and `retargets`).
+    pub goal_changes: u64,
+    /// From the intent announcing a goal changed in flight to the first `follow` or `hold`
+    /// plan answering it (wall ms): a replan, apart from first plans.
+    pub replan_ms: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
     /// Planning rounds seen in the coordinator's status.
@@ -271,6 +280,11 @@ struct SimDrone<'a> {
     join_at_s: Option<f64>,
     /// When it leaves mid-mission (mission s), if it does.
     leave_at_s: Option<f64>,
+    /// When it is sent back to its start (mission s), if it is and has not been yet.
+    retarget_at_s: Option<f64>,
+    /// The intent that announced its latest goal change (`seq`, when published, wall),
+    /// until a plan answers it: the replan latency runs from it.
+    replan_asked: Option<(u64, Instant)>,
     /// Whether it has joined: before that it has no token, publishes nothing, ignores
     /// plans and is not in the airspace.
     joined: bool,
@@ -324,8 +338,34 @@ impl SimDrone<'_> {
         }
     }
 
-    /// Publishes its intent at mission time `now_s`.
-    async fn publish_intent(&mut self, now_s: f64) {
+    /// Takes `goal` at mission time `now_s` and announces it at once: a replan, timed
+    /// until the plan that answers it.
+    async fn change_goal(&mut self, goal: Point, now_s: f64) {
+        self.drone.goal = goal;
+        let seq = self.publish_intent(now_s).await;
+        self.replan_asked = Some((seq, Instant::now()));
+    }
+
+    /// Sends it back to its start if that is due by mission time `now_s` and it flies a
+    /// plan; forgets it once the drone is off its mission. Whether it changed its goal.
+    async fn retarget_if_due(&mut self, now_s: f64) -> bool {
+        if !self.retarget_at_s.is_some_and(|at| at <= now_s) {
+            return false;
+        }
+        if !self.active() {
+            self.retarget_at_s = self.retarget_at_s.filter(|_| !self.done());
+            return false;
+        }
+        if self.drone.mode != AgentMode::Flying {
+            return false;
+        }
+        self.retarget_at_s = None;
+        self.change_goal(self.drone.start, now_s).await;
+        true
+    }
+
+    /// Publishes its intent at mission time `now_s`; returns its `seq`.
+    async fn publish_intent(&mut self, now_s: f64) -> u64 {
         let request =
             matches!(self.drone.mode, AgentMode::Waiting | AgentMode::Holding) && self.drone.plan_seq().is_none();
         let intent = self.drone.intent(now_s);
@@ -336,6 +376,7 @@ impl SimDrone<'_> {
             self.first_intent_at.get_or_insert_with(Instant::now);
         }
         net::put(&self.link.intent, &intent).await;
+        intent.seq
     }
 
     /// Publishes its state at mission time `now_s`, with its clock's rate (`speedup`).
@@ -351,8 +392,11 @@ fn validate(sessions: usize, config: &SwarmConfig) -> Result<(), SimError> {
     if sessions != n || n == 0 {
         return Err(SimError::Config(format!("{sessions} sessions for {n} drones")));
     }
-    if let Some(&(i, _)) = config.joins.iter().chain(&config.departures).find(|(i, t)| *i >= n || !t.is_finite()) {
-        return Err(SimError::Config(format!("a join or departure names drone {i} of {n}, or a non-finite time")));
+    let scheduled = config.joins.iter().chain(&config.departures).chain(&config.retargets);
+    if let Some(&(i, _)) = scheduled.clone().find(|(i, t)| *i >= n || !t.is_finite()) {
+        return Err(SimError::Config(format!(
+            "a join, departure or retarget names drone {i} of {n}, or a non-finite time"
+        )));
     }
     Ok(())
 }
@@ -402,6 +446,8 @@ async fn connect<'a>(
             link,
             join_at_s: earliest(&config.joins, i),
             leave_at_s: earliest(&config.departures, i),
+            retarget_at_s: earliest(&config.retargets, i),
+            replan_asked: None,
             joined: false,
             gone: false,
             requests: BTreeMap::new(),
@@ -473,6 +519,10 @@ struct Swarm<'a> {
     latencies_ms: Vec<f64>,
     /// First intent → first `follow` plan, per drone (wall ms).
     first_plan_ms: Vec<f64>,
+    /// Goals changed in flight.
+    goal_changes: u64,
+    /// Goal change → the plan answering it (wall ms).
+    replan_ms: Vec<f64>,
     /// The coordinator's planning-round latencies from its status (ms).
     round_ms: Vec<f64>,
 }
@@ -504,6 +554,8 @@ impl<'a> Swarm<'a> {
             coordinators: std::collections::BTreeSet::new(),
             latencies_ms: Vec::new(),
             first_plan_ms: Vec::new(),
+            goal_changes: 0,
+            replan_ms: Vec::new(),
             round_ms: Vec::new(),
         }
     }
@@ -557,6 +609,13 @@ impl<'a> Swarm<'a> {
         if let Some(sent) = answered(&mut d.requests, plan.intent_seq) {
             self.latencies_ms.push(at.duration_since(sent).as_secs_f64() * 1e3);
         }
+        if plan.action != PlanAction::KeepLast
+            && let Some((seq, asked)) = d.replan_asked
+            && plan.intent_seq >= seq
+        {
+            d.replan_asked = None;
+            self.replan_ms.push(at.duration_since(asked).as_secs_f64() * 1e3);
+        }
         if plan.action == PlanAction::Follow && !d.first_planned {
             d.first_planned = true;
             if let Some(first) = d.first_intent_at.take() {
@@ -600,8 +659,8 @@ impl<'a> Swarm<'a> {
         }
         tracing::info!(drone = %d.drone.id, operator = ?command.operator.map(String::from), goal = ?command.goal, "new goal");
         d.goal_seq = command.seq;
-        d.drone.goal = goal;
-        d.publish_intent(self.clock.at(Instant::now())).await;
+        d.change_goal(goal, self.clock.at(Instant::now())).await;
+        self.goal_changes += 1;
         Ok(())
     }
 
@@ -637,6 +696,11 @@ impl<'a> Swarm<'a> {
     async fn on_tick(&mut self, wall: Instant) -> Result<ControlFlow<Ending>, SimError> {
         let now = self.clock.at(wall);
         self.join_due(now).await?;
+        for d in &mut self.drones {
+            if d.retarget_if_due(now).await {
+                self.goal_changes += 1;
+            }
+        }
         self.simulate_until(now);
         self.announce_arrivals(now).await;
         if wall >= self.next_state {
@@ -731,6 +795,8 @@ impl<'a> Swarm<'a> {
             max_tracking_error_nu: drones.iter().map(|d| d.drone.max_tracking_error_nu).fold(0.0, f32::max),
             intent_to_plan_ms: Spread::of(&self.latencies_ms),
             first_plan_ms: Spread::of(&self.first_plan_ms),
+            goal_changes: self.goal_changes,
+            replan_ms: Spread::of(&self.replan_ms),
             round_latency_ms: Spread::of(&self.round_ms),
             rounds_seen: self.round_ms.len() as u64,
             mission_s: self.sim_t_s,

@@ -51,6 +51,8 @@ fn report() -> SwarmReport {
         max_tracking_error_nu: 0.0,
         intent_to_plan_ms: None,
         first_plan_ms: None,
+        goal_changes: 0,
+        replan_ms: None,
         round_latency_ms: None,
         rounds_seen: 3,
         mission_s: 4.5,

@@ -9,8 +9,8 @@ use ntm_agent_sim::SimError;
 use ntm_agent_sim::monitor::{self, MonitorConfig};
 use ntm_agent_sim::swarm::{self, SwarmReport};
 use ntm_agent_sim::view::{EventKind, Recorded, RerunTargets, View, ViewRecord};
-use ntm_common::ExactSdf;
 use ntm_common::metrics::Thresholds;
+use ntm_common::{ExactSdf, Point};
 use ntm_tests::{Fabric, RunningCoordinator, Z, close_all, within};
 use ntm_wire::{AgentMode, Id};
 use tokio_util::sync::CancellationToken;
@@ -103,9 +103,11 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     let fabric = Fabric::start().await?;
     let coordinator = RunningCoordinator::start(&fabric, coordinator_config("fjl"), planner()).await?;
     let mut config = swarm_config("fjl", missions(24, 2, "j"));
-    // Eight join while the first sixteen fly; four of the first leave in flight.
+    // Eight join while the first sixteen fly; four of the first leave in flight, four
+    // others are sent back to their starts once they fly.
     config.joins = (16..24).map(|i| (i, 3.0 + 0.5 * (i - 16) as f64)).collect();
     config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
+    config.retargets = vec![(4, 0.5), (5, 0.75), (6, 1.0), (7, 1.25)];
     let sessions = fabric.sessions(24).await?;
     let (scene, _) = scene();
     // A monitor watches the same fleet until twenty drones have arrived, with its 3D view
@@ -126,6 +128,14 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     };
     let report = fly(&sessions, &config).await?;
     assert_eq!((report.arrived, report.departed), (20, 4));
+    // Each sent back once, each answered, each landed where it took off.
+    assert_eq!(report.goal_changes, 4);
+    assert_eq!(report.replan_ms.map(|s| s.n), Some(4), "every goal change answered");
+    for (i, m) in config.missions.iter().enumerate().take(8).skip(4) {
+        let (id, flown) = &report.flown[i];
+        let last = flown.last().map(|r| Point::new(r[1], r[2], r[3])).expect("flown");
+        assert!(id == &m.id && (last - m.start).norm() < 0.05, "{id} ended at {last:?}, not its start");
+    }
     let seen = within(Duration::from_secs(30), "the monitor", monitor).await???;
     let arrived = seen.modes.values().filter(|m| **m == AgentMode::Arrived).count();
     assert_eq!(arrived, 20, "the monitor saw every arrival: {}", seen.table());

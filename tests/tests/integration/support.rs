@@ -77,6 +77,7 @@ pub fn swarm_config(fleet: &str, missions: Vec<Mission>) -> SwarmConfig {
         timeout: Duration::from_secs(240),
         joins: Vec::new(),
         departures: Vec::new(),
+        retargets: Vec::new(),
     }
 }
 
