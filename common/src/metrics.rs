@@ -31,7 +31,7 @@ use crate::frame::{Bounds, Point, Vector};
 use crate::kinematics::{Profile, profile};
 use crate::sdf::ExactSdf;
 use crate::stats::Spread;
-use crate::trajectory::{Fleet, Trajectory};
+use crate::trajectory::{Fleet, Trajectory, Waypoint};
 
 /// The thresholds of the metrics.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -130,7 +130,7 @@ pub fn pair_collides(a: &Trajectory, b: &Trajectory, th: &Thresholds, mode: Chec
                     .any(|q| (p.position - q.position).norm() < dist)
             })
         }
-        CheckMode::Continuous => closest_approach_nu(a, b).is_some_and(|d| d < dist),
+        CheckMode::Continuous => closest_approach_until_nu(a, b, dist).is_some_and(|d| d < dist),
     }
 }
 
@@ -145,7 +145,17 @@ pub fn linear_gap_min_nu(r0: &crate::Vector, r1: &crate::Vector) -> f32 {
 
 /// The smallest distance between two agents at the same time, over the overlap of their
 /// time spans, assuming linear motion between waypoints; `None` if the spans do not overlap.
+///
+/// # Performance
+/// One walk along both time grids (merged), no allocation: `O(n + m)` for `n` and `m`
+/// waypoints.
 pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
+    closest_approach_until_nu(a, b, f32::NEG_INFINITY)
+}
+
+/// [`closest_approach_nu`], stopping at the first distance below `stop_nu` (then a
+/// distance below `stop_nu`, not necessarily the smallest): what a collision check needs.
+fn closest_approach_until_nu(a: &Trajectory, b: &Trajectory, stop_nu: f32) -> Option<f32> {
     let (lo, hi) = (a.first().t_s.max(b.first().t_s), a.last().t_s.min(b.last().t_s));
     if lo > hi {
         return None;
@@ -154,19 +164,36 @@ pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
     if wa.len() == wb.len() && wa.iter().zip(wb).all(|(p, q)| p.t_s == q.t_s) {
         // One time grid (a planned fleet): the gap moves linearly between shared waypoints.
         let gap = |k: usize| wa[k].position - wb[k].position;
-        let first = gap(0).norm();
-        return Some((1..wa.len()).map(|k| linear_gap_min_nu(&gap(k - 1), &gap(k))).fold(first, f32::min));
+        let mut best = gap(0).norm();
+        for k in 1..wa.len() {
+            if best < stop_nu {
+                break;
+            }
+            best = best.min(linear_gap_min_nu(&gap(k - 1), &gap(k)));
+        }
+        return Some(best);
     }
-    let mut times: Vec<f32> =
-        a.waypoints().iter().chain(b.waypoints()).map(|w| w.t_s).filter(|&t| t > lo && t < hi).collect();
-    times.push(lo);
-    times.push(hi);
-    times.sort_by(f32::total_cmp);
-    times.dedup();
-    let gap = |t: f32| a.position_at(t) - b.position_at(t);
-    let mut best = gap(lo).norm();
-    for w in times.windows(2) {
-        best = best.min(linear_gap_min_nu(&gap(w[0]), &gap(w[1])));
+    // Every waypoint time of either strictly inside the overlap, and its ends, in order:
+    // the gap moves linearly between two of them.
+    let (mut ca, mut cb) = (a.cursor(), b.cursor());
+    let mut gap_at = |t: f32| ca.at(t) - cb.at(t);
+    let (mut i, mut j) = (wa.partition_point(|w| w.t_s <= lo), wb.partition_point(|w| w.t_s <= lo));
+    let (mut t_prev, mut gap_prev) = (lo, gap_at(lo));
+    let mut best = gap_prev.norm();
+    while t_prev < hi && best >= stop_nu {
+        let next_of = |w: &[Waypoint], k: usize| w.get(k).map_or(hi, |p| p.t_s.min(hi));
+        let t = next_of(wa, i).min(next_of(wb, j));
+        if t > t_prev {
+            let gap = gap_at(t);
+            best = best.min(linear_gap_min_nu(&gap_prev, &gap));
+            (t_prev, gap_prev) = (t, gap);
+        }
+        while wa.get(i).is_some_and(|p| p.t_s <= t) {
+            i += 1;
+        }
+        while wb.get(j).is_some_and(|p| p.t_s <= t) {
+            j += 1;
+        }
     }
     Some(best)
 }

@@ -208,12 +208,13 @@ impl Trajectory {
         }
         // First waypoint at or after t_s.
         let k = w.partition_point(|p| p.t_s < t_s);
-        if k >= w.len() {
-            return self.last().position;
-        }
-        let (a, b) = (&w[k - 1], &w[k]);
-        let u = (t_s - a.t_s) / (b.t_s - a.t_s);
-        a.position + (b.position - a.position) * u
+        interpolated(w, k, t_s)
+    }
+
+    /// Its positions at times that never decrease, each exactly [`Self::position_at`]'s,
+    /// without a search per time: for walking along a time grid.
+    pub fn cursor(&self) -> PositionCursor<'_> {
+        PositionCursor { waypoints: &self.waypoints, next: 0 }
     }
 
     /// Velocity at time `t_s` (nu/s): the velocity of the segment that `t_s` lies in (the
@@ -294,6 +295,42 @@ impl Fleet {
 /// Shortest time step kept between two waypoints when cutting a trajectory (s): rows
 /// closer to the cut than this are merged into it, so that times stay strictly increasing.
 const CUT_EPS_S: f32 = 1e-4;
+
+/// The position at `t_s` on waypoints `w`, given `k`, the first waypoint at or after
+/// `t_s` (`k ≥ 1`; `k = w.len()`: past the end, held at the last position).
+fn interpolated(w: &[Waypoint], k: usize, t_s: f32) -> Point {
+    if k >= w.len() {
+        return w[w.len() - 1].position;
+    }
+    let (a, b) = (&w[k - 1], &w[k]);
+    let u = (t_s - a.t_s) / (b.t_s - a.t_s);
+    a.position + (b.position - a.position) * u
+}
+
+/// A trajectory's positions at times that never decrease ([`Trajectory::cursor`]).
+#[derive(Clone, Debug)]
+pub struct PositionCursor<'a> {
+    /// The trajectory's waypoints.
+    waypoints: &'a [Waypoint],
+    /// The first waypoint at or after the latest time asked for (0 before any).
+    next: usize,
+}
+
+impl PositionCursor<'_> {
+    /// The position at `t_s`, [`Trajectory::position_at`]'s to the bit; `t_s` must not be
+    /// earlier than the time asked for before (an earlier one gets a position between
+    /// later waypoints).
+    pub fn at(&mut self, t_s: f32) -> Point {
+        let w = self.waypoints;
+        if t_s <= w[0].t_s {
+            return w[0].position;
+        }
+        while self.next < w.len() && w[self.next].t_s < t_s {
+            self.next += 1;
+        }
+        interpolated(w, self.next, t_s)
+    }
+}
 
 /// A trajectory on a fleet's mission clock: `trajectory`'s times are seconds after
 /// `time_base_s`. The coordinator and the simulator reason in mission time; the wire

@@ -39,6 +39,54 @@ fn closest_approach_known_answers() {
     assert_eq!(closest_approach_nu(&a, &e), None);
 }
 
+/// The closest approach on two time grids is the gap's smallest norm over every waypoint
+/// time of either inside the overlap — computed here as it is defined, with a search per
+/// time — to the bit, for seeded trajectories with unequal grids, offsets and spans
+/// (some not overlapping), and the collision check (which may stop early) agrees with it.
+#[test]
+fn closest_approach_on_two_grids_is_the_defined_minimum_to_the_bit() {
+    use ntm_common::metrics::linear_gap_min_nu;
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    // Starts and steps often on a shared half-second grid: equal times (and equal grids)
+    // come up, as between a fleet's plans.
+    let random = |rng: &mut rand_chacha::ChaCha8Rng| {
+        let n = rng.gen_range(2..12);
+        let mut t_s = [-1.0, 0.0, 0.5, 2.0][rng.gen_range(0..4)];
+        let rows: Vec<[f32; 4]> = (0..n)
+            .map(|_| {
+                t_s += if rng.gen_bool(0.6) { 0.5 } else { rng.gen_range(0.01..1.0) };
+                [t_s, rng.gen_range(-0.3..0.3), rng.gen_range(-0.3..0.3), 0.5]
+            })
+            .collect();
+        t(&rows)
+    };
+    let defined = |a: &Trajectory, b: &Trajectory| -> Option<f32> {
+        let (lo, hi) = (a.first().t_s.max(b.first().t_s), a.last().t_s.min(b.last().t_s));
+        if lo > hi {
+            return None;
+        }
+        let mut times: Vec<f32> =
+            a.waypoints().iter().chain(b.waypoints()).map(|w| w.t_s).filter(|&t| t > lo && t < hi).collect();
+        times.extend([lo, hi]);
+        times.sort_by(f32::total_cmp);
+        times.dedup();
+        let gap = |t: f32| a.position_at(t) - b.position_at(t);
+        Some(times.windows(2).map(|w| linear_gap_min_nu(&gap(w[0]), &gap(w[1]))).fold(gap(lo).norm(), f32::min))
+    };
+    let th = Thresholds { inter_distance_nu: 0.1, ..Thresholds::default() };
+    let (mut overlapping, mut colliding) = (0, 0);
+    for _ in 0..2_000 {
+        let (a, b) = (random(&mut rng), random(&mut rng));
+        let want = defined(&a, &b);
+        assert_eq!(closest_approach_nu(&a, &b).map(f32::to_bits), want.map(f32::to_bits), "{a:?} {b:?}");
+        assert_eq!(pair_collides(&a, &b, &th, CheckMode::Continuous), want.is_some_and(|d| d < 0.1));
+        overlapping += usize::from(want.is_some());
+        colliding += usize::from(want.is_some_and(|d| d < 0.1));
+    }
+    assert!(overlapping > 500 && colliding > 50 && overlapping - colliding > 50, "{overlapping} {colliding}");
+}
+
 #[test]
 fn waypoint_mode_uses_the_time_threshold() {
     let th = Thresholds { inter_time_s: 0.1, ..Thresholds::default() };

@@ -72,3 +72,22 @@ fn bounds_check_names_the_first_waypoint_outside() {
     let t = Trajectory::from_arrays(&[[0.0, 0.0, 0.0, 0.5], [1.0, 0.5, 0.0, -0.1], [2.0, 2.0, 0.0, 0.5]]).expect("t");
     assert!(matches!(t.check_in(&bounds), Err(TrajectoryError::OutOfBounds { index: 1, .. })));
 }
+
+/// A cursor gives `position_at`'s positions to the bit at times that never decrease:
+/// before the start, on waypoints, between them, repeated, and past the end.
+#[test]
+fn a_cursor_walks_to_the_same_positions_as_position_at() {
+    let tr = Trajectory::from_arrays(&[
+        [0.0, 0.0, 0.0, 0.5],
+        [0.3, 0.1, 0.2, 0.5],
+        [0.7, 0.4, 0.1, 0.6],
+        [1.9, 0.2, 0.3, 0.4],
+    ])
+    .expect("trajectory");
+    let times = [-1.0, 0.0, 0.0, 0.1, 0.3, 0.3, 0.31, 0.69, 0.7, 1.2, 1.9, 2.5, 7.0];
+    let mut cursor = tr.cursor();
+    for t_s in times {
+        let (walked, searched) = (cursor.at(t_s), tr.position_at(t_s));
+        assert_eq!(walked.coords.map(f32::to_bits), searched.coords.map(f32::to_bits), "at {t_s} s");
+    }
+}
