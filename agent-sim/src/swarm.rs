@@ -342,8 +342,9 @@ impl SimDrone<'_> {
     /// until the plan that answers it.
     async fn change_goal(&mut self, goal: Point, now_s: f64) {
         self.drone.goal = goal;
+        let asked = Instant::now();
         let seq = self.publish_intent(now_s).await;
-        self.replan_asked = Some((seq, Instant::now()));
+        self.replan_asked = Some((seq, asked));
     }
 
     /// Sends it back to its start if that is due by mission time `now_s` and it flies a
@@ -392,8 +393,8 @@ fn validate(sessions: usize, config: &SwarmConfig) -> Result<(), SimError> {
     if sessions != n || n == 0 {
         return Err(SimError::Config(format!("{sessions} sessions for {n} drones")));
     }
-    let scheduled = config.joins.iter().chain(&config.departures).chain(&config.retargets);
-    if let Some(&(i, _)) = scheduled.clone().find(|(i, t)| *i >= n || !t.is_finite()) {
+    let mut scheduled = config.joins.iter().chain(&config.departures).chain(&config.retargets);
+    if let Some(&(i, _)) = scheduled.find(|(i, t)| *i >= n || !t.is_finite()) {
         return Err(SimError::Config(format!(
             "a join, departure or retarget names drone {i} of {n}, or a non-finite time"
         )));
