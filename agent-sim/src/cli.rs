@@ -139,8 +139,8 @@ pub struct SwarmArgs {
     /// Wall ms between two unprompted intents of a drone.
     #[arg(long, default_value_t = 1000)]
     pub intent_period_ms: u64,
-    /// Send this many drones (drawn from --seed) back to their start in flight, each at a
-    /// drawn mission time between 2 and 12 s, as an operator's goal command would: the
+    /// Send this many drones (drawn from --seed) back to their start in flight, each a
+    /// drawn 1–4 mission s after its take-off, as an operator's goal command would: the
     /// report's replan latency.
     #[arg(long, default_value_t = 0)]
     pub retargets: usize,

@@ -50,12 +50,14 @@ pub fn sample_missions(
         .collect()
 }
 
-/// Mission times (s) between which drawn retargets happen: after a take-off burst has
-/// been planned, while most drones are still flying.
-pub const RETARGET_WINDOW_S: (f64, f64) = (2.0, 12.0);
+/// How long after its take-off (mission s) a drawn retarget sends a drone back: while most
+/// are on their way (a mission is at least 0.5 nu, 2 s at the default speed limit, and
+/// most take longer; one that has arrived by then is not sent back).
+pub const RETARGET_WINDOW_S: (f64, f64) = (1.0, 4.0);
 
-/// `k` of `n` drones, distinct, drawn from `seed`, each with a mission time drawn in
-/// [`RETARGET_WINDOW_S`]: `(index, time s)` for [`crate::swarm::SwarmConfig::retargets`].
+/// `k` of `n` drones, distinct, drawn from `seed`, each with a delay after its take-off
+/// drawn in [`RETARGET_WINDOW_S`]: `(index, delay s)` for
+/// [`crate::swarm::SwarmConfig::retargets`].
 /// The draws are their own stream: the missions drawn from the same seed stay as they are.
 pub fn draw_retargets(n: usize, k: usize, seed: u64) -> Result<Vec<(usize, f64)>, SimError> {
     use rand::Rng;

@@ -80,8 +80,8 @@ pub struct SwarmConfig {
     /// Drones that leave mid-mission: `(index, mission time s)`.
     pub departures: Vec<(usize, f64)>,
     /// Drones sent back to their start in flight, as an operator's goal command would:
-    /// `(index, mission time s)`; one still on its pad then is sent once it flies a plan,
-    /// one that has arrived by then is not. What the report's replan latency measures.
+    /// `(index, mission s after it first flies a plan)`; one that has arrived by then is
+    /// not. What the report's replan latency measures.
     pub retargets: Vec<(usize, f64)>,
 }
 
@@ -195,6 +195,11 @@ enum Event {
     Status(Vec<u8>),
     /// A goal command on drone `.0`'s key.
     Goal(usize, Vec<u8>),
+    /// Drone `.0`'s intent publisher found a subscriber (a coordinator's). Zenoh drops a
+    /// declared publisher's samples while it knows of no subscriber (writer-side
+    /// filtering), so an intent sent just before a coordinator's subscriber reached this
+    /// session was lost: it is sent again now, not at the next period.
+    IntentHeard(usize),
 }
 
 /// Why the loop ended.
@@ -280,8 +285,11 @@ struct SimDrone<'a> {
     join_at_s: Option<f64>,
     /// When it leaves mid-mission (mission s), if it does.
     leave_at_s: Option<f64>,
-    /// When it is sent back to its start (mission s), if it is and has not been yet.
-    retarget_at_s: Option<f64>,
+    /// How long after it first flies a plan it is sent back to its start (mission s), if
+    /// it is and has not been yet.
+    retarget_after_s: Option<f64>,
+    /// When it first flew a plan (mission s, as the ticks see it).
+    flying_since_s: Option<f64>,
     /// The intent that announced its latest goal change (`seq`, when published, wall),
     /// until a plan answers it: the replan latency runs from it.
     replan_asked: Option<(u64, Instant)>,
@@ -348,19 +356,17 @@ impl SimDrone<'_> {
     }
 
     /// Sends it back to its start if that is due by mission time `now_s` and it flies a
-    /// plan; forgets it once the drone is off its mission. Whether it changed its goal.
+    /// plan. Whether it changed its goal.
     async fn retarget_if_due(&mut self, now_s: f64) -> bool {
-        if !self.retarget_at_s.is_some_and(|at| at <= now_s) {
+        let Some(after_s) = self.retarget_after_s else { return false };
+        if !self.active() || self.drone.mode != AgentMode::Flying {
             return false;
         }
-        if !self.active() {
-            self.retarget_at_s = self.retarget_at_s.filter(|_| !self.done());
+        let since_s = *self.flying_since_s.get_or_insert(now_s);
+        if now_s < since_s + after_s {
             return false;
         }
-        if self.drone.mode != AgentMode::Flying {
-            return false;
-        }
-        self.retarget_at_s = None;
+        self.retarget_after_s = None;
         self.change_goal(self.drone.start, now_s).await;
         true
     }
@@ -433,10 +439,21 @@ async fn connect<'a>(
                 let _ = to_loop.send(Event::Goal(i, sample.payload().to_bytes().into_owned()));
             })
             .await?;
+        let intent = net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?;
+        let to_loop = tx.clone();
+        intent
+            .matching_listener()
+            .callback(move |status| {
+                if status.matching() {
+                    let _ = to_loop.send(Event::IntentHeard(i));
+                }
+            })
+            .background()
+            .await?;
         let link = Link {
             session,
             token: None,
-            intent: net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?,
+            intent,
             state: net::publisher(session, keys.state(&drone.id), Urgency::Data).await?,
             _plans: plans,
             _goals: goals,
@@ -447,7 +464,8 @@ async fn connect<'a>(
             link,
             join_at_s: earliest(&config.joins, i),
             leave_at_s: earliest(&config.departures, i),
-            retarget_at_s: earliest(&config.retargets, i),
+            retarget_after_s: earliest(&config.retargets, i),
+            flying_since_s: None,
             replan_asked: None,
             joined: false,
             gone: false,
@@ -585,6 +603,10 @@ impl<'a> Swarm<'a> {
             }
             Some(Event::Status(bytes)) => self.on_status(&bytes),
             Some(Event::Goal(i, bytes)) => self.on_goal(i, &bytes).await,
+            Some(Event::IntentHeard(i)) => {
+                self.on_intent_heard(i).await;
+                Ok(())
+            }
         };
         if let Err(e) = handled {
             // Debug level: a flood of bad payloads must not flood the log.
@@ -663,6 +685,15 @@ impl<'a> Swarm<'a> {
         d.change_goal(goal, self.clock.at(Instant::now())).await;
         self.goal_changes += 1;
         Ok(())
+    }
+
+    /// Drone `i`'s intents reach a subscriber now: one that is in the fleet and on its
+    /// mission announces its intent again (the last may have been dropped).
+    async fn on_intent_heard(&mut self, i: usize) {
+        let now = self.clock.at(Instant::now());
+        if let Some(d) = self.drones.get_mut(i).filter(|d| d.active()) {
+            d.publish_intent(now).await;
+        }
     }
 
     /// The coordinator appeared (`up`) or vanished: the drones in the air hold or count

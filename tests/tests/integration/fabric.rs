@@ -107,7 +107,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     // others are sent back to their starts once they fly.
     config.joins = (16..24).map(|i| (i, 3.0 + 0.5 * (i - 16) as f64)).collect();
     config.departures = vec![(0, 1.5), (1, 2.0), (2, 2.5), (3, 3.0)];
-    config.retargets = vec![(4, 0.5), (5, 0.75), (6, 1.0), (7, 1.25)];
+    config.retargets = vec![(4, 0.5), (5, 0.75), (6, 1.0), (7, 0.25)];
     let sessions = fabric.sessions(24).await?;
     let (scene, _) = scene();
     // A monitor watches the same fleet until twenty drones have arrived, with its 3D view
