@@ -151,12 +151,29 @@ async fn count(session: &zenoh::Session, key: String, forged: HashSet<Vec<u8>>) 
     Ok(Counter { forged: f, genuine: g, _subscriber: subscriber })
 }
 
-/// The replies to one plan-service query (a garbage payload: the real coordinator
-/// answers with an error), as (forged, genuine).
+/// The replies to a plan-service query (a garbage payload: the real coordinator answers
+/// with an error), as (forged, genuine).
 async fn ask_service(session: &zenoh::Session, keys: &FleetKeys, forged: &Forgeries) -> anyhow::Result<(usize, usize)> {
+    // A query that no one answered at all (two runs of the whole suite on a loaded machine
+    // saw none, within 10 s and within 20 s) is asked again, at most three times: what is
+    // checked is which replies come, and that one does.
+    for _ in 0..3 {
+        let (bad, good) = ask_service_once(session, keys, forged).await?;
+        if bad + good > 0 {
+            return Ok((bad, good));
+        }
+    }
+    Ok((0, 0))
+}
+
+/// One query of [`ask_service`]: its forged and genuine replies.
+async fn ask_service_once(
+    session: &zenoh::Session,
+    keys: &FleetKeys,
+    forged: &Forgeries,
+) -> anyhow::Result<(usize, usize)> {
     // Every queryable is asked (a forged one, were it routed, would answer too), and the
-    // coordinator is given time under a loaded machine (a run of the whole suite once saw
-    // no reply within 10 s).
+    // coordinator is given time under a loaded machine.
     let replies = session
         .get(keys.plan_service())
         .payload(b"\x00not a request".to_vec())
