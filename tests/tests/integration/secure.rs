@@ -154,33 +154,23 @@ async fn count(session: &zenoh::Session, key: String, forged: HashSet<Vec<u8>>) 
 /// The replies to a plan-service query (a garbage payload: the real coordinator answers
 /// with an error), as (forged, genuine).
 async fn ask_service(session: &zenoh::Session, keys: &FleetKeys, forged: &Forgeries) -> anyhow::Result<(usize, usize)> {
-    // A query that no one answered at all (two runs of the whole suite on a loaded machine
-    // saw none, within 10 s and within 20 s) is asked again, at most three times: what is
-    // checked is which replies come, and that one does.
-    for _ in 0..3 {
-        let (bad, good) = ask_service_once(session, keys, forged).await?;
-        if bad + good > 0 {
-            return Ok((bad, good));
-        }
-    }
-    Ok((0, 0))
-}
-
-/// One query of [`ask_service`]: its forged and genuine replies.
-async fn ask_service_once(
-    session: &zenoh::Session,
-    keys: &FleetKeys,
-    forged: &Forgeries,
-) -> anyhow::Result<(usize, usize)> {
     // Every queryable is asked (a forged one, were it routed, would answer too), and the
-    // coordinator is given time under a loaded machine.
-    let replies = session
-        .get(keys.plan_service())
-        .payload(b"\x00not a request".to_vec())
+    // coordinator is given time under a loaded machine. The query is sent once its querier
+    // knows of a queryable (readiness): in two runs of the whole suite a query sent at once
+    // came back at once with no reply at all.
+    let querier = session
+        .declare_querier(keys.plan_service())
         .target(zenoh::query::QueryTarget::All)
         .timeout(Duration::from_secs(20))
         .await
         .z()?;
+    within(Duration::from_secs(30), "a plan-service queryable the query can reach", async {
+        while !querier.matching_status().await.is_ok_and(|m| m.matching()) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await?;
+    let replies = querier.get().payload(b"\x00not a request".to_vec()).await.z()?;
     let (mut bad, mut good) = (0, 0);
     within(Duration::from_secs(30), "the plan service's replies", async {
         while let Ok(reply) = replies.recv_async().await {
