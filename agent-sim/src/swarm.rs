@@ -195,11 +195,6 @@ enum Event {
     Status(Vec<u8>),
     /// A goal command on drone `.0`'s key.
     Goal(usize, Vec<u8>),
-    /// Drone `.0`'s intent publisher found a subscriber (a coordinator's). Zenoh drops a
-    /// declared publisher's samples while it knows of no subscriber (writer-side
-    /// filtering), so an intent sent just before a coordinator's subscriber reached this
-    /// session was lost: it is sent again now, not at the next period.
-    IntentHeard(usize),
 }
 
 /// Why the loop ended.
@@ -439,21 +434,10 @@ async fn connect<'a>(
                 let _ = to_loop.send(Event::Goal(i, sample.payload().to_bytes().into_owned()));
             })
             .await?;
-        let intent = net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?;
-        let to_loop = tx.clone();
-        intent
-            .matching_listener()
-            .callback(move |status| {
-                if status.matching() {
-                    let _ = to_loop.send(Event::IntentHeard(i));
-                }
-            })
-            .background()
-            .await?;
         let link = Link {
             session,
             token: None,
-            intent,
+            intent: net::publisher(session, keys.intent(&drone.id), Urgency::Data).await?,
             state: net::publisher(session, keys.state(&drone.id), Urgency::Data).await?,
             _plans: plans,
             _goals: goals,
@@ -603,10 +587,6 @@ impl<'a> Swarm<'a> {
             }
             Some(Event::Status(bytes)) => self.on_status(&bytes),
             Some(Event::Goal(i, bytes)) => self.on_goal(i, &bytes).await,
-            Some(Event::IntentHeard(i)) => {
-                self.on_intent_heard(i).await;
-                Ok(())
-            }
         };
         if let Err(e) = handled {
             // Debug level: a flood of bad payloads must not flood the log.
@@ -685,15 +665,6 @@ impl<'a> Swarm<'a> {
         d.change_goal(goal, self.clock.at(Instant::now())).await;
         self.goal_changes += 1;
         Ok(())
-    }
-
-    /// Drone `i`'s intents reach a subscriber now: one that is in the fleet and on its
-    /// mission announces its intent again (the last may have been dropped).
-    async fn on_intent_heard(&mut self, i: usize) {
-        let now = self.clock.at(Instant::now());
-        if let Some(d) = self.drones.get_mut(i).filter(|d| d.active()) {
-            d.publish_intent(now).await;
-        }
     }
 
     /// The coordinator appeared (`up`) or vanished: the drones in the air hold or count

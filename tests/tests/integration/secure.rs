@@ -151,26 +151,19 @@ async fn count(session: &zenoh::Session, key: String, forged: HashSet<Vec<u8>>) 
     Ok(Counter { forged: f, genuine: g, _subscriber: subscriber })
 }
 
-/// The replies to a plan-service query (a garbage payload: the real coordinator answers
-/// with an error), as (forged, genuine).
+/// The replies to one plan-service query (a garbage payload: the real coordinator
+/// answers with an error), as (forged, genuine).
 async fn ask_service(session: &zenoh::Session, keys: &FleetKeys, forged: &Forgeries) -> anyhow::Result<(usize, usize)> {
     // Every queryable is asked (a forged one, were it routed, would answer too), and the
-    // coordinator is given time under a loaded machine. The query is sent once its querier
-    // knows of a queryable (readiness): in two runs of the whole suite a query sent at once
-    // came back at once with no reply at all.
-    let querier = session
-        .declare_querier(keys.plan_service())
+    // coordinator is given time under a loaded machine (a run of the whole suite once saw
+    // no reply within 10 s).
+    let replies = session
+        .get(keys.plan_service())
+        .payload(b"\x00not a request".to_vec())
         .target(zenoh::query::QueryTarget::All)
         .timeout(Duration::from_secs(20))
         .await
         .z()?;
-    within(Duration::from_secs(30), "a plan-service queryable the query can reach", async {
-        while !querier.matching_status().await.is_ok_and(|m| m.matching()) {
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    })
-    .await?;
-    let replies = querier.get().payload(b"\x00not a request".to_vec()).await.z()?;
     let (mut bad, mut good) = (0, 0);
     within(Duration::from_secs(30), "the plan service's replies", async {
         while let Ok(reply) = replies.recv_async().await {
