@@ -67,13 +67,9 @@ pub fn draw_retargets(n: usize, k: usize, seed: u64) -> Result<Vec<(usize, f64)>
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(RETARGET_STREAM);
     let (from_s, to_s) = RETARGET_WINDOW_S;
-    let mut picked: Vec<(usize, f64)> =
-        rand::seq::index::sample(&mut rng, n, k).into_iter().map(|i| (i, 0.0)).collect();
-    picked.sort_unstable_by_key(|&(i, _)| i);
-    for (_, t) in &mut picked {
-        *t = rng.gen_range(from_s..to_s);
-    }
-    Ok(picked)
+    let mut drones = rand::seq::index::sample(&mut rng, n, k).into_vec();
+    drones.sort_unstable();
+    Ok(drones.into_iter().map(|i| (i, rng.gen_range(from_s..to_s))).collect())
 }
 
 /// The ChaCha stream of [`draw_retargets`] (the missions use stream 0).

@@ -283,7 +283,7 @@ struct SimDrone<'a> {
     /// How long after it first flies a plan it is sent back to its start (mission s), if
     /// it is and has not been yet.
     retarget_after_s: Option<f64>,
-    /// When it first flew a plan (mission s, as the ticks see it).
+    /// While a retarget waits: the first tick it was seen flying a plan (mission s).
     flying_since_s: Option<f64>,
     /// The intent that announced its latest goal change (`seq`, when published, wall),
     /// until a plan answers it: the replan latency runs from it.
