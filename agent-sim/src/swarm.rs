@@ -134,6 +134,10 @@ pub struct SwarmReport {
     /// From the intent announcing a goal changed in flight to the first `follow` or `hold`
     /// plan answering it (wall ms): a replan, apart from first plans.
     pub replan_ms: Option<Spread>,
+    /// How far ahead of the drone's present each `follow` or `hold` plan taken in time
+    /// starts (mission s): the plan's lead, which rounds that push each other's plans later
+    /// would make grow.
+    pub plan_lead_s: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
     /// Planning rounds seen in the coordinator's status.
@@ -526,6 +530,8 @@ struct Swarm<'a> {
     goal_changes: u64,
     /// Goal change → the plan answering it (wall ms).
     replan_ms: Vec<f64>,
+    /// Plans' time bases after the drones' present when they came in time (mission s).
+    plan_lead_s: Vec<f64>,
     /// The coordinator's planning-round latencies from its status (ms).
     round_ms: Vec<f64>,
 }
@@ -559,6 +565,7 @@ impl<'a> Swarm<'a> {
             first_plan_ms: Vec::new(),
             goal_changes: 0,
             replan_ms: Vec::new(),
+            plan_lead_s: Vec::new(),
             round_ms: Vec::new(),
         }
     }
@@ -630,6 +637,9 @@ impl<'a> Swarm<'a> {
         // stepped past its time base is late for this drone (taken in, it would jump to the
         // plan along an ungated straight line).
         let now_s = self.clock.at(at).max(self.sim_t_s);
+        if plan.action != PlanAction::KeepLast && plan.time_base_s >= now_s && d.in_fleet() {
+            self.plan_lead_s.push(plan.time_base_s - now_s);
+        }
         if d.in_fleet() && d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
         }
@@ -800,6 +810,7 @@ impl<'a> Swarm<'a> {
             first_plan_ms: Spread::of(&self.first_plan_ms),
             goal_changes: self.goal_changes,
             replan_ms: Spread::of(&self.replan_ms),
+            plan_lead_s: Spread::of(&self.plan_lead_s),
             round_latency_ms: Spread::of(&self.round_ms),
             rounds_seen: self.round_ms.len() as u64,
             mission_s: self.sim_t_s,

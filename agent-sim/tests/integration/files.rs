@@ -53,6 +53,7 @@ fn report() -> SwarmReport {
         first_plan_ms: None,
         goal_changes: 0,
         replan_ms: None,
+        plan_lead_s: None,
         round_latency_ms: None,
         rounds_seen: 3,
         mission_s: 4.5,
