@@ -134,9 +134,9 @@ pub struct SwarmReport {
     /// From the intent announcing a goal changed in flight to the first `follow` or `hold`
     /// plan answering it (wall ms): a replan, apart from first plans.
     pub replan_ms: Option<Spread>,
-    /// How far ahead of the drone's present each `follow` or `hold` plan taken in time
-    /// starts (mission s): the plan's lead, which rounds that push each other's plans later
-    /// would make grow.
+    /// How far ahead of the drone's present each `follow` or `hold` plan that arrives in
+    /// time (before its `time_base_s`) starts (mission s): the plan's lead, which rounds
+    /// that push each other's plans later make grow.
     pub plan_lead_s: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
