@@ -637,10 +637,13 @@ impl<'a> Swarm<'a> {
         // stepped past its time base is late for this drone (taken in, it would jump to the
         // plan along an ungated straight line).
         let now_s = self.clock.at(at).max(self.sim_t_s);
-        if plan.action != PlanAction::KeepLast && plan.time_base_s >= now_s && d.in_fleet() {
+        if !d.in_fleet() {
+            return Ok(());
+        }
+        if plan.action != PlanAction::KeepLast && plan.time_base_s >= now_s {
             self.plan_lead_s.push(plan.time_base_s - now_s);
         }
-        if d.in_fleet() && d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
+        if d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
         }
         Ok(())

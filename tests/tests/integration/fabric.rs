@@ -131,7 +131,7 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     // Each sent back once, each answered, each landed where it took off.
     assert_eq!(report.goal_changes, 4);
     assert_eq!(report.replan_ms.map(|s| s.n), Some(4), "every goal change answered");
-    // Every plan taken in time counts in the leads (none started before it came).
+    // The plans that arrived before their time base are counted in the leads.
     let leads = report.plan_lead_s.expect("plan leads");
     assert!(leads.n > 0 && leads.n <= report.plans_received as usize, "{leads:?}");
     for (i, m) in config.missions.iter().enumerate().take(8).skip(4) {
