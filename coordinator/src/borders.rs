@@ -95,11 +95,11 @@ pub(crate) enum BorderEvent {
 }
 
 /// The motion a decision commits its agent to (as [`crate::fleet::FleetState::apply`]
-/// records it); `None` for keep_last (no new motion).
+/// records it); `None` for keep_last and an agent's own path (no new motion).
 fn committed_by(decision: &Decision) -> Option<TimedTrajectory> {
     match decision {
         Decision::Follow(plan) | Decision::Hold(plan) => Some(plan.clone()),
-        Decision::KeepLast(_) => None,
+        Decision::KeepLast(_) | Decision::KeepOwnPath => None,
     }
 }
 

@@ -138,7 +138,7 @@ impl Member {
     /// Records that plan `seq` told it `decision`: until its intent answers, both the new
     /// motion and the one before (if airborne) are committed.
     fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision) {
-        if !matches!(decision, Decision::KeepLast(_)) {
+        if !matches!(decision, Decision::KeepLast(_) | Decision::KeepOwnPath) {
             // Not replanned while unanswered, so this is the motion it flies now.
             let prior = self.committed.clone().filter(|_| !grounded);
             self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
@@ -152,7 +152,7 @@ impl Member {
                 self.following = None;
                 self.committed = Some(motion.clone());
             }
-            Decision::KeepLast(_) => {}
+            Decision::KeepLast(_) | Decision::KeepOwnPath => {}
         }
     }
 
@@ -937,16 +937,16 @@ impl FleetState {
             let Some(agent) = agents.get(*index) else { continue };
             let Some(member) = self.members.get_mut(&agent.id) else { continue };
             let Some(intent_seq) = member.intent.as_ref().map(|x| x.seq) else { continue };
-            let already_holding = member.failures > 0 && member.following.is_none();
+            // Told already (a hold changes nothing it flies): saying it again would only
+            // make it republish its intent. A hold after its own path, or after keep_last,
+            // changes what it flies, and is told.
+            let told_already = matches!(decision, Decision::Hold(hold)
+                if member.failures > 0
+                    && member.following.is_none()
+                    && member.committed.as_ref().is_some_and(|c| flies_already(c, hold)));
             member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
-            if already_holding && matches!(decision, Decision::Hold(_)) {
-                // Told already; saying it again would only make it republish its intent.
+            if told_already {
                 continue;
-            }
-            member.plan_seq += 1;
-            member.commit(member.plan_seq, agent.grounded, decision);
-            if !matches!(decision, Decision::KeepLast(_)) {
-                self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
             }
             let (action, keep_seq, trajectory) = match decision {
                 Decision::Follow(plan) => (PlanAction::Follow, None, wire::to_rows(&plan.trajectory)),
@@ -954,7 +954,13 @@ impl FleetState {
                 Decision::Hold(motion) if motion.trajectory.is_stationary() => (PlanAction::Hold, None, Vec::new()),
                 Decision::Hold(motion) => (PlanAction::Hold, None, wire::to_rows(&motion.trajectory)),
                 Decision::KeepLast(seq) => (PlanAction::KeepLast, Some(*seq), Vec::new()),
+                Decision::KeepOwnPath => continue, // nothing to tell: it flies on as it declared
             };
+            member.plan_seq += 1;
+            member.commit(member.plan_seq, agent.grounded, decision);
+            if !matches!(decision, Decision::KeepLast(_)) {
+                self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
+            }
             plans.push(Plan {
                 v: WIRE_VERSION,
                 agent: agent.id.clone(),
@@ -973,6 +979,20 @@ impl FleetState {
         }
         plans
     }
+}
+
+/// Whether an agent that flies `committed` flies `hold` already, from `hold`'s time base
+/// on: each one's rows lie on the other (within [`SAME_ROW_NU`]), both held at their ends,
+/// so the two piecewise-linear motions are the same.
+fn flies_already(committed: &TimedTrajectory, hold: &TimedTrajectory) -> bool {
+    let from_s = hold.time_base_s;
+    let rows_on = |a: &TimedTrajectory, b: &TimedTrajectory| {
+        a.trajectory.waypoints().iter().all(|w| {
+            let t_s = (a.time_base_s + f64::from(w.t_s)).max(from_s);
+            (b.position_at(t_s) - a.position_at(t_s)).norm() <= SAME_ROW_NU
+        })
+    };
+    rows_on(committed, hold) && rows_on(hold, committed)
 }
 
 /// Whether `b` repeats `a`: the same time base and the same rows (an agent's intent

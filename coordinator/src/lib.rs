@@ -990,7 +990,7 @@ pub fn plan_request(
                     (a.committed, a.grounded, a.unconfirmed, a.following) = (plan.clone(), false, true, Some(1));
                     cleared[d.index] = Some(plan);
                 }
-                Decision::Hold(_) | Decision::KeepLast(_) => {
+                Decision::Hold(_) | Decision::KeepLast(_) | Decision::KeepOwnPath => {
                     agents[d.index].failures += 1;
                     refused[d.index] = Some((d.candidate, d.verdict));
                 }

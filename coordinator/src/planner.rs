@@ -25,13 +25,14 @@
 //!    true waypoints, not their grid samples, and the prior motion of every agent that has
 //!    not yet answered its latest plan). Agents taking off from their pads are dropped
 //!    before airborne ones. An agent that fails keeps what it flies when it can
-//!    (keep_last for our last plan; a hold when it stands still): the others were gated
-//!    against that motion when it was committed. Only an agent flying a path of its own
-//!    holds instead: it brakes along its path to rest ([`brake_along`]) and hovers there.
-//!    The agents that pass are checked again against
+//!    (keep_last for our last plan; a hold when it stands still; a path of its own that
+//!    the check before the round found clear, priors included): the others were gated
+//!    against that motion, or checked against it before the round. Only an agent flying
+//!    a path of its own that conflicts holds instead: it brakes along its path to rest
+//!    ([`brake_along`]) and hovers there. The agents that pass are checked again against
 //!    the failed ones' motions until nothing changes.
-//! 6. A decision per replanned agent (follow what passed, else keep_last or hold), and
-//!    the collisions left among the committed motion.
+//! 6. A decision per replanned agent (follow what passed, else keep_last, its own path
+//!    or hold), and the collisions left among the committed motion.
 //!
 //! [`Planner::round`] runs these steps in order, one private method or function each.
 //!
@@ -221,6 +222,10 @@ pub enum Decision {
     Hold(TimedTrajectory),
     /// Keep flying the plan with this `seq`.
     KeepLast(u64),
+    /// Keep flying the path of its own it flies (it follows none of our plans, and that
+    /// path is clear of every committed motion): nothing is sent, and it is planned again
+    /// next round.
+    KeepOwnPath,
 }
 
 /// What a round decided for one replanned agent.
@@ -442,11 +447,15 @@ impl Planner {
         let candidates = self.refine(&proposals, &replan, &entries, deadline, &mut outcome)?;
         // Step 5: the gate, against the fixed agents' truths, the fallbacks and the priors.
         let span_s = (truths.until_s - t0_s) as f32;
-        let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
-            .map(|i| replan[i].then(|| self.fallback(&agents[i], &truths.trajectories[i], t0_s, span_s)))
-            .collect();
         let priors: Vec<Option<Trajectory>> =
             agents.iter().map(|a| Some(a.prior.as_ref()?.remainder(t0_s, truths.until_s))).collect();
+        let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
+            .map(|i| {
+                let truth = &truths.trajectories[i];
+                let own_path_clear = || before.valid(i) && self.clear_of_priors(truth, i, &priors);
+                replan[i].then(|| self.fallback(&agents[i], truth, own_path_clear, t0_s, span_s))
+            })
+            .collect();
         let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
             .map(|i| GateAgent {
                 candidate: replan[i].then_some(&candidates[i]),
@@ -701,12 +710,23 @@ impl Planner {
 
     /// What `agent` flies if its candidate fails (its truth `truth` from `t0_s` on): its
     /// truth, when that can be kept (our plan: keep_last; standing still: a hold is the
-    /// same motion). Every other committed motion was gated against it, so keeping it
-    /// changes nothing for them, even when a re-check of its remainder now flags it. Only
-    /// an agent flying a path of its own is told to hold: it brakes along that path to
-    /// rest and hovers there (for `span_s` from `t0_s`), and the candidates are checked
-    /// against that motion.
-    fn fallback(&self, agent: &RoundAgent, truth: &Trajectory, t0_s: f64, span_s: f32) -> Fallback {
+    /// same motion; a path of its own that `own_path_clear` finds clear of every committed
+    /// motion and prior: nothing is sent). Every other committed motion was gated against
+    /// our plans when they were committed, and the check before the round found the own
+    /// path clear of all of them, so keeping it changes nothing for them. Only an agent
+    /// flying a path of its own that comes too close to an obstacle or another motion is
+    /// told to hold: it brakes along that path to rest and hovers there (for `span_s` from
+    /// `t0_s`), and the candidates are checked against that motion. (The motions committed
+    /// before the round are not checked against that braking: they already conflict with
+    /// the path it would fly instead.)
+    fn fallback(
+        &self,
+        agent: &RoundAgent,
+        truth: &Trajectory,
+        own_path_clear: impl FnOnce() -> bool,
+        t0_s: f64,
+        span_s: f32,
+    ) -> Fallback {
         let here = truth.first().position;
         let in_place = || Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0));
         if let Some(seq) = agent.following {
@@ -714,6 +734,9 @@ impl Planner {
         }
         if truth.is_stationary() {
             return Fallback { decision: in_place(), motion: truth.clone() };
+        }
+        if own_path_clear() {
+            return Fallback { decision: Decision::KeepOwnPath, motion: truth.clone() };
         }
         let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
         let Some(braking) = brake_along(truth, deceleration, BRAKE_STEP_S) else {
@@ -727,6 +750,18 @@ impl Planner {
         }
         let motion = Trajectory::new(rows).unwrap_or_else(|_| braking.clone());
         Fallback { decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: braking }), motion }
+    }
+
+    /// Whether agent `i`'s `truth` keeps the inter-agent distance from every other agent's
+    /// prior (`priors[j]`, times relative to `t0`): the motions the check before the round
+    /// does not see, which an agent may still fly until it answers its latest plan.
+    fn clear_of_priors(&self, truth: &Trajectory, i: usize, priors: &[Option<Trajectory>]) -> bool {
+        priors
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .filter_map(|(_, p)| p.as_ref())
+            .all(|p| !pair_collides(truth, p, &self.gate, CheckMode::Continuous))
     }
 
     /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
@@ -926,7 +961,8 @@ pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch
 /// What a replanned agent is told, and flies, when the gate refuses its candidate.
 #[derive(Debug)]
 struct Fallback {
-    /// Keep-last for our plan it flies, else a hold (see [`Planner::fallback`]).
+    /// Keep-last for our plan it flies, its own path when that is clear, else a hold (see
+    /// [`Planner::fallback`]).
     decision: Decision,
     /// The motion that decision commits it to (times relative to `t0`).
     motion: Trajectory,

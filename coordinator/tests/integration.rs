@@ -203,6 +203,70 @@ fn a_drone_flying_its_own_path_that_must_hold_brakes_along_it() {
     );
 }
 
+/// A drone flying a path of its own that is clear of every committed motion, and that no
+/// plan can be cleared for, keeps flying it: nothing is sent. Braking instead would leave
+/// it hovering where a fixed plan, cleared against the path it flies, crosses later. Its
+/// own path crossing the motion another agent may still fly (a prior: its latest plan is
+/// unanswered) is not clear: then it holds.
+#[test]
+fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_plan() {
+    let p = planner();
+    let goal = Point::new(0.5, 0.5, 0.9);
+    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let from = Point::new(-0.5, -0.5, 0.9);
+    let direction = (goal - from).normalize();
+    let perpendicular = Vector::new(1.0, -1.0, 0.0).normalize();
+    // Its own line, at 0.1 nu/s, ending 0.42 nu short of its goal (the sitter's place).
+    let end = from + direction * 0.99;
+    let mover = RoundAgent {
+        committed: TimedTrajectory {
+            time_base_s: 0.0,
+            trajectory: Trajectory::line(from, end, 20, 9.9).expect("line"),
+        },
+        ..agent("mover", from, goal, false)
+    };
+    // Where a braking from t0 = 1 s would bring it to rest: v² / 2a past where it is.
+    let stop = from + direction * (0.1 + 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
+    // A fixed plan across its line through that point at t = 8 s, when the mover is 0.56
+    // nu further on.
+    let (c0, c1) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
+    let crosser = RoundAgent {
+        committed: TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(c0, c1, 16, 8.0).expect("line") },
+        following: Some(1),
+        ..agent("crosser", c0, c1, false)
+    };
+    let agents = vec![sitter.clone(), mover.clone(), crosser];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    let decision = |out: &ntm_coordinator::planner::RoundOutcome, i: usize| {
+        out.decisions.iter().find(|d| d.index == i).map(|d| d.decision.clone())
+    };
+    assert_eq!(decision(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
+    assert_eq!(decision(&out, 2), None, "the crosser keeps its plan: {:?}", out.decisions);
+    assert_eq!(out.conflicts_after, 0, "what everyone flies after the round is clear");
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    // An agent whose latest plan is unanswered may still fly its prior, which crosses the
+    // mover's line at t = 6 s where the mover is then: the mover's path is not clear.
+    let meet = from + direction * 0.6;
+    let prior = TimedTrajectory {
+        time_base_s: 2.0,
+        trajectory: Trajectory::line(meet - perpendicular * 0.4, meet + perpendicular * 0.4, 16, 8.0).expect("line"),
+    };
+    let far = Point::new(0.5, -0.5, 0.9);
+    let unanswered = RoundAgent {
+        following: Some(2),
+        unconfirmed: true,
+        prior: Some(prior),
+        ..agent("unanswered", far, far, false)
+    };
+    let agents = vec![sitter, mover, unanswered];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(
+        matches!(decision(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
+        "{:?}",
+        out.decisions
+    );
+}
+
 #[test]
 fn agents_flying_safe_plans_are_kept_and_a_quiet_fleet_is_a_noop() {
     let p = planner();
@@ -396,7 +460,9 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
 }
 
 /// A braking hold goes out with its rows (a hover's without), is what the fleet state
-/// commits the agent to, and is what a standby that hears the plan commits too.
+/// commits the agent to, and is what a standby that hears the plan commits too. An agent
+/// kept on its own path is told nothing; a hold is told again only when it changes what
+/// the agent flies.
 #[test]
 fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
     let p = planner();
@@ -441,6 +507,17 @@ fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
     let plans = fleet.apply(1, &agents, &hold(Decision::Hold(hover.clone())));
     assert!(plans[0].trajectory.is_empty());
     assert_eq!(fleet.round_agents()[0].committed, hover);
+    // Its own path kept: nothing is sent, nothing committed changes, the failure counts.
+    let mut fleet = fleet_flying();
+    assert!(fleet.apply(1, &agents, &hold(Decision::KeepOwnPath)).is_empty());
+    assert_eq!((fleet.round_agents()[0].failures, &fleet.round_agents()[0].committed), (1, &own));
+    // A braking after that changes what it flies: it is told, and committed.
+    let plans = fleet.apply(2, &agents, &hold(Decision::Hold(braking.clone())));
+    assert_eq!((plans.len(), plans[0].seq), (1, 1));
+    assert_eq!(fleet.round_agents()[0].committed, braking);
+    // The same braking again changes nothing it flies: not told twice.
+    assert!(fleet.apply(3, &agents, &hold(Decision::Hold(braking.clone()))).is_empty());
+    assert_eq!(fleet.round_agents()[0].failures, 3);
 }
 
 fn round_outcome(t0_s: f64) -> ntm_coordinator::planner::RoundOutcome {
