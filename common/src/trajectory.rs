@@ -366,6 +366,35 @@ impl TimedTrajectory {
         self.trajectory.position_at((t_s - self.time_base_s) as f32)
     }
 
+    /// This motion from mission time `from_s` (or its start, if later) until `next`
+    /// starts, then `next`: what an agent flies that has taken in `next` ahead of its
+    /// time base (until then it keeps flying what it flew). `next` itself when it starts
+    /// at or before then. The result's time base is that start; it jumps at `next`'s
+    /// start unless `next` begins where this motion is then (a plan starts where the
+    /// motion before it puts the agent at its time base).
+    pub fn followed_by(&self, next: &TimedTrajectory, from_s: f64) -> TimedTrajectory {
+        let from_s = from_s.max(self.start_s());
+        let lead_s = (next.start_s() - from_s) as f32;
+        if lead_s <= CUT_EPS_S * 2.0 {
+            return next.clone();
+        }
+        let relative = |t: &TimedTrajectory, w: &Waypoint| (t.time_base_s + f64::from(w.t_s) - from_s) as f32;
+        let mut waypoints = vec![Waypoint { t_s: 0.0, position: self.position_at(from_s) }];
+        for w in self.trajectory.waypoints() {
+            let t_s = relative(self, w);
+            if t_s > waypoints[waypoints.len() - 1].t_s + CUT_EPS_S && t_s < lead_s - CUT_EPS_S {
+                waypoints.push(Waypoint { t_s, position: w.position });
+            }
+        }
+        for w in next.trajectory.waypoints() {
+            let t_s = relative(next, w);
+            if t_s > waypoints[waypoints.len() - 1].t_s + CUT_EPS_S {
+                waypoints.push(Waypoint { t_s, position: w.position });
+            }
+        }
+        TimedTrajectory { time_base_s: from_s, trajectory: Trajectory { waypoints } }
+    }
+
     /// The motion from mission time `t0_s` on, with times relative to `t0_s`: first the
     /// position at `t0_s`, then the later waypoints, then (if the trajectory ends before
     /// `until_s`) hovering at its last position until `until_s`. Always a valid trajectory.

@@ -92,8 +92,14 @@ struct Member {
     alive: bool,
     /// Its latest accepted intent.
     intent: Option<AcceptedIntent>,
-    /// What it will fly if nothing changes (mission clock).
+    /// What it will fly if nothing changes (mission clock), from when it takes effect on.
     committed: Option<TimedTrajectory>,
+    /// What it flies until `committed` takes effect, when that is a plan of ours sent ahead
+    /// of its time base: the motion it flew when the plan was sent (with any lead-in of its
+    /// own). Rounds see the two joined ([`Member::motion`]), so that a round need not
+    /// start after every pending plan, and rounds in quick succession do not push each
+    /// other's plans out. `None` once it declares a motion of its own.
+    lead_in: Option<TimedTrajectory>,
     /// Our plan it flies toward its goal: `seq` and trajectory.
     following: Option<(u64, TimedTrajectory)>,
     /// The last plan `seq` sent to it.
@@ -135,25 +141,29 @@ enum Owner {
 }
 
 impl Member {
-    /// Records that plan `seq` told it `decision`: until its intent answers, both the new
-    /// motion and the one before (if airborne) are committed.
-    fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision) {
-        if !matches!(decision, Decision::KeepLast(_) | Decision::KeepOwnPath) {
-            // Not replanned while unanswered, so this is the motion it flies now.
-            let prior = self.committed.clone().filter(|_| !grounded);
-            self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
-        }
-        match decision {
-            Decision::Follow(plan) => {
-                self.following = Some((seq, plan.clone()));
-                self.committed = Some(plan.clone());
-            }
-            Decision::Hold(motion) => {
-                self.following = None;
-                self.committed = Some(motion.clone());
-            }
-            Decision::KeepLast(_) | Decision::KeepOwnPath => {}
-        }
+    /// Records that plan `seq` told it `decision` at mission time `now_s`: until its
+    /// intent answers, both the new motion and the one before (if airborne) are
+    /// committed; until the new motion takes effect, the one before is its lead-in.
+    fn commit(&mut self, seq: u64, grounded: bool, decision: &Decision, now_s: f64) {
+        let (Decision::Follow(next) | Decision::Hold(next)) = decision else { return };
+        // Not replanned while unanswered, so this is the motion it flies now.
+        let flown = self.motion(now_s);
+        let prior = flown.clone().filter(|_| !grounded);
+        self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
+        self.following = matches!(decision, Decision::Follow(_)).then(|| (seq, next.clone()));
+        self.committed = Some(next.clone());
+        self.lead_in = flown;
+    }
+
+    /// What it flies from mission time `now_s` on (from its committed motion's start, if
+    /// that is later, or `now_s` is not known: `-inf`): its lead-in until its committed
+    /// motion takes effect, then that motion.
+    fn motion(&self, now_s: f64) -> Option<TimedTrajectory> {
+        let committed = self.committed.as_ref()?;
+        Some(match &self.lead_in {
+            Some(lead_in) => lead_in.followed_by(committed, now_s),
+            None => committed.clone(),
+        })
     }
 
     /// It is waiting on its pad: no obstacle until a plan takes it up.
@@ -609,6 +619,7 @@ impl FleetState {
         for member in self.members.values_mut() {
             member.following = None;
             member.awaiting = None;
+            member.lead_in = None; // what it flies is what its next intent says
             member.rejoined = true;
             if let Some(c) = member.committed.as_mut().filter(|c| c.start_s() > now_s + tolerance_s) {
                 *c = TimedTrajectory::hover(c.trajectory.first().position, now_s, 1.0);
@@ -742,6 +753,15 @@ impl FleetState {
         };
         if !member.following.as_ref().is_some_and(|(_, plan)| flies(plan)) {
             // A refusal (it still flies the plan before, if that was ours) or a new intent.
+            // Only an echo of our plan (its time base and first row) keeps the lead-in: an
+            // agent's own motion starts at its present.
+            let echo = member.committed.as_ref().is_some_and(|c| {
+                (c.start_s() - timed.start_s()).abs() <= SAME_TIME_S
+                    && (c.trajectory.first().position - timed.trajectory.first().position).norm() <= SAME_END_NU
+            });
+            if !echo {
+                member.lead_in = None;
+            }
             member.following = followed.filter(|(_, plan)| flies(plan));
             member.committed = Some(timed);
             self.dirty = true;
@@ -769,8 +789,10 @@ impl FleetState {
     }
 
     /// The agents a round looks at: alive or lost (a lost one as unconfirmed: fixed, its
-    /// prior motion committed too), with an intent; in id order.
+    /// prior motion committed too), with an intent; in id order. Each one's committed
+    /// motion is what it flies from the clock's now on, its lead-in included.
     pub fn round_agents(&self) -> Vec<RoundAgent> {
+        let now_s = self.now_s();
         self.members
             .iter()
             .filter(|(_, m)| m.alive || m.lost())
@@ -779,7 +801,7 @@ impl FleetState {
                 Some(RoundAgent {
                     id: id.clone(),
                     goal: intent.goal,
-                    committed: m.committed.clone()?,
+                    committed: m.motion(now_s)?,
                     following: m.following.as_ref().map(|(seq, _)| *seq),
                     // An agent we sent up is airborne whatever its last intent said.
                     grounded: m.grounded(),
@@ -798,6 +820,7 @@ impl FleetState {
     /// agent is a constraint of every round. The plan's region owns the agent from now on.
     /// Plans for unknown agents, and plans not newer than the last recorded, change nothing.
     pub fn on_heard_plan(&mut self, plan: &Plan, wall: Instant) {
+        let now_s = self.clock.now_s(wall).unwrap_or(f64::NEG_INFINITY);
         // Whatever becomes of it here, its agent may echo it.
         if plan.action != PlanAction::KeepLast {
             self.plans_until_s = later(self.plans_until_s, plan.time_base_s);
@@ -819,7 +842,7 @@ impl FleetState {
                 Err(_) => return,
             },
             PlanAction::Hold if plan.trajectory.is_empty() => {
-                let at = member.committed.as_ref().map(|c| c.position_at(plan.time_base_s));
+                let at = member.motion(now_s).map(|c| c.position_at(plan.time_base_s));
                 let Some(at) = at else { return };
                 Decision::Hold(TimedTrajectory::hover(at, plan.time_base_s, 1.0))
             }
@@ -831,7 +854,7 @@ impl FleetState {
         };
         member.plan_seq = plan.seq;
         let grounded = member.grounded();
-        member.commit(plan.seq, grounded, &decision);
+        member.commit(plan.seq, grounded, &decision, now_s);
         member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
     }
 
@@ -871,12 +894,14 @@ impl FleetState {
     }
 
     /// What this coordinator's airborne agents other than `except` may fly: each one's
-    /// committed motion, and the motion before an unanswered plan.
+    /// committed motion, its lead-in, and the motion before an unanswered plan.
     pub fn own_motions<'a>(&'a self, except: &'a Id) -> impl Iterator<Item = &'a TimedTrajectory> + 'a {
-        self.members
-            .iter()
-            .filter(move |(id, m)| *id != except && m.owner == Owner::Mine && m.airborne())
-            .flat_map(|(_, m)| m.committed.iter().chain(m.awaiting.as_ref().and_then(|a| a.prior.as_ref())))
+        self.members.iter().filter(move |(id, m)| *id != except && m.owner == Owner::Mine && m.airborne()).flat_map(
+            |(_, m)| {
+                let prior = m.awaiting.as_ref().and_then(|a| a.prior.as_ref());
+                m.committed.iter().chain(&m.lead_in).chain(prior)
+            },
+        )
     }
 
     /// Whether `agent` is this coordinator's to plan.
@@ -893,7 +918,7 @@ impl FleetState {
             .iter()
             .filter(|(_, m)| m.owner == Owner::Mine && m.alive && m.awaiting.is_none() && m.following.is_some())
             .filter_map(|(id, m)| {
-                let at = m.committed.as_ref()?.position_at(now_s);
+                let at = m.motion(now_s)?.position_at(now_s);
                 let region = regions.of(&at);
                 (region != regions.mine() && regions.depth_in(&at, region) >= regions.reach_nu)
                     .then(|| HandoverCandidate { agent: id.clone(), region, seq: m.plan_seq, term: m.term_floor })
@@ -929,9 +954,16 @@ impl FleetState {
         Ok(())
     }
 
+    /// The mission clock's now (s), `-inf` while it is not known (a lead-in then counts
+    /// from its start).
+    fn now_s(&self) -> f64 {
+        self.clock.now_s(Instant::now()).unwrap_or(f64::NEG_INFINITY)
+    }
+
     /// Records a round's decisions and returns the plans to publish, in agent order.
     /// Agents that left during the round get none.
     pub fn apply(&mut self, round: u64, agents: &[RoundAgent], outcome: &RoundOutcome) -> Vec<Plan> {
+        let now_s = self.now_s();
         let mut plans = Vec::with_capacity(outcome.decisions.len());
         for AgentDecision { index, decision, .. } in &outcome.decisions {
             let Some(agent) = agents.get(*index) else { continue };
@@ -943,7 +975,7 @@ impl FleetState {
             let told_already = matches!(decision, Decision::Hold(hold)
                 if member.failures > 0
                     && member.following.is_none()
-                    && member.committed.as_ref().is_some_and(|c| flies_already(c, hold)));
+                    && member.motion(now_s).is_some_and(|c| flies_already(&c, hold)));
             member.failures = if matches!(decision, Decision::Follow(_)) { 0 } else { member.failures + 1 };
             if told_already {
                 continue;
@@ -957,7 +989,7 @@ impl FleetState {
                 Decision::KeepOwnPath => continue, // nothing to tell: it flies on as it declared
             };
             member.plan_seq += 1;
-            member.commit(member.plan_seq, agent.grounded, decision);
+            member.commit(member.plan_seq, agent.grounded, decision, now_s);
             if !matches!(decision, Decision::KeepLast(_)) {
                 self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
             }

@@ -797,6 +797,8 @@ impl Coordinator {
         // (with half again as margin) until the reports fade.
         let lead_s = plan_lead_s(self.config.lead_s, rate, budget, &self.recent_rounds)
             + LAG_MARGIN_FACTOR * self.fleet.lag.at(wall);
+        // Plans start after every agent's motion does; a plan sent ahead of its time base
+        // is seen with its lead-in (`fleet::Member::lead_in`), which starts at the present.
         let latest = agents.iter().map(|a| a.committed.start_s()).fold(now_s, f64::max);
         let t0_s = latest + lead_s;
         let deadline = wall + budget;

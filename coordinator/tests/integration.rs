@@ -367,7 +367,11 @@ fn an_unanswered_plan_keeps_the_prior_motion_committed() {
 
 /// An intent of agent `a` flying `motion`, naming the plans it has seen.
 fn intent_flying(seq: u64, motion: &TimedTrajectory, goal: Point, plan_seq: Option<u64>) -> Vec<u8> {
-    let start = motion.trajectory.first().position;
+    intent_flying_from(motion.trajectory.first().position, seq, motion, goal, plan_seq)
+}
+
+/// [`intent_flying`] of an agent whose mission started at `start`.
+fn intent_flying_from(start: Point, seq: u64, motion: &TimedTrajectory, goal: Point, plan_seq: Option<u64>) -> Vec<u8> {
     let msg = AgentIntent {
         v: WIRE_VERSION,
         agent: Id::try_from("a").expect("id"),
@@ -419,7 +423,9 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let awaiting = view(&fleet);
     assert!(awaiting.unconfirmed);
     assert_eq!(awaiting.prior.as_ref(), Some(&hovering), "the hover it flew stays committed");
-    assert_eq!(awaiting.committed, plan);
+    // Until the plan takes effect it hovers (the clock is not known here: from the hover's start).
+    let hover_then_plan = hovering.followed_by(&plan, f64::NEG_INFINITY);
+    assert_eq!(awaiting.committed, hover_then_plan);
     // An intent sent before the plan reached the agent says nothing of it.
     fleet.on_intent(&keys.intent(&a), &intent_flying(2, &hovering, g, Some(0)), p, now).expect("accepted");
     assert!(view(&fleet).unconfirmed && !fleet.dirty);
@@ -427,7 +433,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     fleet.on_intent(&keys.intent(&a), &intent_flying(3, &plan, g, Some(1)), p, now).expect("accepted");
     let confirmed = view(&fleet);
     assert!(!confirmed.unconfirmed && confirmed.prior.is_none() && !fleet.dirty);
-    assert_eq!((confirmed.following, &confirmed.committed), (Some(1), &plan));
+    assert_eq!((confirmed.following, &confirmed.committed), (Some(1), &hover_then_plan));
 
     // Refused as late: what the agent still flies becomes the commitment, and it is replanned.
     let mut fleet = sent();
@@ -496,17 +502,19 @@ fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
     assert_eq!(plans.len(), 1);
     assert_eq!((plans[0].action, plans[0].valid), (wire::PlanAction::Hold, false));
     assert_eq!(plans[0].trajectory, wire::to_rows(&braking.trajectory));
-    assert_eq!(fleet.round_agents()[0].committed, braking);
+    // Its own line until the braking takes over (the clock is not known here: from the line's start).
+    let own_then = |m: &TimedTrajectory| own.followed_by(m, f64::NEG_INFINITY);
+    assert_eq!(fleet.round_agents()[0].committed, own_then(&braking));
     // A standby hears the plan: the same motion, from its rows.
     let mut standby = fleet_flying();
     standby.on_heard_plan(&plans[0], Instant::now());
-    assert_eq!(standby.round_agents()[0].committed, braking);
+    assert_eq!(standby.round_agents()[0].committed, own_then(&braking));
     // A hover goes out without rows.
     let hover = TimedTrajectory::hover(s, 2.0, 1.0);
     let mut fleet = fleet_flying();
     let plans = fleet.apply(1, &agents, &hold(Decision::Hold(hover.clone())));
     assert!(plans[0].trajectory.is_empty());
-    assert_eq!(fleet.round_agents()[0].committed, hover);
+    assert_eq!(fleet.round_agents()[0].committed, own_then(&hover));
     // Its own path kept: nothing is sent, nothing committed changes, the failure counts.
     let mut fleet = fleet_flying();
     assert!(fleet.apply(1, &agents, &hold(Decision::KeepOwnPath)).is_empty());
@@ -514,10 +522,70 @@ fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
     // A braking after that changes what it flies: it is told, and committed.
     let plans = fleet.apply(2, &agents, &hold(Decision::Hold(braking.clone())));
     assert_eq!((plans.len(), plans[0].seq), (1, 1));
-    assert_eq!(fleet.round_agents()[0].committed, braking);
+    assert_eq!(fleet.round_agents()[0].committed, own_then(&braking));
     // The same braking again changes nothing it flies: not told twice.
     assert!(fleet.apply(3, &agents, &hold(Decision::Hold(braking.clone()))).is_empty());
     assert_eq!(fleet.round_agents()[0].failures, 3);
+}
+
+/// A plan sent ahead of its time base: until it takes effect the agent flies what it flew,
+/// and rounds see that (the lead-in) joined to the plan, through the plan's echo; once the
+/// agent declares a motion of its own, that is what it flies.
+#[test]
+fn before_a_plan_takes_effect_the_round_sees_the_motion_before_it() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    // Its own line from mission time 1 s; our plan takes over at 4 s where the line is
+    // then and turns towards y = 0.3.
+    let own = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 10, 10.0).expect("line") };
+    let at_4 = own.position_at(4.0);
+    let plan = TimedTrajectory {
+        time_base_s: 4.0,
+        trajectory: Trajectory::line(at_4, Point::new(at_4.x, 0.3, 0.9), 6, 3.0).expect("line"),
+    };
+    let plan_end = plan.trajectory.last().position;
+    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
+    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
+    fleet.on_intent(&keys.intent(&a), &intent_flying(1, &own, g, None), p, Instant::now()).expect("accepted");
+    let agents = fleet.round_agents();
+    let follow = ntm_coordinator::planner::RoundOutcome {
+        decisions: vec![AgentDecision {
+            index: 0,
+            decision: Decision::Follow(plan.clone()),
+            candidate: plan.clone(),
+            verdict: GateVerdict::Passed,
+        }],
+        ..round_outcome(4.0)
+    };
+    assert_eq!(fleet.apply(1, &agents, &follow).len(), 1);
+    let seen = |fleet: &FleetState| fleet.round_agents().pop().expect("agent");
+    let flies_line_then_plan = |m: &TimedTrajectory| {
+        (0..=40).map(|k| 1.0 + 0.25 * f64::from(k)).all(|t| {
+            let want = if t < 4.0 { own.position_at(t) } else { plan.position_at(t) };
+            (m.position_at(t) - want).norm() < 1e-5
+        })
+    };
+    let view = seen(&fleet);
+    assert!(flies_line_then_plan(&view.committed), "{:?}", view.committed);
+    assert_eq!(view.committed.start_s(), 1.0, "its motion starts where its line does, not at the plan");
+    // Should the plan reach it late, it flies on along its line.
+    assert_eq!(view.prior.as_ref(), Some(&own));
+    // Its echo of the plan, ahead of the time base: the same.
+    fleet
+        .on_intent(&keys.intent(&a), &intent_flying_from(s, 2, &plan, plan_end, Some(1)), p, Instant::now())
+        .expect("echo");
+    let view = seen(&fleet);
+    assert!(!view.unconfirmed);
+    assert!(flies_line_then_plan(&view.committed), "{:?}", view.committed);
+    // A motion of its own (it refused, or turned): that alone.
+    let turned = TimedTrajectory {
+        time_base_s: 2.0,
+        trajectory: Trajectory::line(own.position_at(2.0), s, 4, 4.0).expect("line"),
+    };
+    fleet.on_intent(&keys.intent(&a), &intent_flying_from(s, 3, &turned, s, Some(1)), p, Instant::now()).expect("own");
+    assert_eq!(seen(&fleet).committed, turned);
 }
 
 fn round_outcome(t0_s: f64) -> ntm_coordinator::planner::RoundOutcome {

@@ -91,3 +91,36 @@ fn a_cursor_walks_to_the_same_positions_as_position_at() {
         assert_eq!(walked.coords.map(f32::to_bits), searched.coords.map(f32::to_bits), "at {t_s} s");
     }
 }
+
+/// A plan taken in ahead of its time base: the motion before it until it starts, then the
+/// plan; the plan itself once it has started (or when it starts before the motion does).
+#[test]
+fn a_motion_followed_by_a_later_plan_is_the_motion_until_the_plan_starts() {
+    use ntm_common::TimedTrajectory;
+    let (a, b) = (Point::new(0.0, 0.0, 0.5), Point::new(1.0, 0.0, 0.5));
+    // Flies a to b over 10 s from mission time 2; the plan starts at 6 where it is then,
+    // and goes up to z = 0.9 over 4 s.
+    let before = TimedTrajectory { time_base_s: 2.0, trajectory: Trajectory::line(a, b, 10, 10.0).expect("line") };
+    let at_6 = before.position_at(6.0);
+    let plan = TimedTrajectory {
+        time_base_s: 6.0,
+        trajectory: Trajectory::line(at_6, at_6 + ntm_common::Vector::new(0.0, 0.0, 0.4), 4, 4.0).expect("line"),
+    };
+    let joined = before.followed_by(&plan, 3.5);
+    assert_eq!(joined.start_s(), 3.5);
+    assert_eq!(joined.end_s(), plan.end_s());
+    for k in 0..=100 {
+        let t_s = 3.5 + 0.07 * f64::from(k);
+        let want = if t_s < 6.0 { before.position_at(t_s) } else { plan.position_at(t_s) };
+        let got = joined.position_at(t_s);
+        assert!((got - want).norm() < 1e-5, "at {t_s}: {got:?} for {want:?}");
+    }
+    // The rows of the motion before that come after the plan's start are gone: it turns
+    // up at 6 s, it does not fly on to b.
+    assert!(joined.trajectory.waypoints().iter().all(|w| w.position.x <= at_6.x + 1e-6));
+    // Asked from before the motion starts: from its start.
+    assert_eq!(before.followed_by(&plan, -f64::INFINITY).start_s(), 2.0);
+    // Asked from the plan's start or later: the plan.
+    assert_eq!(before.followed_by(&plan, 6.0), plan);
+    assert_eq!(before.followed_by(&plan, 7.0), plan);
+}
