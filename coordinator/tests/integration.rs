@@ -399,19 +399,9 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     let now = Instant::now();
     // Sends the plan to an airborne agent; returns the fleet and the round's view of it.
     let sent = || {
-        let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
-        fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
-        fleet.on_intent(&keys.intent(&a), &intent_flying(1, &hovering, g, None), p, now).expect("accepted");
+        let mut fleet = fleet_of_a_flying(&keys, &hovering, g);
         let agents = fleet.round_agents();
-        let outcome = ntm_coordinator::planner::RoundOutcome {
-            decisions: vec![AgentDecision {
-                index: 0,
-                decision: Decision::Follow(plan.clone()),
-                candidate: plan.clone(),
-                verdict: GateVerdict::Passed,
-            }],
-            ..round_outcome(2.0)
-        };
+        let outcome = one_decision(2.0, Decision::Follow(plan.clone()), &plan, GateVerdict::Passed);
         let plans = fleet.apply(1, &agents, &outcome);
         assert_eq!(plans.len(), 1);
         fleet.dirty = false;
@@ -448,16 +438,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     fleet.on_intent(&keys.intent(&a), &intent_flying(2, &plan, g, Some(1)), p, now).expect("accepted");
     let second = TimedTrajectory { time_base_s: 4.0, trajectory: plan.remainder(4.0, 12.0) };
     let agents = fleet.round_agents();
-    let outcome = ntm_coordinator::planner::RoundOutcome {
-        t0_s: 4.0,
-        decisions: vec![AgentDecision {
-            index: 0,
-            decision: Decision::Follow(second.clone()),
-            candidate: second,
-            verdict: GateVerdict::Passed,
-        }],
-        ..round_outcome(4.0)
-    };
+    let outcome = one_decision(4.0, Decision::Follow(second.clone()), &second, GateVerdict::Passed);
     assert_eq!(fleet.apply(2, &agents, &outcome).len(), 1);
     fleet.on_intent(&keys.intent(&a), &intent_flying(3, &plan, g, Some(2)), p, now).expect("accepted");
     let kept = view(&fleet);
@@ -471,9 +452,7 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
 /// the agent flies.
 #[test]
 fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
-    let p = planner();
     let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
-    let a = Id::try_from("a").expect("id");
     let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
     let own = TimedTrajectory { time_base_s: 1.0, trajectory: Trajectory::line(s, g, 10, 10.0).expect("line") };
     let braking = TimedTrajectory {
@@ -481,21 +460,8 @@ fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
         trajectory: ntm_common::kinematics::brake_along(&own.remainder(2.0, 2.0), 0.035, 0.25).expect("moving"),
     };
     assert!(!braking.trajectory.is_stationary());
-    let fleet_flying = || {
-        let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
-        fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
-        fleet.on_intent(&keys.intent(&a), &intent_flying(1, &own, g, None), p, Instant::now()).expect("accepted");
-        fleet
-    };
-    let hold = |decision: Decision| ntm_coordinator::planner::RoundOutcome {
-        decisions: vec![AgentDecision {
-            index: 0,
-            decision,
-            candidate: braking.clone(),
-            verdict: GateVerdict::Conflicts,
-        }],
-        ..round_outcome(2.0)
-    };
+    let fleet_flying = || fleet_of_a_flying(&keys, &own, g);
+    let hold = |decision: Decision| one_decision(2.0, decision, &braking, GateVerdict::Conflicts);
     let mut fleet = fleet_flying();
     let agents = fleet.round_agents();
     let plans = fleet.apply(1, &agents, &hold(Decision::Hold(braking.clone())));
@@ -546,19 +512,9 @@ fn before_a_plan_takes_effect_the_round_sees_the_motion_before_it() {
         trajectory: Trajectory::line(at_4, Point::new(at_4.x, 0.3, 0.9), 6, 3.0).expect("line"),
     };
     let plan_end = plan.trajectory.last().position;
-    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
-    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
-    fleet.on_intent(&keys.intent(&a), &intent_flying(1, &own, g, None), p, Instant::now()).expect("accepted");
+    let mut fleet = fleet_of_a_flying(&keys, &own, g);
     let agents = fleet.round_agents();
-    let follow = ntm_coordinator::planner::RoundOutcome {
-        decisions: vec![AgentDecision {
-            index: 0,
-            decision: Decision::Follow(plan.clone()),
-            candidate: plan.clone(),
-            verdict: GateVerdict::Passed,
-        }],
-        ..round_outcome(4.0)
-    };
+    let follow = one_decision(4.0, Decision::Follow(plan.clone()), &plan, GateVerdict::Passed);
     assert_eq!(fleet.apply(1, &agents, &follow).len(), 1);
     let seen = |fleet: &FleetState| fleet.round_agents().pop().expect("agent");
     let flies_line_then_plan = |m: &TimedTrajectory| {
@@ -586,6 +542,27 @@ fn before_a_plan_takes_effect_the_round_sees_the_motion_before_it() {
     };
     fleet.on_intent(&keys.intent(&a), &intent_flying_from(s, 3, &turned, s, Some(1)), p, Instant::now()).expect("own");
     assert_eq!(seen(&fleet).committed, turned);
+}
+
+/// A fleet state whose one agent, `a`, flies `motion` towards `goal`, its token up.
+fn fleet_of_a_flying(keys: &FleetKeys, motion: &TimedTrajectory, goal: Point) -> FleetState {
+    let p = planner();
+    let a = Id::try_from("a").expect("id");
+    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
+    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
+    fleet.on_intent(&keys.intent(&a), &intent_flying(1, motion, goal, None), p, Instant::now()).expect("accepted");
+    fleet
+}
+
+/// A round at `t0_s` that decided `decision` for agent 0 (its candidate `candidate`).
+fn one_decision(
+    t0_s: f64,
+    decision: Decision,
+    candidate: &TimedTrajectory,
+    verdict: GateVerdict,
+) -> ntm_coordinator::planner::RoundOutcome {
+    let decisions = vec![AgentDecision { index: 0, decision, candidate: candidate.clone(), verdict }];
+    ntm_coordinator::planner::RoundOutcome { decisions, ..round_outcome(t0_s) }
 }
 
 fn round_outcome(t0_s: f64) -> ntm_coordinator::planner::RoundOutcome {
