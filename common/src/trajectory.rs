@@ -369,9 +369,10 @@ impl TimedTrajectory {
     /// This motion from mission time `from_s` (or its start, if later) until `next`
     /// starts, then `next`: what an agent flies that has taken in `next` ahead of its
     /// time base (until then it keeps flying what it flew). `next` itself when it starts
-    /// at or before then. The result's time base is that start; it jumps at `next`'s
-    /// start unless `next` begins where this motion is then (a plan starts where the
-    /// motion before it puts the agent at its time base).
+    /// at or before then. The result's time base is that start. Between this motion's
+    /// last row before `next` starts and `next`'s first row it runs straight, so it is
+    /// this motion only when `next` begins where this motion is then (a plan starts where
+    /// the motion before it puts the agent at its time base).
     pub fn followed_by(&self, next: &TimedTrajectory, from_s: f64) -> TimedTrajectory {
         let from_s = from_s.max(self.start_s());
         let lead_s = (next.start_s() - from_s) as f32;
