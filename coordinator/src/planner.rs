@@ -449,13 +449,14 @@ impl Planner {
         let span_s = (truths.until_s - t0_s) as f32;
         let priors: Vec<Option<Trajectory>> =
             agents.iter().map(|a| Some(a.prior.as_ref()?.remainder(t0_s, truths.until_s))).collect();
-        let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
+        let mut fallbacks: Vec<Option<Fallback>> = (0..agents.len())
             .map(|i| {
                 let truth = &truths.trajectories[i];
                 let own_path_clear = || before.valid(i) && self.clear_of_priors(truth, i, &priors);
                 replan[i].then(|| self.fallback(&agents[i], truth, own_path_clear, t0_s, span_s))
             })
             .collect();
+        self.settle_new_fallbacks(agents, &truths.trajectories, &replan, &before, &priors, &mut fallbacks);
         let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
             .map(|i| GateAgent {
                 candidate: replan[i].then_some(&candidates[i]),
@@ -716,9 +717,8 @@ impl Planner {
     /// path clear of all of them, so keeping it changes nothing for them. Only an agent
     /// flying a path of its own that comes too close to an obstacle or another motion is
     /// told to hold: it brakes along that path to rest and hovers there (for `span_s` from
-    /// `t0_s`), and the candidates are checked against that motion. (The motions committed
-    /// before the round are not checked against that braking: they already conflict with
-    /// the path it would fly instead.)
+    /// `t0_s`), and the candidates are checked against that motion; the motions committed
+    /// before the round are checked against it afterwards ([`Self::settle_new_fallbacks`]).
     fn fallback(
         &self,
         agent: &RoundAgent,
@@ -730,18 +730,19 @@ impl Planner {
         let here = truth.first().position;
         let in_place = || Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0));
         if let Some(seq) = agent.following {
-            return Fallback { decision: Decision::KeepLast(seq), motion: truth.clone() };
+            return Fallback { decision: Decision::KeepLast(seq), motion: truth.clone(), new: false };
         }
         if truth.is_stationary() {
-            return Fallback { decision: in_place(), motion: truth.clone() };
+            return Fallback { decision: in_place(), motion: truth.clone(), new: false };
         }
         if own_path_clear() {
-            return Fallback { decision: Decision::KeepOwnPath, motion: truth.clone() };
+            return Fallback::own_path(truth);
         }
         let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
         let Some(braking) = brake_along(truth, deceleration, BRAKE_STEP_S) else {
             // At rest now (it would move later): it hovers here instead.
-            return Fallback { decision: in_place(), motion: TimedTrajectory::hover(here, 0.0, span_s).trajectory };
+            let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
+            return Fallback { decision: in_place(), motion, new: true };
         };
         let stop = *braking.last();
         let mut rows = braking.waypoints().to_vec();
@@ -749,7 +750,11 @@ impl Planner {
             rows.push(Waypoint { t_s: span_s, position: stop.position });
         }
         let motion = Trajectory::new(rows).unwrap_or_else(|_| braking.clone());
-        Fallback { decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: braking }), motion }
+        Fallback {
+            decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: braking }),
+            motion,
+            new: true,
+        }
     }
 
     /// Whether agent `i`'s `truth` keeps the inter-agent distance from every other agent's
@@ -762,6 +767,72 @@ impl Planner {
             .filter(|&(j, _)| j != i)
             .filter_map(|(_, p)| p.as_ref())
             .all(|p| !pair_collides(truth, p, &self.gate, CheckMode::Continuous))
+    }
+
+    /// Fallbacks that are new motions (a braking, a hover in place of a motion to come)
+    /// were gated against no other agent's motion, and the gate checks only candidates
+    /// against them: a braking can stop an agent where a fixed plan, cleared against the
+    /// path it flies, crosses later. Each new fallback is checked against what every other
+    /// agent flies if its candidate fails (a fixed agent's truth, another's fallback) and
+    /// against the priors; one that comes too close is replaced by the agent's own path
+    /// where that path conflicts with no fixed agent and no obstacle: its conflicts are then
+    /// with replanned agents, whose candidates are gated against it, or with priors, which
+    /// may not be flown, while a fixed agent flies its motion for sure. Checked again until
+    /// nothing changes; a new fallback that still comes too close is logged (the next
+    /// round replans both agents: the check before it sees the conflict).
+    fn settle_new_fallbacks(
+        &self,
+        agents: &[RoundAgent],
+        truths: &[Trajectory],
+        replan: &[bool],
+        before: &FleetCheck,
+        priors: &[Option<Trajectory>],
+        fallbacks: &mut [Option<Fallback>],
+    ) {
+        let n = agents.len();
+        let is_new = |fallbacks: &[Option<Fallback>], i: usize| fallbacks[i].as_ref().is_some_and(|f| f.new);
+        if !(0..n).any(|i| is_new(fallbacks, i)) {
+            return;
+        }
+        // Its own path conflicts with no fixed agent and no obstacle.
+        let own_path_fits = |i: usize| {
+            !before.env[i] && before.pairs.iter().all(|&(a, b)| (a != i && b != i) || (replan[a] && replan[b]))
+        };
+        let th = self.gate;
+        loop {
+            // What each agent flies if its candidate fails; agents on their pads are no
+            // obstacles. Priors come after the agents (their flags read as unset).
+            let motion = |j: usize| fallbacks[j].as_ref().map_or(&truths[j], |f| &f.motion);
+            let with_prior: Vec<usize> = (0..n).filter(|&j| priors[j].is_some()).collect();
+            let motions: Vec<Vec<&Trajectory>> = (0..n)
+                .map(|j| if agents[j].grounded { Vec::new() } else { vec![motion(j)] })
+                .chain(with_prior.iter().filter_map(|&j| priors[j].as_ref()).map(|p| vec![p]))
+                .collect();
+            let wanted: Vec<bool> = (0..n).map(|i| is_new(fallbacks, i)).collect();
+            let mut conflicting = vec![false; n];
+            for (a, b) in self.settings.pairs.agent_pairs_of(&motions, &wanted, th.inter_distance_nu, 0.0) {
+                let (i, other) = if wanted[a] { (a, b) } else { (b, a) };
+                let other_agent = if other < n { other } else { with_prior[other - n] };
+                let (Some(mine), Some(theirs)) = (motions[i].first(), motions[other].first()) else { continue };
+                if other_agent != i && pair_collides(mine, theirs, &th, CheckMode::Continuous) {
+                    conflicting[i] = true;
+                    if other < n && wanted[other] {
+                        conflicting[other] = true;
+                    }
+                }
+            }
+            let switched: Vec<usize> = (0..n).filter(|&i| conflicting[i] && own_path_fits(i)).collect();
+            if switched.is_empty() {
+                for i in (0..n).filter(|&i| conflicting[i]) {
+                    tracing::warn!(agent = %agents[i].id, "a fallback hold comes too close to another motion, and so does its own path");
+                }
+                return;
+            }
+            for i in switched {
+                tracing::debug!(agent = %agents[i].id, "a fallback hold would come too close to another motion: it keeps its own path");
+                fallbacks[i] = Some(Fallback::own_path(&truths[i]));
+            }
+        }
     }
 
     /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
@@ -966,6 +1037,16 @@ struct Fallback {
     decision: Decision,
     /// The motion that decision commits it to (times relative to `t0`).
     motion: Trajectory,
+    /// Whether that motion is a new one (a braking, or a hover in place of a motion to
+    /// come): no other agent's motion was gated against it ([`Planner::settle_new_fallbacks`]).
+    new: bool,
+}
+
+impl Fallback {
+    /// Its own path `truth`, kept: nothing is sent.
+    fn own_path(truth: &Trajectory) -> Self {
+        Self { decision: Decision::KeepOwnPath, motion: truth.clone(), new: false }
+    }
 }
 
 /// What the gate checks an agent against: another agent's motion, or another agent's prior.

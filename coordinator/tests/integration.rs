@@ -235,7 +235,7 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
         following: Some(1),
         ..agent("crosser", c0, c1, false)
     };
-    let agents = vec![sitter.clone(), mover.clone(), crosser];
+    let agents = vec![sitter.clone(), mover.clone(), crosser.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
     let decision = |out: &ntm_coordinator::planner::RoundOutcome, i: usize| {
         out.decisions.iter().find(|d| d.index == i).map(|d| d.decision.clone())
@@ -258,13 +258,20 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
         prior: Some(prior),
         ..agent("unanswered", far, far, false)
     };
-    let agents = vec![sitter, mover, unanswered];
+    let agents = vec![sitter.clone(), mover.clone(), unanswered.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
     assert!(
         matches!(decision(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
         "{:?}",
         out.decisions
     );
+    // The same with the crosser's fixed plan through the point the braking would stop at:
+    // that braking would be in the crosser's way for sure, the prior may not be flown, so
+    // the mover keeps its own path (its only conflict is with the prior).
+    let agents = vec![sitter, mover, unanswered, crosser];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert_eq!(decision(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
+    assert_eq!(decision(&out, 3), None, "the crosser keeps its plan: {:?}", out.decisions);
 }
 
 #[test]
