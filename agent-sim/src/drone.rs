@@ -289,6 +289,26 @@ impl Drone {
         }
     }
 
+    /// What it flies and what waits, in a few words (the log's account of a collision):
+    /// its motion (`hover`, `plan #seq from t`, `braking from t`) and each pending plan's
+    /// kind and time base.
+    pub fn flying(&self) -> String {
+        let motion = match &self.motion {
+            Motion::Hover(p) => format!("hover at ({:.3}, {:.3}, {:.3})", p.x, p.y, p.z),
+            Motion::Plan(seq, t) => format!("plan #{seq} from {:.2} s", t.time_base_s),
+            Motion::Braking(t) => format!("braking from {:.2} s", t.time_base_s),
+        };
+        let pending: Vec<String> = self
+            .pending
+            .iter()
+            .map(|p| match &p.next {
+                Next::Follow(seq, _) => format!("plan #{seq} at {:.2} s", p.from_s),
+                Next::Hold(_) => format!("hold at {:.2} s", p.from_s),
+            })
+            .collect();
+        format!("{motion}; pending [{}]", pending.join(", "))
+    }
+
     /// Takes in a plan addressed to it (already decoded and validated) at mission time
     /// `now_s`; refuses it if it is late (see the module doc).
     pub fn on_plan(&mut self, plan: &Plan, now_s: f64) -> Reaction {

@@ -81,6 +81,8 @@ pub fn report_text(r: &SwarmReport) -> String {
     let _ = writeln!(out, "first plan ms       {}", spread(&r.first_plan_ms));
     let _ = writeln!(out, "replan ms           {} ({} goals changed in flight)", spread(&r.replan_ms), r.goal_changes);
     let _ = writeln!(out, "plan lead mission s {}", spread(&r.plan_lead_s));
+    let _ = writeln!(out, "sim plan queue ms   {}", spread(&r.plan_queue_ms));
+    let _ = writeln!(out, "sim tick ms         {}", spread(&r.tick_ms));
     let _ = writeln!(
         out,
         "mission             {:.1} s simulated in {:.1} s wall{}",

@@ -138,6 +138,14 @@ pub struct SwarmReport {
     /// time (before its `time_base_s`) starts (mission s): the plan's lead, which rounds
     /// that push each other's plans later make grow.
     pub plan_lead_s: Option<Spread>,
+    /// From a plan's arrival at its drone's session to the simulation taking it (wall
+    /// ms): the simulator's own delay, which real drones, each with its own processor, do
+    /// not have. A plan judged late after waiting here was late because of the simulator.
+    pub plan_queue_ms: Option<Spread>,
+    /// The wall time each simulation tick's work took (ms; the events queued before it
+    /// included), one tick every 5 ms: ticks that take longer leave the simulation behind
+    /// the clock and plans waiting in its queue.
+    pub tick_ms: Option<Spread>,
     /// The coordinator's planning rounds (status `latency_ms`), as seen by the swarm.
     pub round_latency_ms: Option<Spread>,
     /// Planning rounds seen in the coordinator's status.
@@ -179,7 +187,7 @@ pub async fn run(
         let flow = tokio::select! {
             _ = shutdown.cancelled() => ControlFlow::Break(Ending::Shutdown),
             ev = rx.recv() => swarm.on_event(ev).await,
-            _ = ticker.tick() => swarm.on_tick(Instant::now()).await?,
+            _ = ticker.tick() => swarm.on_tick(&mut rx).await?,
         };
         if let ControlFlow::Break(ending) = flow {
             break ending;
@@ -532,6 +540,10 @@ struct Swarm<'a> {
     replan_ms: Vec<f64>,
     /// Plans' time bases after the drones' present when they came in time (mission s).
     plan_lead_s: Vec<f64>,
+    /// From a plan's arrival to the loop taking it (wall ms).
+    plan_queue_ms: Vec<f64>,
+    /// The wall time each tick's work took (ms).
+    tick_ms: Vec<f64>,
     /// The coordinator's planning-round latencies from its status (ms).
     round_ms: Vec<f64>,
 }
@@ -566,6 +578,8 @@ impl<'a> Swarm<'a> {
             goal_changes: 0,
             replan_ms: Vec::new(),
             plan_lead_s: Vec::new(),
+            plan_queue_ms: Vec::new(),
+            tick_ms: Vec::new(),
             round_ms: Vec::new(),
         }
     }
@@ -604,6 +618,7 @@ impl<'a> Swarm<'a> {
 
     /// A plan arrived on drone `i`'s key at `at` (wall).
     async fn on_plan(&mut self, i: usize, at: Instant, bytes: &[u8]) -> Result<(), Dropped> {
+        self.plan_queue_ms.push(at.elapsed().as_secs_f64() * 1e3);
         let d = &mut self.drones[i];
         let plan = match wire::decode::<Plan>(bytes, &self.limits) {
             Ok(p) if p.agent == d.drone.id => p,
@@ -643,7 +658,21 @@ impl<'a> Swarm<'a> {
         if plan.action != PlanAction::KeepLast && plan.time_base_s >= now_s {
             self.plan_lead_s.push(plan.time_base_s - now_s);
         }
-        if d.drone.on_plan(&plan, now_s) == Reaction::IntentChanged {
+        let (late, stale) = (d.drone.late_refused, d.drone.stale_refused);
+        let reaction = d.drone.on_plan(&plan, now_s);
+        tracing::debug!(
+            drone = %d.drone.id,
+            seq = plan.seq,
+            action = ?plan.action,
+            time_base_s = plan.time_base_s,
+            now_s,
+            sim_t_s = self.sim_t_s,
+            late = d.drone.late_refused > late,
+            stale = d.drone.stale_refused > stale,
+            flying = %d.drone.flying(),
+            "plan"
+        );
+        if reaction == Reaction::IntentChanged {
             d.publish_intent(self.clock.at(Instant::now())).await;
         }
         Ok(())
@@ -706,10 +735,33 @@ impl<'a> Swarm<'a> {
         Ok(())
     }
 
-    /// The simulation tick at `wall`: joins due, the simulation up to now, arrivals, the
-    /// periodic states and intents; ends the loop when every drone is done or time is up.
-    /// A late joiner whose token Zenoh refuses is fatal: the coordinator would never see it.
-    async fn on_tick(&mut self, wall: Instant) -> Result<ControlFlow<Ending>, SimError> {
+    /// The simulation tick: first the events queued before it, then joins due, the
+    /// simulation up to now, arrivals, the periodic states and intents; ends the loop when
+    /// every drone is done or time is up. A late joiner whose token Zenoh refuses is fatal:
+    /// the coordinator would never see it.
+    ///
+    /// The queue first: a plan is judged at the simulation's present when the loop takes it,
+    /// and a loop that took one event per tick left a burst of plans waiting behind ticks
+    /// while the simulation stepped past their time bases (in a 1,024-drone swarm plans
+    /// waited there up to 7 s of wall time, p99 1.1–2.1 s; taken first, p99 under 0.35 s).
+    /// At most the events queued now are taken, so a flood of them cannot stall the
+    /// simulation.
+    async fn on_tick(&mut self, rx: &mut mpsc::UnboundedReceiver<Event>) -> Result<ControlFlow<Ending>, SimError> {
+        let began = Instant::now();
+        let flow = self.tick(rx).await;
+        self.tick_ms.push(began.elapsed().as_secs_f64() * 1e3);
+        flow
+    }
+
+    /// [`Self::on_tick`]'s work.
+    async fn tick(&mut self, rx: &mut mpsc::UnboundedReceiver<Event>) -> Result<ControlFlow<Ending>, SimError> {
+        for _ in 0..rx.len() {
+            let Ok(event) = rx.try_recv() else { break };
+            if let ControlFlow::Break(ending) = self.on_event(Some(event)).await {
+                return Ok(ControlFlow::Break(ending));
+            }
+        }
+        let wall = Instant::now();
         let now = self.clock.at(wall);
         self.join_due(now).await?;
         for d in &mut self.drones {
@@ -763,7 +815,17 @@ impl<'a> Swarm<'a> {
                 .iter_mut()
                 .map(|d| if d.in_fleet() { d.drone.step(self.sim_t_s, t1) } else { None })
                 .collect();
+            let seen = self.world.collisions.len();
             self.world.check_step(t1, &moves);
+            for c in &self.world.collisions[seen..] {
+                let drones: Vec<String> = c
+                    .agents
+                    .iter()
+                    .filter_map(|&i| self.drones.get(i))
+                    .map(|d| format!("{} {:?} flying {}", d.drone.id, d.drone.mode, d.drone.flying()))
+                    .collect();
+                tracing::warn!(t_s = t1, kind = ?c.kind, ?drones, "collision");
+            }
             self.sim_t_s = t1;
             if self.sim_t_s >= self.next_record_s {
                 self.next_record_s += RECORD_EVERY_S;
@@ -814,6 +876,8 @@ impl<'a> Swarm<'a> {
             goal_changes: self.goal_changes,
             replan_ms: Spread::of(&self.replan_ms),
             plan_lead_s: Spread::of(&self.plan_lead_s),
+            plan_queue_ms: Spread::of(&self.plan_queue_ms),
+            tick_ms: Spread::of(&self.tick_ms),
             round_latency_ms: Spread::of(&self.round_ms),
             rounds_seen: self.round_ms.len() as u64,
             mission_s: self.sim_t_s,

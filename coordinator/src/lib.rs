@@ -736,12 +736,19 @@ impl Coordinator {
         }
         // In both frames: a client speaking metres reads `trajectory_m`.
         let frame = self.service.limits.frame;
+        let putting = Instant::now();
         for plan in &plans {
             if let Some(p) = self.plan_pubs.get(&plan.agent) {
                 net::put_in(p, plan, &frame, Written::NuAndMetres).await;
             }
         }
         let latency_ms = round.started.elapsed().as_secs_f64() * 1e3;
+        tracing::debug!(
+            plans = plans.len(),
+            put_ms = putting.elapsed().as_secs_f64() * 1e3,
+            latency_ms,
+            "plans published"
+        );
         let rejected_total = self.rejected_total();
         let status = status_of(
             &self.config,

@@ -54,6 +54,8 @@ fn report() -> SwarmReport {
         goal_changes: 0,
         replan_ms: None,
         plan_lead_s: None,
+        plan_queue_ms: None,
+        tick_ms: None,
         round_latency_ms: None,
         rounds_seen: 3,
         mission_s: 4.5,

@@ -134,6 +134,9 @@ async fn drones_join_and_leave_mid_mission() -> anyhow::Result<()> {
     // The plans that arrived before their time base are counted in the leads.
     let leads = report.plan_lead_s.expect("plan leads");
     assert!(leads.n > 0 && leads.n <= report.plans_received as usize, "{leads:?}");
+    // Every plan that reached a drone's session went through the simulator's queue.
+    let queued = report.plan_queue_ms.expect("plan queue waits");
+    assert!(queued.n as u64 >= report.plans_received, "{queued:?}");
     for (i, m) in config.missions.iter().enumerate().take(8).skip(4) {
         let (id, flown) = &report.flown[i];
         let last = flown.last().map(|r| Point::new(r[1], r[2], r[3])).expect("flown");
