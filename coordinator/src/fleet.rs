@@ -989,6 +989,7 @@ impl FleetState {
                 Decision::KeepOwnPath => continue, // nothing to tell: it flies on as it declared
             };
             member.plan_seq += 1;
+            tracing::debug!(agent = %agent.id, seq = member.plan_seq, ?action, time_base_s = outcome.t0_s, rows = trajectory.len(), first = ?trajectory.first(), last = ?trajectory.last(), "told");
             member.commit(member.plan_seq, agent.grounded, decision, now_s);
             if !matches!(decision, Decision::KeepLast(_)) {
                 self.plans_until_s = later(self.plans_until_s, outcome.t0_s);
