@@ -186,45 +186,27 @@ pub const AGENTS_PER_BUDGET: usize = 64;
 /// follows the budget). A fleet in steady flight plans few from scratch and keeps the
 /// short budget.
 pub fn budget_for(budget: Duration, agents: &[RoundAgent]) -> Duration {
-    budget.saturating_mul(budgets_for(agents))
-}
-
-/// How many budgets a round of `agents` gets ([`budget_for`]).
-fn budgets_for(agents: &[RoundAgent]) -> u32 {
     let fresh = agents.iter().filter(|a| !a.unconfirmed && (a.following.is_none() || a.failures > 0)).count();
-    u32::try_from(fresh.div_ceil(AGENTS_PER_BUDGET).max(1)).unwrap_or(u32::MAX)
+    let times = fresh.div_ceil(AGENTS_PER_BUDGET).max(1);
+    budget.saturating_mul(u32::try_from(times).unwrap_or(u32::MAX))
 }
 
-/// Wall time allowed for the gate after the optimizer's deadline, per budget a round gets
-/// (a round's optimizer stops at its budget; the gate still runs, tens of milliseconds for
-/// a take-off burst of 64: without this allowance a round that used its whole budget
-/// finished after its plans' start and was planned again, the main job's first plans
-/// coming a round later).
+/// Wall time allowed for the gate after the optimizer's deadline (a round's optimizer
+/// stops at its budget; the gate still runs, tens of milliseconds for a take-off burst of
+/// 64: without this allowance a round that used its whole budget finished after its plans'
+/// start and was planned again, the main job's first plans coming a round later).
 const GATE_ALLOWANCE: Duration = Duration::from_millis(50);
-
-/// The lead covers this multiple of the largest overrun (wall time past the budget) of the
-/// last rounds: a round just as slow as the slowest before it would otherwise miss.
-const OVERRUN_MARGIN_FACTOR: f64 = 1.5;
 
 /// Wall time allowed for delivering plans after a round.
 const DELIVERY_MARGIN: Duration = Duration::from_millis(50);
 
 /// How far ahead of the latest mission time (mission s) a round's plans start: at least
 /// `min_lead_s`, and long enough, on a mission clock running at `rate`, for a round that
-/// takes its `budget`, then the gate's `allowance` or half again the largest of the
-/// `overruns` (wall time past their budgets) of the last rounds, whichever is longer, and
-/// then the delivery of its plans. Overruns, not round times: a take-off burst's rounds
-/// get many budgets and a steady fleet's one, and what a round spends past its budget (the
-/// gate, the checks after it) is what the budget does not tell.
-fn plan_lead_s(
-    min_lead_s: f64,
-    rate: f64,
-    budget: Duration,
-    allowance: Duration,
-    overruns: &VecDeque<Duration>,
-) -> f64 {
-    let overrun = overruns.iter().copied().max().unwrap_or_default().mul_f64(OVERRUN_MARGIN_FACTOR);
-    min_lead_s.max(rate * (budget + allowance.max(overrun) + DELIVERY_MARGIN).as_secs_f64())
+/// takes its `budget` and the gate's allowance (or as long as the slowest of the `recent`
+/// rounds, wall) and then the delivery of its plans.
+fn plan_lead_s(min_lead_s: f64, rate: f64, budget: Duration, recent: &VecDeque<Duration>) -> f64 {
+    let slowest = recent.iter().copied().fold(budget + GATE_ALLOWANCE, Duration::max);
+    min_lead_s.max(rate * (slowest + DELIVERY_MARGIN).as_secs_f64())
 }
 
 /// The lead grows by this multiple of the reported delivery lag ([`fleet::DeliveryLag`]).
@@ -259,8 +241,6 @@ struct FinishedRound {
     outcome: RoundOutcome,
     /// When it started (wall): its latency and the next rounds' lead are measured from here.
     started: Instant,
-    /// The wall time it was given ([`budget_for`]).
-    budget: Duration,
 }
 
 /// What the blocking pool hands back for a round.
@@ -426,10 +406,9 @@ struct Coordinator {
     running: Option<JoinHandle<RoundResult>>,
     /// The last published round's id (+1 per round that publishes).
     round_id: u64,
-    /// How long the last planning rounds ran past their budgets (wall): a plan that arrives
-    /// after its time base is refused by its agent, so plans start as far ahead as rounds
-    /// really take.
-    recent_overruns: VecDeque<Duration>,
+    /// Wall time of the last planning rounds: a plan that arrives after its time base is
+    /// refused by its agent, so plans start as far ahead as rounds really take.
+    recent_rounds: VecDeque<Duration>,
     /// The plan service's requests in flight, waited for at shutdown.
     tasks: TaskTracker,
     /// What the plan service's tasks share with the loop.
@@ -475,7 +454,7 @@ impl Coordinator {
             summary: RunSummary::default(),
             running: None,
             round_id: 0,
-            recent_overruns: VecDeque::new(),
+            recent_rounds: VecDeque::new(),
             tasks: TaskTracker::new(),
             service,
             election: Election::default(),
@@ -719,10 +698,10 @@ impl Coordinator {
             return Ok(());
         }
         let took = round.started.elapsed();
-        if self.recent_overruns.len() == LEAD_WINDOW {
-            self.recent_overruns.pop_front();
+        if self.recent_rounds.len() == LEAD_WINDOW {
+            self.recent_rounds.pop_front();
         }
-        self.recent_overruns.push_back(took.saturating_sub(round.budget));
+        self.recent_rounds.push_back(took);
         if self.arrives_late(&round.outcome) {
             // Its plans would reach their agents after they take effect, and be
             // refused: plan again at once, with a lead sized for this round.
@@ -820,12 +799,10 @@ impl Coordinator {
         // The round finishes within its budget (longer for a burst of agents to plan: see
         // `budget_for`); its plans take effect after that and their delivery, on the mission
         // clock.
-        let budgets = budgets_for(&agents);
-        let budget = self.config.round_budget.saturating_mul(budgets);
+        let budget = budget_for(self.config.round_budget, &agents);
         // Agents that refused plans as late said by how much: start that much further ahead
         // (with half again as margin) until the reports fade.
-        let allowance = GATE_ALLOWANCE.saturating_mul(budgets);
-        let lead_s = plan_lead_s(self.config.lead_s, rate, budget, allowance, &self.recent_overruns)
+        let lead_s = plan_lead_s(self.config.lead_s, rate, budget, &self.recent_rounds)
             + LAG_MARGIN_FACTOR * self.fleet.lag.at(wall);
         // Plans start after every agent's motion does; a plan sent ahead of its time base
         // is seen with its lead-in (`fleet::Member::lead_in`), which starts at the present.
@@ -838,7 +815,7 @@ impl Coordinator {
             // Tests drive a round into an error here (inert unless a test configures it).
             fail::fail_point!("coordinator::round", |_| Err(PlannerError::Injected));
             let outcome = planner.round(&agents, t0_s, Some(deadline))?;
-            Ok(FinishedRound { agents, outcome, started: wall, budget })
+            Ok(FinishedRound { agents, outcome, started: wall })
         }));
     }
 
@@ -1108,22 +1085,15 @@ mod tests {
         // On time when its end plus the delivery margin comes before the plans' start (the
         // coordinator's `arrives_late`, in wall time since the round started).
         let on_time = |lead_s: f64, took: Duration| rate * (took + DELIVERY_MARGIN).as_secs_f64() <= lead_s + 1e-9;
-        let first = plan_lead_s(0.2, rate, budget, GATE_ALLOWANCE, &VecDeque::new());
+        let first = plan_lead_s(0.2, rate, budget, &VecDeque::new());
         assert!(on_time(first, budget + GATE_ALLOWANCE), "the optimizer's budget, then the gate: {first}");
         assert!(!on_time(first, budget + GATE_ALLOWANCE + Duration::from_millis(5)));
-        // After a round that ran 270 ms past its budget, the lead covers one that runs as
-        // far past it and more, whatever budget this round gets.
-        let (over, short) = (Duration::from_millis(270), Duration::from_millis(20));
-        let later = plan_lead_s(0.2, rate, budget, GATE_ALLOWANCE, &VecDeque::from([short, over]));
-        assert!(on_time(later, budget + over.mul_f64(1.4)) && later > first);
-        assert!(!on_time(later, budget + over.mul_f64(1.6)));
-        let burst = 16 * budget;
-        assert!(on_time(plan_lead_s(0.2, rate, burst, 16 * GATE_ALLOWANCE, &VecDeque::from([over])), burst + over));
-        // A burst's allowance grows with its budgets.
-        let burst_lead = plan_lead_s(0.2, rate, burst, 16 * GATE_ALLOWANCE, &VecDeque::new());
-        assert!(on_time(burst_lead, burst + 16 * GATE_ALLOWANCE));
+        // After a slower round, the lead covers one as slow.
+        let slow = Duration::from_millis(420);
+        let later = plan_lead_s(0.2, rate, budget, &VecDeque::from([Duration::from_millis(90), slow]));
+        assert!(on_time(later, slow) && later > first);
         // A slow clock: at least the least lead.
-        assert_eq!(plan_lead_s(0.2, 0.01, budget, GATE_ALLOWANCE, &VecDeque::new()), 0.2);
+        assert_eq!(plan_lead_s(0.2, 0.01, budget, &VecDeque::new()), 0.2);
     }
 
     #[test]
