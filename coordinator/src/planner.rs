@@ -778,8 +778,9 @@ impl Planner {
     /// where that path conflicts with no fixed agent and no obstacle: its conflicts are then
     /// with replanned agents, whose candidates are gated against it, or with priors, which
     /// may not be flown, while a fixed agent flies its motion for sure. Checked again until
-    /// nothing changes; a new fallback that still comes too close is logged (the next
-    /// round replans both agents: the check before it sees the conflict).
+    /// nothing changes; a new fallback that still comes too close is sent all the same and
+    /// logged (the next round's check sees the conflict and replans both agents, which can
+    /// be too late: a fixed take-off that has not left its pad is not held for it yet).
     fn settle_new_fallbacks(
         &self,
         agents: &[RoundAgent],
