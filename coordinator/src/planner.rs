@@ -800,25 +800,31 @@ impl Planner {
             !before.env[i] && before.pairs.iter().all(|&(a, b)| (a != i && b != i) || (replan[a] && replan[b]))
         };
         let th = self.gate;
+        let priors: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
         loop {
             // What each agent flies if its candidate fails; agents on their pads are no
-            // obstacles. Priors come after the agents (their flags read as unset).
+            // obstacles.
             let motion = |j: usize| fallbacks[j].as_ref().map_or(&truths[j], |f| &f.motion);
-            let with_prior: Vec<usize> = (0..n).filter(|&j| priors[j].is_some()).collect();
-            let motions: Vec<Vec<&Trajectory>> = (0..n)
-                .map(|j| if agents[j].grounded { Vec::new() } else { vec![motion(j)] })
-                .chain(with_prior.iter().filter_map(|&j| priors[j].as_ref()).map(|p| vec![p]))
-                .collect();
+            let motions: Vec<Vec<&Trajectory>> =
+                (0..n).map(|j| if agents[j].grounded { Vec::new() } else { vec![motion(j)] }).collect();
             let wanted: Vec<bool> = (0..n).map(|i| is_new(fallbacks, i)).collect();
+            // (An agent with no motion is nobody's neighbour.)
+            let near = neighbours(motions, &priors, &wanted, th.inter_distance_nu, self.settings.pairs);
+            let collides = |i: usize, other: &Trajectory| pair_collides(motion(i), other, &th, CheckMode::Continuous);
             let mut conflicting = vec![false; n];
-            for (a, b) in self.settings.pairs.agent_pairs_of(&motions, &wanted, th.inter_distance_nu, 0.0) {
-                let (i, other) = if wanted[a] { (a, b) } else { (b, a) };
-                let other_agent = if other < n { other } else { with_prior[other - n] };
-                let (Some(mine), Some(theirs)) = (motions[i].first(), motions[other].first()) else { continue };
-                if other_agent != i && pair_collides(mine, theirs, &th, CheckMode::Continuous) {
-                    conflicting[i] = true;
-                    if other < n && wanted[other] {
-                        conflicting[other] = true;
+            for i in (0..n).filter(|&i| wanted[i]) {
+                for &m in &near[i] {
+                    let hit = match m {
+                        Near::Agent(j) => collides(i, motion(j)),
+                        Near::Prior(j) => priors[j].is_some_and(|p| collides(i, p)),
+                    };
+                    if hit {
+                        conflicting[i] = true;
+                        if let Near::Agent(j) = m
+                            && wanted[j]
+                        {
+                            conflicting[j] = true;
+                        }
                     }
                 }
             }
@@ -1064,17 +1070,29 @@ enum Near {
 /// agent with a candidate (only such an agent can pass or be refused), so pairs of two fixed
 /// agents, or of a fixed agent and a prior, are never searched.
 fn gate_neighbours(agents: &[GateAgent<'_>], reach_nu: f32, pairs: PairSearch) -> Vec<Vec<Near>> {
-    let n = agents.len();
     let gated: Vec<bool> = agents.iter().map(|a| a.candidate.is_some()).collect();
-    let with_prior: Vec<usize> = (0..n).filter(|&j| agents[j].prior.is_some()).collect();
-    let motions: Vec<Vec<&Trajectory>> = agents
-        .iter()
-        .map(|a| a.candidate.into_iter().chain([a.fallback]).collect())
-        .chain(with_prior.iter().filter_map(|&j| agents[j].prior).map(|p| vec![p]))
-        .collect();
-    let mut near = vec![Vec::new(); n];
+    let motions: Vec<Vec<&Trajectory>> =
+        agents.iter().map(|a| a.candidate.into_iter().chain([a.fallback]).collect()).collect();
+    let priors: Vec<Option<&Trajectory>> = agents.iter().map(|a| a.prior).collect();
+    neighbours(motions, &priors, &gated, reach_nu, pairs)
+}
+
+/// Per agent, the other agents and priors (`priors[j]`: agent `j`'s) whose motions may come
+/// within `reach_nu` of one of its `motions` (an agent with none is nobody's neighbour), for
+/// the pairs with a `wanted` agent (broad phase). An agent's own prior is not its neighbour.
+fn neighbours<'a>(
+    mut motions: Vec<Vec<&'a Trajectory>>,
+    priors: &[Option<&'a Trajectory>],
+    wanted: &[bool],
+    reach_nu: f32,
+    pairs: PairSearch,
+) -> Vec<Vec<Near>> {
+    let n = motions.len();
+    let with_prior: Vec<usize> = (0..n).filter(|&j| priors.get(j).is_some_and(Option::is_some)).collect();
     // Priors come after the agents: their flags read as unset.
-    for (a, b) in pairs.agent_pairs_of(&motions, &gated, reach_nu, 0.0) {
+    motions.extend(with_prior.iter().filter_map(|&j| priors[j]).map(|p| vec![p]));
+    let mut near = vec![Vec::new(); n];
+    for (a, b) in pairs.agent_pairs_of(&motions, wanted, reach_nu, 0.0) {
         match (a < n, b < n) {
             (true, true) => {
                 near[a].push(Near::Agent(b));
