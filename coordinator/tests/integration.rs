@@ -11,7 +11,7 @@ use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
 use ntm_common::{Point, TimedTrajectory, Trajectory, Vector};
 use ntm_coordinator::fleet::{FleetState, LOST_GRACE_S, LOST_MAX};
 use ntm_coordinator::planner::{
-    AgentDecision, Decision, GateAgent, GateVerdict, Grouping, Planner, PlannerSettings, RoundAgent,
+    AgentDecision, Decision, GateAgent, GateVerdict, Grouping, Planner, PlannerSettings, RoundAgent, RoundOutcome,
 };
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
 use ntm_net::{self as net, ZenohArgs};
@@ -57,6 +57,21 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
         unconfirmed: false,
         prior: None,
     }
+}
+
+/// An agent hovering in the air at `at` on a plan of ours: no plan can end there.
+fn sitter(at: Point) -> RoundAgent {
+    RoundAgent { following: Some(1), ..agent("sitter", at, at, false) }
+}
+
+/// A drone flying a path of its own, `own` (from mission time 0), from `from` toward `goal`.
+fn flying_own(from: Point, goal: Point, own: Trajectory) -> RoundAgent {
+    RoundAgent { committed: TimedTrajectory { time_base_s: 0.0, trajectory: own }, ..agent("mover", from, goal, false) }
+}
+
+/// What agent `i` is told in `out`, if anything.
+fn decision_of(out: &RoundOutcome, i: usize) -> Option<Decision> {
+    out.decisions.iter().find(|d| d.index == i).map(|d| d.decision.clone())
 }
 
 /// Every `follow` decision passes the continuous checks against every other agent's
@@ -150,12 +165,11 @@ fn an_airborne_agent_on_the_goal_makes_the_other_hold() {
     let p = planner();
     let goal = Point::new(0.5, 0.5, 0.9);
     // "sitter" hovers in the air exactly at the other's goal: no plan can end there.
-    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let sitter = sitter(goal);
     let mover = agent("mover", Point::new(-0.5, -0.5, 0.9), goal, true);
     let agents = vec![sitter, mover];
     let out = p.round(&agents, 1.0, None).expect("round");
-    let mover_decision = out.decisions.iter().find(|d| d.index == 1).map(|d| d.decision.clone());
-    assert!(matches!(mover_decision, Some(Decision::Hold(_))), "{:?}", out.decisions);
+    assert!(matches!(decision_of(&out, 1), Some(Decision::Hold(_))), "{:?}", out.decisions);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
@@ -167,14 +181,10 @@ fn an_airborne_agent_on_the_goal_makes_the_other_hold() {
 fn a_drone_flying_its_own_path_that_must_hold_brakes_along_it() {
     let p = planner();
     let goal = Point::new(0.5, 0.5, 0.9);
-    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let sitter = sitter(goal);
     let from = Point::new(-0.5, -0.5, 0.9);
     // Its own straight line to its goal (the sitter's place) at 0.1 nu/s.
-    let own = Trajectory::line(from, goal, 20, 2f32.sqrt() * 10.0).expect("line");
-    let mover = RoundAgent {
-        committed: TimedTrajectory { time_base_s: 0.0, trajectory: own },
-        ..agent("mover", from, goal, false)
-    };
+    let mover = flying_own(from, goal, Trajectory::line(from, goal, 20, 2f32.sqrt() * 10.0).expect("line"));
     let agents = vec![sitter, mover.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
     let Some(Decision::Hold(hold)) = out.decisions.iter().find(|d| d.index == 1).map(|d| &d.decision) else {
@@ -212,19 +222,13 @@ fn a_drone_flying_its_own_path_that_must_hold_brakes_along_it() {
 fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_plan() {
     let p = planner();
     let goal = Point::new(0.5, 0.5, 0.9);
-    let sitter = RoundAgent { following: Some(1), ..agent("sitter", goal, goal, false) };
+    let sitter = sitter(goal);
     let from = Point::new(-0.5, -0.5, 0.9);
     let direction = (goal - from).normalize();
     let perpendicular = Vector::new(1.0, -1.0, 0.0).normalize();
     // Its own line, at 0.1 nu/s, ending 0.42 nu short of its goal (the sitter's place).
     let end = from + direction * 0.99;
-    let mover = RoundAgent {
-        committed: TimedTrajectory {
-            time_base_s: 0.0,
-            trajectory: Trajectory::line(from, end, 20, 9.9).expect("line"),
-        },
-        ..agent("mover", from, goal, false)
-    };
+    let mover = flying_own(from, goal, Trajectory::line(from, end, 20, 9.9).expect("line"));
     // Where a braking from t0 = 1 s would bring it to rest: v² / 2a past where it is.
     let stop = from + direction * (0.1 + 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
     // A fixed plan across its line through that point at t = 8 s, when the mover is 0.56
@@ -237,11 +241,8 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     };
     let agents = vec![sitter.clone(), mover.clone(), crosser.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
-    let decision = |out: &ntm_coordinator::planner::RoundOutcome, i: usize| {
-        out.decisions.iter().find(|d| d.index == i).map(|d| d.decision.clone())
-    };
-    assert_eq!(decision(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
-    assert_eq!(decision(&out, 2), None, "the crosser keeps its plan: {:?}", out.decisions);
+    assert_eq!(decision_of(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
+    assert_eq!(decision_of(&out, 2), None, "the crosser keeps its plan: {:?}", out.decisions);
     assert_eq!(out.conflicts_after, 0, "what everyone flies after the round is clear");
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
     // An agent whose latest plan is unanswered may still fly its prior, which crosses the
@@ -261,7 +262,7 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     let agents = vec![sitter.clone(), mover.clone(), unanswered.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
     assert!(
-        matches!(decision(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
+        matches!(decision_of(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
         "{:?}",
         out.decisions
     );
@@ -270,8 +271,8 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     // the mover keeps its own path (its only conflict is with the prior).
     let agents = vec![sitter, mover, unanswered, crosser];
     let out = p.round(&agents, 1.0, None).expect("round");
-    assert_eq!(decision(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
-    assert_eq!(decision(&out, 3), None, "the crosser keeps its plan: {:?}", out.decisions);
+    assert_eq!(decision_of(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
+    assert_eq!(decision_of(&out, 3), None, "the crosser keeps its plan: {:?}", out.decisions);
 }
 
 #[test]
@@ -596,9 +597,12 @@ fn an_agent_on_its_pad_gives_way_to_an_airborne_agent_hovering_next_to_it() {
     let waiting = agent("waiting", pad, Point::new(0.5, -0.5, 0.9), true);
     let agents = vec![hovering, waiting];
     let out = p.round(&agents, 1.0, None).expect("round");
-    let decision = |k: usize| out.decisions.iter().find(|d| d.index == k).map(|d| d.decision.clone());
-    assert!(matches!(decision(0), Some(Decision::Follow(_))), "the airborne one moves on: {:?}", out.decisions);
-    assert!(matches!(decision(1), Some(Decision::Hold(_))), "the grounded one waits: {:?}", out.decisions);
+    assert!(
+        matches!(decision_of(&out, 0), Some(Decision::Follow(_))),
+        "the airborne one moves on: {:?}",
+        out.decisions
+    );
+    assert!(matches!(decision_of(&out, 1), Some(Decision::Hold(_))), "the grounded one waits: {:?}", out.decisions);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
