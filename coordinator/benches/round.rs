@@ -54,6 +54,7 @@ fn grounded(scene: &Scene, sdf: &ExactSdf, n: usize, seed: u64) -> Vec<RoundAgen
             grounded: true,
             unconfirmed: false,
             prior: None,
+            take_off_s: None,
         })
         .collect()
 }

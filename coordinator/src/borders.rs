@@ -63,6 +63,7 @@ impl Border {
             grounded: false,
             unconfirmed: true,
             prior: None,
+            take_off_s: None,
         })
     }
 }

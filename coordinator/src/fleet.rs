@@ -126,6 +126,10 @@ struct Member {
     term_floor: u64,
     /// When the latest plan of another coordinator for it was heard (wall).
     heard_at: Option<Instant>,
+    /// While it waits on its pad for the plans that send it up: the earliest of their
+    /// time bases (mission s), where the first takes it up (a later one follows it); a
+    /// hold at or before it keeps the agent down. `None` before the first and after a hold.
+    take_off_s: Option<f64>,
 }
 
 /// Which coordinator plans an agent when the sky is split into regions.
@@ -150,6 +154,11 @@ impl Member {
         let flown = self.motion(now_s);
         let prior = flown.clone().filter(|_| !grounded);
         self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
+        self.take_off_s = match decision {
+            Decision::Follow(_) if !self.on_pad() => None,
+            Decision::Follow(_) => Some(self.take_off_s.map_or(next.time_base_s, |t| t.min(next.time_base_s))),
+            _ => None,
+        };
         self.following = matches!(decision, Decision::Follow(_)).then(|| (seq, next.clone()));
         self.committed = Some(next.clone());
         self.lead_in = flown;
@@ -168,7 +177,12 @@ impl Member {
 
     /// It is waiting on its pad: no obstacle until a plan takes it up.
     fn grounded(&self) -> bool {
-        self.intent.as_ref().is_some_and(|i| i.grounded) && self.following.is_none()
+        self.on_pad() && self.following.is_none()
+    }
+
+    /// Its latest intent says it waits on its pad (it may have been sent up since).
+    fn on_pad(&self) -> bool {
+        self.intent.as_ref().is_some_and(|i| i.grounded)
     }
 
     /// It is in the airspace (committed to a motion, and not waiting on its pad).
@@ -809,6 +823,10 @@ impl FleetState {
                     // Another region's agent is a constraint, never replanned here.
                     unconfirmed: m.awaiting.is_some() || m.lost() || m.owner != Owner::Mine,
                     prior: m.awaiting.as_ref().and_then(|a| a.prior.clone()),
+                    // Only an agent of ours that can be told may be held on its pad.
+                    take_off_s: m
+                        .take_off_s
+                        .filter(|_| m.alive && m.owner == Owner::Mine && m.on_pad() && m.following.is_some()),
                 })
             })
             .collect()

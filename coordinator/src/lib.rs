@@ -1056,6 +1056,7 @@ fn request_agents(planner: &Planner, req: &PlanRequest) -> Result<Vec<RoundAgent
             grounded: false,
             unconfirmed: false,
             prior: None,
+            take_off_s: None,
         });
     }
     Ok(agents)
@@ -1076,6 +1077,7 @@ mod tests {
             grounded: following.is_none(),
             unconfirmed: false,
             prior: None,
+            take_off_s: None,
         }
     }
 

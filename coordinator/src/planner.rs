@@ -29,10 +29,15 @@
 //!    the check before the round found clear, priors included): the others were gated
 //!    against that motion, or checked against it before the round. Only an agent flying
 //!    a path of its own that conflicts holds instead: it brakes along its path to rest
-//!    ([`brake_along`]) and hovers there. The agents that pass are checked again against
-//!    the failed ones' motions until nothing changes.
+//!    ([`brake_along`]) and hovers there. Before the gate the fallbacks are made to fit
+//!    each other (`Planner::settle_fallbacks`): one that would meet what another agent
+//!    flies if its candidate fails takes the agent's other fallback (a braking for its
+//!    plan or path, or the path for a braking), and a take-off still on its pad that a
+//!    fallback needs the place of is held there. The agents that pass are checked again
+//!    against the failed ones' motions until nothing changes.
 //! 6. A decision per replanned agent (follow what passed, else keep_last, its own path
-//!    or hold), and the collisions left among the committed motion.
+//!    or hold) and per take-off held on its pad (hold), and the collisions left among the
+//!    committed motion.
 //!
 //! [`Planner::round`] runs these steps in order, one private method or function each.
 //!
@@ -69,6 +74,8 @@ const PROPOSAL_ACCELERATION_SHARE: f64 = 0.7;
 const BRAKE_STEP_S: f32 = 0.25;
 /// Time beyond a braking's end under which no hover row is added to it (s).
 const HOVER_EPS_S: f32 = 1e-3;
+/// The most passes [`Planner::settle_fallbacks`] makes over the fallbacks.
+const SETTLE_PASSES: usize = 8;
 
 /// Why the planner could not be built or could not run.
 #[derive(Debug, thiserror::Error)]
@@ -209,6 +216,11 @@ pub struct RoundAgent {
     /// which it keeps flying if the plan reaches it late (`None`: it was on the ground).
     /// Every plan for another agent is gated against it as well.
     pub prior: Option<TimedTrajectory>,
+    /// It still waits on its pad for a take-off of ours that begins at this mission time
+    /// (s), and can be told: a hold with a time base at or before it keeps the agent there
+    /// (a fallback that needs its place then gets it: `Planner::settle_fallbacks`).
+    /// `None` when not known for sure.
+    pub take_off_s: Option<f64>,
 }
 
 /// What a replanned agent is told.
@@ -456,7 +468,16 @@ impl Planner {
                 replan[i].then(|| self.fallback(&agents[i], truth, own_path_clear, t0_s, span_s))
             })
             .collect();
-        self.settle_new_fallbacks(agents, &truths.trajectories, &replan, &before, &priors, &mut fallbacks);
+        let needed_by = self.settle_fallbacks(
+            agents,
+            &truths.trajectories,
+            &replan,
+            &before,
+            &priors,
+            t0_s,
+            span_s,
+            &mut fallbacks,
+        );
         let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
             .map(|i| GateAgent {
                 candidate: replan[i].then_some(&candidates[i]),
@@ -468,10 +489,16 @@ impl Planner {
             .collect();
         let gated = self.safety_gate(&gate_agents);
         log_refusals(agents, &candidates, &entries, &gated.verdicts);
-        outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, t0_s);
+        // A take-off waits on its pad only for fallbacks that are flown (every candidate
+        // was gated against the take-off all the same).
+        let held: Vec<bool> =
+            needed_by.iter().map(|by| by.iter().any(|&i| gated.verdicts[i] != GateVerdict::Passed)).collect();
+        outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, &held, &truths.trajectories, t0_s);
+        // A take-off held on its pad stays down (the gate took it as an obstacle all the same).
+        let stays_down: Vec<bool> = gated.stays_down.iter().zip(&held).map(|(&down, &held)| down || held).collect();
         let after = match truths.extended {
-            false => self.check_after(&before, &gated.committed, &gated.stays_down, &replan),
-            true => self.check(&gated.committed, &gated.stays_down),
+            false => self.check_after(&before, &gated.committed, &stays_down, &replan),
+            true => self.check(&gated.committed, &stays_down),
         };
         outcome.record_after(&after);
         Ok(outcome)
@@ -717,8 +744,7 @@ impl Planner {
     /// path clear of all of them, so keeping it changes nothing for them. Only an agent
     /// flying a path of its own that comes too close to an obstacle or another motion is
     /// told to hold: it brakes along that path to rest and hovers there (for `span_s` from
-    /// `t0_s`), and the candidates are checked against that motion; the motions committed
-    /// before the round are checked against it afterwards ([`Self::settle_new_fallbacks`]).
+    /// `t0_s`). Either may then give way to the other ([`Self::settle_fallbacks`]).
     fn fallback(
         &self,
         agent: &RoundAgent,
@@ -727,22 +753,21 @@ impl Planner {
         t0_s: f64,
         span_s: f32,
     ) -> Fallback {
+        if agent.following.is_some() || truth.is_stationary() || own_path_clear() {
+            return Fallback::kept(agent, truth, t0_s);
+        }
+        self.braking(truth, t0_s, span_s)
+    }
+
+    /// A hold for an agent flying `truth` (from `t0_s` on), a new motion: it brakes along
+    /// its path to rest ([`brake_along`]) and hovers there until `span_s`; at rest now (it
+    /// would move later), it hovers where it is.
+    fn braking(&self, truth: &Trajectory, t0_s: f64, span_s: f32) -> Fallback {
         let here = truth.first().position;
-        let in_place = || Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0));
-        if let Some(seq) = agent.following {
-            return Fallback { decision: Decision::KeepLast(seq), motion: truth.clone(), new: false };
-        }
-        if truth.is_stationary() {
-            return Fallback { decision: in_place(), motion: truth.clone(), new: false };
-        }
-        if own_path_clear() {
-            return Fallback::own_path(truth);
-        }
         let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
         let Some(braking) = brake_along(truth, deceleration, BRAKE_STEP_S) else {
-            // At rest now (it would move later): it hovers here instead.
             let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
-            return Fallback { decision: in_place(), motion, new: true };
+            return Fallback { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true };
         };
         let stop = *braking.last();
         let mut rows = braking.waypoints().to_vec();
@@ -769,77 +794,155 @@ impl Planner {
             .all(|p| !pair_collides(truth, p, &self.gate, CheckMode::Continuous))
     }
 
-    /// Fallbacks that are new motions (a braking, a hover in place of a motion to come)
-    /// were gated against no other agent's motion, and the gate checks only candidates
-    /// against them: a braking can stop an agent where a fixed plan, cleared against the
-    /// path it flies, crosses later. Each new fallback is checked against what every other
-    /// agent flies if its candidate fails (a fixed agent's truth, another's fallback) and
-    /// against the priors; one that comes too close is replaced by the agent's own path
-    /// where that path conflicts with no fixed agent and no obstacle: its conflicts are then
-    /// with replanned agents, whose candidates are gated against it, or with priors, which
-    /// may not be flown, while a fixed agent flies its motion for sure. Checked again until
-    /// nothing changes; a new fallback that still comes too close is sent all the same and
-    /// logged (the next round's check sees the conflict and replans both agents, which can
-    /// be too late: a fixed take-off that has not left its pad is not held for it yet).
-    fn settle_new_fallbacks(
+    /// Makes the fallbacks fit each other. The gate checks the candidates against the
+    /// fallbacks, but nothing checks a fallback against what the others fly if their
+    /// candidates fail too: a braking was gated against no other motion (it can stop an
+    /// agent where a fixed plan, cleared against the path it flies, crosses later), and two
+    /// agents keeping plans found in conflict (a plan cleared while another agent was to
+    /// land at the end of its own, before that agent's goal moved and left it hovering
+    /// there) would fly into each other round after round.
+    ///
+    /// # Behaviour
+    /// Each airborne replanned agent's fallback is checked (broad phase, then continuous
+    /// checks) against what every other agent flies if its candidate fails (a fixed
+    /// agent's truth, another's fallback; agents on their pads are no obstacles), against
+    /// the priors, and (a braking) the obstacles. One that comes too close gives way to
+    /// its other fallback (keeping its truth for a braking, a braking for its truth) where
+    /// that one is safer: clear; else clear once fixed agents still waiting on their pads
+    /// for a take-off that begins at or after `t0_s` are held there (a hold with the
+    /// round's time base replaces that take-off; sent only if the agent's candidate then
+    /// fails the gate, which takes the take-off as an obstacle); else with no conflict that
+    /// is sure to happen (its
+    /// conflicts are then with replanned agents, whose candidates the gate checks against
+    /// it, or with priors, which may not be flown, while a fixed agent flies its motion and
+    /// an obstacle stays). Repeated until nothing changes (at most [`SETTLE_PASSES`]
+    /// times); a fallback that still comes too close is sent all the same and logged.
+    ///
+    /// # Returns
+    /// Per agent: for a fixed agent to hold on its pad, the agents whose fallbacks need its
+    /// place (it is held only if one of them flies its fallback); else none.
+    #[allow(clippy::too_many_arguments)] // one round's state, each piece a step's output
+    fn settle_fallbacks(
         &self,
         agents: &[RoundAgent],
         truths: &[Trajectory],
         replan: &[bool],
         before: &FleetCheck,
         priors: &[Option<Trajectory>],
+        t0_s: f64,
+        span_s: f32,
         fallbacks: &mut [Option<Fallback>],
-    ) {
+    ) -> Vec<Vec<usize>> {
         let n = agents.len();
-        let is_new = |fallbacks: &[Option<Fallback>], i: usize| fallbacks[i].as_ref().is_some_and(|f| f.new);
-        if !(0..n).any(|i| is_new(fallbacks, i)) {
-            return;
+        let mut held = vec![false; n];
+        let wanted: Vec<bool> = (0..n).map(|i| replan[i] && !agents[i].grounded).collect();
+        if !wanted.contains(&true) {
+            return vec![Vec::new(); n];
         }
-        // Its own path conflicts with no fixed agent and no obstacle.
-        let own_path_fits = |i: usize| {
-            !before.env[i] && before.pairs.iter().all(|&(a, b)| (a != i && b != i) || (replan[a] && replan[b]))
-        };
+        let mut others: Vec<Option<Fallback>> = (0..n)
+            .map(|i| {
+                let f = fallbacks[i].as_ref().filter(|_| wanted[i])?;
+                match f.new {
+                    true => Some(Fallback::kept(&agents[i], &truths[i], t0_s)),
+                    false => (!truths[i].is_stationary()).then(|| self.braking(&truths[i], t0_s, span_s)),
+                }
+            })
+            .collect();
+        let holdable: Vec<bool> =
+            (0..n).map(|j| !replan[j] && agents[j].take_off_s.is_some_and(|s| s >= t0_s)).collect();
         let th = self.gate;
-        let priors: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
-        loop {
-            // What each agent flies if its candidate fails; agents on their pads are no
-            // obstacles.
-            let motion = |j: usize| fallbacks[j].as_ref().map_or(&truths[j], |f| &f.motion);
-            let motions: Vec<Vec<&Trajectory>> =
-                (0..n).map(|j| if agents[j].grounded { Vec::new() } else { vec![motion(j)] }).collect();
-            let wanted: Vec<bool> = (0..n).map(|i| is_new(fallbacks, i)).collect();
-            // (An agent with no motion is nobody's neighbour.)
-            let near = neighbours(motions, &priors, &wanted, th.inter_distance_nu, self.settings.pairs);
-            let collides = |i: usize, other: &Trajectory| pair_collides(motion(i), other, &th, CheckMode::Continuous);
-            let mut conflicting = vec![false; n];
+        let prior_refs: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
+        // Every motion an agent may be given: the neighbours stay the same from pass to pass.
+        let motions: Vec<Vec<&Trajectory>> = (0..n)
+            .map(|j| match (&fallbacks[j], &others[j]) {
+                _ if agents[j].grounded => Vec::new(),
+                (Some(f), Some(o)) => vec![&f.motion, &o.motion],
+                (Some(f), None) => vec![&f.motion],
+                (None, _) => vec![&truths[j]],
+            })
+            .collect();
+        let near = neighbours(motions, &prior_refs, &wanted, th.inter_distance_nu, self.settings.pairs);
+        // How sure a fallback `f` of agent `i` is to meet another motion.
+        let risk = |i: usize, f: &Fallback, fallbacks: &[Option<Fallback>], held: &[bool]| {
+            let collides = |other: &Trajectory| pair_collides(&f.motion, other, &th, CheckMode::Continuous);
+            let in_obstacle = match f.new {
+                true => env_collides(
+                    &f.motion,
+                    &self.exact,
+                    &self.scene.bounds,
+                    th.safety_distance_nu,
+                    CheckMode::Continuous,
+                ),
+                false => before.env[i],
+            };
+            let mut risk = if in_obstacle { Risk::Sure } else { Risk::Clear };
+            for &m in &near[i] {
+                let hit = match m {
+                    Near::Agent(j) if agents[j].grounded || held[j] => None,
+                    Near::Agent(j) => match &fallbacks[j] {
+                        Some(g) => collides(&g.motion).then_some(Risk::Unsure),
+                        None if holdable[j] => collides(&truths[j]).then_some(Risk::Pads),
+                        None => collides(&truths[j]).then_some(Risk::Sure),
+                    },
+                    Near::Prior(j) => prior_refs[j].is_some_and(collides).then_some(Risk::Unsure),
+                };
+                risk = risk.max(hit.unwrap_or(Risk::Clear));
+            }
+            risk
+        };
+        // The fixed agents on their pads in the way of `f`.
+        let pads_hit = |i: usize, f: &Fallback, held: &[bool]| -> Vec<usize> {
+            near[i]
+                .iter()
+                .filter_map(|&m| match m {
+                    Near::Agent(j) if holdable[j] && !held[j] => Some(j),
+                    _ => None,
+                })
+                .filter(|&j| pair_collides(&f.motion, &truths[j], &th, CheckMode::Continuous))
+                .collect()
+        };
+        for _ in 0..SETTLE_PASSES {
+            let mut changed = false;
             for i in (0..n).filter(|&i| wanted[i]) {
-                for &m in &near[i] {
-                    let hit = match m {
-                        Near::Agent(j) => collides(i, motion(j)),
-                        Near::Prior(j) => priors[j].is_some_and(|p| collides(i, p)),
-                    };
-                    if hit {
-                        conflicting[i] = true;
-                        if let Near::Agent(j) = m
-                            && wanted[j]
-                        {
-                            conflicting[j] = true;
-                        }
-                    }
+                let Some(current) = fallbacks[i].as_ref() else { continue };
+                let now = risk(i, current, fallbacks, &held);
+                if now == Risk::Clear {
+                    continue;
+                }
+                let other = others[i].as_ref().map(|o| risk(i, o, fallbacks, &held));
+                if other.is_some_and(|r| r < now) {
+                    std::mem::swap(&mut fallbacks[i], &mut others[i]);
+                    changed = true;
+                    tracing::debug!(agent = %agents[i].id, "a fallback would come too close to another motion: it takes its other one");
+                }
+                // The take-offs in its way wait on their pads (else they were sure to meet it).
+                let Some(chosen) = fallbacks[i].as_ref() else { continue };
+                for j in pads_hit(i, chosen, &held) {
+                    held[j] = true;
+                    changed = true;
+                    tracing::debug!(agent = %agents[j].id, for_agent = %agents[i].id, "held on its pad: a fallback needs its place");
                 }
             }
-            let switched: Vec<usize> = (0..n).filter(|&i| conflicting[i] && own_path_fits(i)).collect();
-            if switched.is_empty() {
-                for i in (0..n).filter(|&i| conflicting[i]) {
-                    tracing::warn!(agent = %agents[i].id, "a fallback hold comes too close to another motion, and so does its own path");
-                }
-                return;
-            }
-            for i in switched {
-                tracing::debug!(agent = %agents[i].id, "a fallback hold would come too close to another motion: it keeps its own path");
-                fallbacks[i] = Some(Fallback::own_path(&truths[i]));
+            if !changed {
+                break;
             }
         }
+        let mut needed_by = vec![Vec::new(); n];
+        for i in (0..n).filter(|&i| wanted[i]) {
+            let Some(f) = fallbacks[i].as_ref() else { continue };
+            for &m in &near[i] {
+                if let Near::Agent(j) = m
+                    && held[j]
+                    && pair_collides(&f.motion, &truths[j], &th, CheckMode::Continuous)
+                {
+                    needed_by[j].push(i);
+                }
+            }
+            if risk(i, f, fallbacks, &held) != Risk::Clear {
+                tracing::warn!(agent = %agents[i].id, "a fallback comes too close to another motion, and so does the other");
+            }
+        }
+        needed_by
     }
 
     /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
@@ -907,9 +1010,9 @@ impl Planner {
     /// [`Self::check`] of the committed motions after the gate (`committed`, `stays_down`),
     /// knowing `before`, the check of the truths: only the replanned agents (`replan`) can
     /// have changed, so they are checked afresh with their pairs, and the fixed agents'
-    /// own checks and pairs among themselves are `before`'s (their motions, and whether
-    /// they are down, are the truths'). The same as [`Self::check`] when the truths are
-    /// those `before` checked.
+    /// own checks and pairs among themselves are `before`'s (their motions are the truths',
+    /// and so is whether they are down, but for a take-off held on its pad: its pairs are
+    /// dropped). The same as [`Self::check`] when the truths are those `before` checked.
     fn check_after(
         &self,
         before: &FleetCheck,
@@ -920,6 +1023,7 @@ impl Planner {
         let fresh = self.check_of(committed, stays_down, replan);
         let env = (0..committed.len()).map(|i| if replan[i] { fresh.env[i] } else { before.env[i] }).collect();
         let kept = before.pairs.iter().copied().filter(|&(i, k)| !replan[i] && !replan[k]);
+        let kept = kept.filter(|&(i, k)| !stays_down[i] && !stays_down[k]);
         let mut pairs: Vec<(usize, usize)> = kept.chain(fresh.pairs).collect();
         pairs.sort_unstable();
         with_pairs(env, pairs)
@@ -1045,15 +1149,36 @@ struct Fallback {
     /// The motion that decision commits it to (times relative to `t0`).
     motion: Trajectory,
     /// Whether that motion is a new one (a braking, or a hover in place of a motion to
-    /// come): no other agent's motion was gated against it ([`Planner::settle_new_fallbacks`]).
+    /// come): no other agent's motion was gated against it ([`Planner::settle_fallbacks`]).
     new: bool,
 }
 
 impl Fallback {
-    /// Its own path `truth`, kept: nothing is sent.
-    fn own_path(truth: &Trajectory) -> Self {
-        Self { decision: Decision::KeepOwnPath, motion: truth.clone(), new: false }
+    /// Its truth `truth` (from `t0_s` on), kept: keep_last for our plan it follows, a hold
+    /// where it stands still (the same motion), else its own path (nothing is sent).
+    fn kept(agent: &RoundAgent, truth: &Trajectory, t0_s: f64) -> Self {
+        let decision = match agent.following {
+            Some(seq) => Decision::KeepLast(seq),
+            None if truth.is_stationary() => Decision::Hold(TimedTrajectory::hover(truth.first().position, t0_s, 1.0)),
+            None => Decision::KeepOwnPath,
+        };
+        Self { decision, motion: truth.clone(), new: false }
     }
+}
+
+/// How sure a fallback is to meet another motion ([`Planner::settle_fallbacks`]), the
+/// least first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Risk {
+    /// It keeps clear of every other motion and prior, and of the obstacles.
+    Clear,
+    /// It meets only take-offs of fixed agents still on their pads, which can be held.
+    Pads,
+    /// It meets another replanned agent's fallback (flown only if that agent's candidate
+    /// fails too) or a prior (flown only if a plan came late).
+    Unsure,
+    /// It meets a fixed agent's motion, or an obstacle.
+    Sure,
 }
 
 /// What the gate checks an agent against: another agent's motion, or another agent's prior.
@@ -1140,11 +1265,14 @@ fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], entries: &[Vec
 }
 
 /// Step 6: per replanned agent (those with a fallback), in order: follow its candidate
-/// where it passed the gate, else its fallback.
+/// where it passed the gate, else its fallback; and per fixed agent `held` on its pad
+/// ([`Planner::settle_fallbacks`]), a hover there from `t0_s` (its truth in `truths`).
 fn decisions(
     candidates: Vec<Trajectory>,
     fallbacks: Vec<Option<Fallback>>,
     verdicts: &[GateVerdict],
+    held: &[bool],
+    truths: &[Trajectory],
     t0_s: f64,
 ) -> Vec<AgentDecision> {
     candidates
@@ -1152,11 +1280,14 @@ fn decisions(
         .zip(fallbacks)
         .enumerate()
         .filter_map(|(index, (trajectory, fallback))| {
-            let fallback = fallback?;
             let candidate = TimedTrajectory { time_base_s: t0_s, trajectory };
-            let decision = match verdicts[index] {
-                GateVerdict::Passed => Decision::Follow(candidate.clone()),
-                GateVerdict::Fixed | GateVerdict::Unsafe | GateVerdict::Conflicts => fallback.decision,
+            let decision = match (fallback, verdicts[index]) {
+                (Some(_), GateVerdict::Passed) => Decision::Follow(candidate.clone()),
+                (Some(f), _) => f.decision,
+                (None, _) if held[index] => {
+                    Decision::Hold(TimedTrajectory::hover(truths[index].first().position, t0_s, 1.0))
+                }
+                (None, _) => return None,
             };
             Some(AgentDecision { index, decision, candidate, verdict: verdicts[index] })
         })

@@ -56,6 +56,7 @@ fn agent(id: &str, start: Point, goal: Point, grounded: bool) -> RoundAgent {
         grounded,
         unconfirmed: false,
         prior: None,
+        take_off_s: None,
     }
 }
 
@@ -273,6 +274,133 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     let out = p.round(&agents, 1.0, None).expect("round");
     assert_eq!(decision_of(&out, 1), Some(Decision::KeepOwnPath), "{:?}", out.decisions);
     assert_eq!(decision_of(&out, 3), None, "the crosser keeps its plan: {:?}", out.decisions);
+}
+
+/// Two drones on plans of ours found in conflict (seen at 1,024 drones: drone A's goal
+/// moved before it arrived, so it hovers at the end of its plan, where B's plan, cleared
+/// while A was to land there, passes), and no plan can be cleared for either (their goals
+/// are taken): keeping both plans (keep_last) meets; one of them brakes along its plan
+/// instead, and what both fly after the round is clear. The agents' order does not decide
+/// whether that happens.
+#[test]
+fn two_plans_found_in_conflict_are_not_both_kept_when_neither_can_be_replanned() {
+    let p = planner();
+    let on_plan = |id: &str, from: Point, to: Point, duration_s: f32, goal: Point| RoundAgent {
+        committed: TimedTrajectory {
+            time_base_s: 0.0,
+            trajectory: Trajectory::line(from, to, 16, duration_s).expect("line"),
+        },
+        following: Some(1),
+        ..agent(id, from, goal, false)
+    };
+    let (goal_a, goal_b) = (Point::new(0.6, 0.6, 0.9), Point::new(-0.6, 0.6, 0.9));
+    // A's plan ends at (0, 0) at t = 6 s, at 0.1 nu/s; B's crosses there at t = 9 s.
+    let a = on_plan("a", Point::new(-0.6, 0.0, 0.9), Point::new(0.0, 0.0, 0.9), 6.0, goal_a);
+    let b = on_plan("b", Point::new(0.0, -0.9, 0.9), Point::new(0.0, 0.6, 0.9), 15.0, goal_b);
+    for agents in [
+        vec![sitter(goal_a), sitter(goal_b), a.clone(), b.clone()],
+        vec![sitter(goal_a), sitter(goal_b), b.clone(), a.clone()],
+    ] {
+        let out = p.round(&agents, 1.0, None).expect("round");
+        assert_eq!(out.conflicts_before, 1);
+        let told: Vec<Decision> = [2, 3].map(|i| decision_of(&out, i).expect("replanned")).to_vec();
+        let brakes = |d: &Decision| matches!(d, Decision::Hold(h) if !h.trajectory.is_stationary());
+        assert_eq!(told.iter().filter(|d| brakes(d)).count(), 1, "one brakes: {told:?}");
+        assert_eq!(told.iter().filter(|d| matches!(d, Decision::KeepLast(1))).count(), 1, "{told:?}");
+        assert_eq!(out.conflicts_after, 0, "what everyone flies after the round is clear: {told:?}");
+        assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    }
+}
+
+/// A drone flying a path of its own that must hold (its path ends at another's place),
+/// whose braking stops where a take-off not yet begun will pass: the take-off is held on
+/// its pad (a hover from the round's start, which replaces it), and nothing committed
+/// meets. A take-off whose start is not known to come after the round's start, or has
+/// come, cannot be held. A take-off is held only for a braking that is flown: not when
+/// the drone's own plan passes the gate.
+#[test]
+fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_place() {
+    let p = planner();
+    let goal = Point::new(0.5, 0.5, 0.9);
+    let from = Point::new(-0.5, -0.5, 0.9);
+    let direction = (goal - from).normalize();
+    let perpendicular = Vector::new(1.0, -1.0, 0.0).normalize();
+    let mover = flying_own(from, goal, Trajectory::line(from, goal, 20, 2f32.sqrt() * 10.0).expect("line"));
+    // Where its braking from t0 = 1 s brings it to rest: v² / 2a past where it is.
+    let stop = from + direction * (0.1 + 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
+    // A take-off from 0.4 nu beside that point, at t = 4 s, through it at t = 8 s.
+    let (pad, end) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
+    let take_off = |take_off_s: Option<f64>| RoundAgent {
+        committed: TimedTrajectory::hover(pad, 0.0, 4.0).followed_by(
+            &TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(pad, end, 16, 8.0).expect("line") },
+            0.0,
+        ),
+        following: Some(1),
+        take_off_s,
+        ..agent("take-off", pad, end, false)
+    };
+    let agents = vec![sitter(goal), mover.clone(), take_off(Some(4.0))];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(
+        matches!(decision_of(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
+        "{:?}",
+        out.decisions
+    );
+    let held = out.decisions.iter().find(|d| d.index == 2).expect("the take-off is told");
+    let Decision::Hold(hover) = &held.decision else { panic!("{held:?}") };
+    assert_eq!((hover.time_base_s, held.verdict), (1.0, GateVerdict::Fixed));
+    assert!(hover.trajectory.is_stationary() && (hover.trajectory.first().position - pad).norm() < 1e-6);
+    assert_eq!(out.conflicts_after, 0);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
+    // (Then no fallback fits: the braking meets the take-off, the path the sitter.)
+    for unknown_or_begun in [None, Some(0.5)] {
+        let agents = vec![sitter(goal), mover.clone(), take_off(unknown_or_begun)];
+        let out = p.round(&agents, 1.0, None).expect("round");
+        assert_eq!(decision_of(&out, 2), None, "{:?}", out.decisions);
+        assert!(out.conflicts_after > 0);
+    }
+    // A mover at 0.05 nu/s whose path crosses a prior (so it would brake), with its goal
+    // free: its plan passes the gate, so nobody flies that braking and the take-off is
+    // not held.
+    let slow = flying_own(from, goal, Trajectory::line(from, goal, 20, 2f32.sqrt() * 20.0).expect("line"));
+    let stop = from + direction * (0.05 + 0.05f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
+    let (pad, end) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
+    let take_off = RoundAgent {
+        committed: TimedTrajectory::hover(pad, 0.0, 4.0).followed_by(
+            &TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(pad, end, 16, 8.0).expect("line") },
+            0.0,
+        ),
+        following: Some(1),
+        take_off_s: Some(4.0),
+        ..agent("take-off", pad, end, false)
+    };
+    // The prior crosses its path at t = 6 s, 0.3 nu along, where the slow mover is then.
+    let meet = from + direction * 0.3;
+    let prior = TimedTrajectory {
+        time_base_s: 2.0,
+        trajectory: Trajectory::line(meet - perpendicular * 0.4, meet + perpendicular * 0.4, 16, 8.0).expect("line"),
+    };
+    let far = Point::new(0.5, -0.5, 0.9);
+    let unanswered = RoundAgent {
+        following: Some(2),
+        unconfirmed: true,
+        prior: Some(prior),
+        ..agent("unanswered", far, far, false)
+    };
+    // With its goal taken, it brakes and the take-off is held; with it free, neither.
+    let agents = vec![unanswered.clone(), slow.clone(), take_off.clone(), sitter(goal)];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(
+        matches!(decision_of(&out, 1), Some(Decision::Hold(h)) if !h.trajectory.is_stationary()),
+        "{:?}",
+        out.decisions
+    );
+    assert!(matches!(decision_of(&out, 2), Some(Decision::Hold(_))), "{:?}", out.decisions);
+    let agents = vec![unanswered, slow, take_off];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(matches!(decision_of(&out, 1), Some(Decision::Follow(_))), "{:?}", out.decisions);
+    assert_eq!(decision_of(&out, 2), None, "{:?}", out.decisions);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
 #[test]
@@ -500,6 +628,43 @@ fn a_braking_hold_is_sent_with_its_rows_and_committed_as_sent() {
     // The same braking again changes nothing it flies: not told twice.
     assert!(fleet.apply(3, &agents, &hold(Decision::Hold(braking.clone()))).is_empty());
     assert_eq!(fleet.round_agents()[0].failures, 3);
+}
+
+/// A drone on its pad sent up: rounds know when its take-off begins (the earliest time
+/// base of the plans sent while it waits: the first takes it up), until a hold keeps it
+/// down; a drone in the air has none.
+#[test]
+fn the_fleet_state_knows_when_a_take_off_begins_until_a_hold_keeps_the_drone_down() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let mut fleet = FleetState::new(keys.clone(), Limits::of(p.scene()), None);
+    fleet.on_liveliness(&keys.agent_alive(&a), true, Instant::now());
+    fleet.on_intent(&keys.intent(&a), &intent("a", 1, s, g), p, Instant::now()).expect("accepted");
+    let take_off_s = |fleet: &FleetState| fleet.round_agents()[0].take_off_s;
+    assert_eq!(take_off_s(&fleet), None);
+    let plan_at =
+        |t_s: f64| TimedTrajectory { time_base_s: t_s, trajectory: Trajectory::line(s, g, 8, 10.0).expect("line") };
+    let follow = |t_s: f64| one_decision(t_s, Decision::Follow(plan_at(t_s)), &plan_at(t_s), GateVerdict::Passed);
+    let agents = fleet.round_agents();
+    assert_eq!(fleet.apply(1, &agents, &follow(3.0)).len(), 1);
+    assert_eq!(take_off_s(&fleet), Some(3.0));
+    let agents = fleet.round_agents();
+    assert_eq!(fleet.apply(2, &agents, &follow(4.0)).len(), 1);
+    assert_eq!(take_off_s(&fleet), Some(3.0), "the first plan takes it up");
+    let hover = TimedTrajectory::hover(s, 2.5, 1.0);
+    let agents = fleet.round_agents();
+    assert_eq!(
+        fleet.apply(3, &agents, &one_decision(2.5, Decision::Hold(hover.clone()), &hover, GateVerdict::Fixed)).len(),
+        1
+    );
+    assert_eq!(take_off_s(&fleet), None);
+    // In the air: none.
+    let mut fleet = fleet_of_a_flying(&keys, &plan_at(1.0), g);
+    let agents = fleet.round_agents();
+    assert_eq!(fleet.apply(1, &agents, &follow(3.0)).len(), 1);
+    assert_eq!(take_off_s(&fleet), None);
 }
 
 /// A plan sent ahead of its time base: until it takes effect the agent flies what it flew,

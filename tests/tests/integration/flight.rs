@@ -29,6 +29,7 @@ fn drones_fly_a_take_off_rounds_plans_within_the_tracking_margin() {
             grounded: true,
             unconfirmed: false,
             prior: None,
+            take_off_s: None,
         })
         .collect();
     let t0 = 1.0;
