@@ -70,6 +70,40 @@ fn flying_own(from: Point, goal: Point, own: Trajectory) -> RoundAgent {
     RoundAgent { committed: TimedTrajectory { time_base_s: 0.0, trajectory: own }, ..agent("mover", from, goal, false) }
 }
 
+/// An agent far away whose latest plan is unanswered, and whose prior (the motion it may
+/// still fly) crosses `meet` along `across` at t = 6 s (from 0.4 nu before it at t = 2 s
+/// to 0.4 nu after it at 10 s).
+fn unanswered_crossing(meet: Point, across: Vector) -> RoundAgent {
+    let prior = TimedTrajectory {
+        time_base_s: 2.0,
+        trajectory: Trajectory::line(meet - across * 0.4, meet + across * 0.4, 16, 8.0).expect("line"),
+    };
+    let far = Point::new(0.5, -0.5, 0.9);
+    RoundAgent { following: Some(2), unconfirmed: true, prior: Some(prior), ..agent("unanswered", far, far, false) }
+}
+
+/// A drone on its pad 0.4 nu before `through` along `across`, sent up (plan 1, its take-off
+/// at t = 4 s) on a line through that point at t = 8 s to 0.4 nu after it;
+/// `take_off_s` as the fleet state knows it.
+fn take_off_through(through: Point, across: Vector, take_off_s: Option<f64>) -> RoundAgent {
+    let (pad, end) = (through - across * 0.4, through + across * 0.4);
+    let line = TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(pad, end, 16, 8.0).expect("line") };
+    RoundAgent {
+        committed: TimedTrajectory::hover(pad, 0.0, 4.0).followed_by(&line, 0.0),
+        following: Some(1),
+        take_off_s,
+        ..agent("take-off", pad, end, false)
+    }
+}
+
+/// Where a drone flying `speed_nu_per_s` from `from` along `direction` since t = 0 comes
+/// to rest when it brakes from t0 = 1 s at 70 % of the acceleration limit: v² / 2a past
+/// where it is then.
+fn braked_stop(p: &Planner, from: Point, direction: Vector, speed_nu_per_s: f32) -> Point {
+    let stop_nu = speed_nu_per_s.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2);
+    from + direction * (speed_nu_per_s + stop_nu)
+}
+
 /// What agent `i` is told in `out`, if anything.
 fn decision_of(out: &RoundOutcome, i: usize) -> Option<Decision> {
     out.decisions.iter().find(|d| d.index == i).map(|d| d.decision.clone())
@@ -230,8 +264,7 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     // Its own line, at 0.1 nu/s, ending 0.42 nu short of its goal (the sitter's place).
     let end = from + direction * 0.99;
     let mover = flying_own(from, goal, Trajectory::line(from, end, 20, 9.9).expect("line"));
-    // Where a braking from t0 = 1 s would bring it to rest: v² / 2a past where it is.
-    let stop = from + direction * (0.1 + 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
+    let stop = braked_stop(p, from, direction, 0.1);
     // A fixed plan across its line through that point at t = 8 s, when the mover is 0.56
     // nu further on.
     let (c0, c1) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
@@ -248,18 +281,7 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
     // An agent whose latest plan is unanswered may still fly its prior, which crosses the
     // mover's line at t = 6 s where the mover is then: the mover's path is not clear.
-    let meet = from + direction * 0.6;
-    let prior = TimedTrajectory {
-        time_base_s: 2.0,
-        trajectory: Trajectory::line(meet - perpendicular * 0.4, meet + perpendicular * 0.4, 16, 8.0).expect("line"),
-    };
-    let far = Point::new(0.5, -0.5, 0.9);
-    let unanswered = RoundAgent {
-        following: Some(2),
-        unconfirmed: true,
-        prior: Some(prior),
-        ..agent("unanswered", far, far, false)
-    };
+    let unanswered = unanswered_crossing(from + direction * 0.6, perpendicular);
     let agents = vec![sitter.clone(), mover.clone(), unanswered.clone()];
     let out = p.round(&agents, 1.0, None).expect("round");
     assert!(
@@ -326,19 +348,10 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
     let direction = (goal - from).normalize();
     let perpendicular = Vector::new(1.0, -1.0, 0.0).normalize();
     let mover = flying_own(from, goal, Trajectory::line(from, goal, 20, 2f32.sqrt() * 10.0).expect("line"));
-    // Where its braking from t0 = 1 s brings it to rest: v² / 2a past where it is.
-    let stop = from + direction * (0.1 + 0.1f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
+    let stop = braked_stop(p, from, direction, 0.1);
     // A take-off from 0.4 nu beside that point, at t = 4 s, through it at t = 8 s.
-    let (pad, end) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
-    let take_off = |take_off_s: Option<f64>| RoundAgent {
-        committed: TimedTrajectory::hover(pad, 0.0, 4.0).followed_by(
-            &TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(pad, end, 16, 8.0).expect("line") },
-            0.0,
-        ),
-        following: Some(1),
-        take_off_s,
-        ..agent("take-off", pad, end, false)
-    };
+    let take_off = |take_off_s: Option<f64>| take_off_through(stop, perpendicular, take_off_s);
+    let pad = take_off(None).committed.trajectory.first().position;
     let agents = vec![sitter(goal), mover.clone(), take_off(Some(4.0))];
     let out = p.round(&agents, 1.0, None).expect("round");
     assert!(
@@ -363,30 +376,10 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
     // free: its plan passes the gate, so nobody flies that braking and the take-off is
     // not held.
     let slow = flying_own(from, goal, Trajectory::line(from, goal, 20, 2f32.sqrt() * 20.0).expect("line"));
-    let stop = from + direction * (0.05 + 0.05f32.powi(2) / (2.0 * 0.7 * p.settings().max_acceleration_nu_per_s2));
-    let (pad, end) = (stop - perpendicular * 0.4, stop + perpendicular * 0.4);
-    let take_off = RoundAgent {
-        committed: TimedTrajectory::hover(pad, 0.0, 4.0).followed_by(
-            &TimedTrajectory { time_base_s: 4.0, trajectory: Trajectory::line(pad, end, 16, 8.0).expect("line") },
-            0.0,
-        ),
-        following: Some(1),
-        take_off_s: Some(4.0),
-        ..agent("take-off", pad, end, false)
-    };
+    let stop = braked_stop(p, from, direction, 0.05);
+    let take_off = take_off_through(stop, perpendicular, Some(4.0));
     // The prior crosses its path at t = 6 s, 0.3 nu along, where the slow mover is then.
-    let meet = from + direction * 0.3;
-    let prior = TimedTrajectory {
-        time_base_s: 2.0,
-        trajectory: Trajectory::line(meet - perpendicular * 0.4, meet + perpendicular * 0.4, 16, 8.0).expect("line"),
-    };
-    let far = Point::new(0.5, -0.5, 0.9);
-    let unanswered = RoundAgent {
-        following: Some(2),
-        unconfirmed: true,
-        prior: Some(prior),
-        ..agent("unanswered", far, far, false)
-    };
+    let unanswered = unanswered_crossing(from + direction * 0.3, perpendicular);
     // With its goal taken, it brakes and the take-off is held; with it free, neither.
     let agents = vec![unanswered.clone(), slow.clone(), take_off.clone(), sitter(goal)];
     let out = p.round(&agents, 1.0, None).expect("round");
