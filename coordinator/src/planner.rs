@@ -29,12 +29,14 @@
 //!    the check before the round found clear, priors included): the others were gated
 //!    against that motion, or checked against it before the round. Only an agent flying
 //!    a path of its own that conflicts holds instead: it brakes along its path to rest
-//!    ([`brake_along`]) and hovers there. Before the gate the fallbacks are made to fit
-//!    each other (`Planner::settle_fallbacks`): one that would meet what another agent
-//!    flies if its candidate fails takes the agent's other fallback (a braking for its
-//!    plan or path, or the path for a braking), and a take-off still on its pad that a
-//!    fallback needs the place of is held there. The agents that pass are checked again
-//!    against the failed ones' motions until nothing changes.
+//!    ([`brake_along`]) and hovers there. Before the gate a fallback that would meet a
+//!    fixed motion, a prior or an obstacle takes the agent's other fallback (a braking for
+//!    its plan or path, or the path for a braking) where that is safer, and a take-off
+//!    still on its pad whose place a braking needs is held there; after it, a fallback
+//!    that is flown (its candidate failed) and meets a committed motion takes the other
+//!    where that is clear of everything committed (`Planner::settle_fallbacks`,
+//!    `Planner::settle_flown_fallbacks`). The agents that pass are checked again against
+//!    the failed ones' motions until nothing changes.
 //! 6. A decision per replanned agent (follow what passed, else keep_last, its own path
 //!    or hold) and per take-off held on its pad (hold), and the collisions left among the
 //!    committed motion.
@@ -461,41 +463,33 @@ impl Planner {
         let span_s = (truths.until_s - t0_s) as f32;
         let priors: Vec<Option<Trajectory>> =
             agents.iter().map(|a| Some(a.prior.as_ref()?.remainder(t0_s, truths.until_s))).collect();
-        let mut fallbacks: Vec<Option<Fallback>> = (0..agents.len())
+        let fallbacks: Vec<Option<Fallback>> = (0..agents.len())
             .map(|i| {
                 let truth = &truths.trajectories[i];
                 let own_path_clear = || before.valid(i) && self.clear_of_priors(truth, i, &priors);
                 replan[i].then(|| self.fallback(&agents[i], truth, own_path_clear, t0_s, span_s))
             })
             .collect();
-        let needed_by = self.settle_fallbacks(
-            agents,
-            &truths.trajectories,
-            &replan,
-            &before,
-            &priors,
-            t0_s,
-            span_s,
-            &mut fallbacks,
-        );
+        let mut set =
+            self.settle_fallbacks(agents, &truths.trajectories, &replan, &before, &priors, t0_s, span_s, fallbacks);
         let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
             .map(|i| GateAgent {
                 candidate: replan[i].then_some(&candidates[i]),
-                fallback: fallbacks[i].as_ref().map_or(&truths.trajectories[i], |f| &f.motion),
+                fallback: set.chosen[i].as_ref().map_or(&truths.trajectories[i], |f| &f.motion),
                 grounded: grounded[i],
                 prior: priors[i].as_ref(),
                 entry_nu_per_s: entries[i],
             })
             .collect();
-        let gated = self.safety_gate(&gate_agents);
+        let mut gated = self.safety_gate(&gate_agents);
         log_refusals(agents, &candidates, &entries, &gated.verdicts);
         // A take-off waits on its pad only for fallbacks that are flown (every candidate
-        // was gated against the take-off all the same).
+        // was gated against the take-off all the same); then it stays down.
         let held: Vec<bool> =
-            needed_by.iter().map(|by| by.iter().any(|&i| gated.verdicts[i] != GateVerdict::Passed)).collect();
-        outcome.decisions = decisions(candidates, fallbacks, &gated.verdicts, &held, &truths.trajectories, t0_s);
-        // A take-off held on its pad stays down (the gate took it as an obstacle all the same).
+            set.needed_by.iter().map(|by| by.iter().any(|&i| gated.verdicts[i] != GateVerdict::Passed)).collect();
         let stays_down: Vec<bool> = gated.stays_down.iter().zip(&held).map(|(&down, &held)| down || held).collect();
+        self.settle_flown_fallbacks(agents, &replan, &priors, &stays_down, &mut set, &mut gated);
+        outcome.decisions = decisions(candidates, set.chosen, &gated.verdicts, &held, &truths.trajectories, t0_s);
         let after = match truths.extended {
             false => self.check_after(&before, &gated.committed, &stays_down, &replan),
             true => self.check(&gated.committed, &stays_down),
@@ -732,8 +726,7 @@ impl Planner {
     /// Whether `t`, entered at `entry_nu_per_s`, passes the checks that need no other
     /// agent: the continuous environment check and the kinematic limits.
     fn passes_alone(&self, t: &Trajectory, entry_nu_per_s: Vector) -> bool {
-        !env_collides(t, &self.exact, &self.scene.bounds, self.gate.safety_distance_nu, CheckMode::Continuous)
-            && self.settings.limits().admits(&profile(t, entry_nu_per_s))
+        !self.env_collides(t) && self.settings.limits().admits(&profile(t, entry_nu_per_s))
     }
 
     /// What `agent` flies if its candidate fails (its truth `truth` from `t0_s` on): its
@@ -794,33 +787,26 @@ impl Planner {
             .all(|p| !pair_collides(truth, p, &self.gate, CheckMode::Continuous))
     }
 
-    /// Makes the fallbacks fit each other. The gate checks the candidates against the
-    /// fallbacks, but nothing checks a fallback against what the others fly if their
-    /// candidates fail too: a braking was gated against no other motion (it can stop an
-    /// agent where a fixed plan, cleared against the path it flies, crosses later), and two
-    /// agents keeping plans found in conflict (a plan cleared while another agent was to
-    /// land at the end of its own, before that agent's goal moved and left it hovering
-    /// there) would fly into each other round after round.
+    /// Step 5, before the gate: fits each fallback to what is flown for sure. The gate
+    /// checks the candidates against the fallbacks, but nothing checks a fallback against
+    /// the motions fixed before the round: a braking was gated against no other motion (it
+    /// can stop an agent where a fixed plan, cleared against the path it flies, crosses
+    /// later). (Fallbacks that meet each other are made to fit after the gate, when it is
+    /// known which are flown: [`Self::settle_flown_fallbacks`].)
     ///
     /// # Behaviour
     /// Each airborne replanned agent's fallback is checked (broad phase, then continuous
-    /// checks) against what every other agent flies if its candidate fails (a fixed
-    /// agent's truth, another's fallback; agents on their pads are no obstacles), against
-    /// the priors, and (a braking) the obstacles. One that comes too close gives way to
-    /// its other fallback (keeping its truth for a braking, a braking for its truth) where
-    /// that one is safer: clear; else clear once fixed agents still waiting on their pads
-    /// for a take-off that begins at or after `t0_s` are held there (a hold with the
-    /// round's time base replaces that take-off; sent only if the agent's candidate then
-    /// fails the gate, which takes the take-off as an obstacle); else with no conflict that
-    /// is sure to happen (its
-    /// conflicts are then with replanned agents, whose candidates the gate checks against
-    /// it, or with priors, which may not be flown, while a fixed agent flies its motion and
-    /// an obstacle stays). Repeated until nothing changes (at most [`SETTLE_PASSES`]
-    /// times); a fallback that still comes too close is sent all the same and logged.
-    ///
-    /// # Returns
-    /// Per agent: for a fixed agent to hold on its pad, the agents whose fallbacks need its
-    /// place (it is held only if one of them flies its fallback); else none.
+    /// checks) against the fixed agents' truths (agents on their pads are no obstacles),
+    /// the priors and (a braking) the obstacles. One that comes too close gives way to its
+    /// other fallback (its truth kept for a braking, a braking for its truth) where that
+    /// one is safer, the other replanned agents' fallbacks now counted too: clear; else
+    /// clear once fixed agents still waiting on their pads for a take-off that begins at
+    /// or after `t0_s` are held there (a hold with the round's time base replaces that
+    /// take-off; sent only if the agent's candidate then fails the gate, which takes the
+    /// take-off as an obstacle all the same); else meeting only priors and other fallbacks,
+    /// which may not be flown, while a fixed agent flies its motion and an obstacle stays.
+    /// Repeated until nothing changes (at most [`SETTLE_PASSES`] times); a fallback that
+    /// still meets a fixed motion or an obstacle is sent all the same and logged.
     #[allow(clippy::too_many_arguments)] // one round's state, each piece a step's output
     fn settle_fallbacks(
         &self,
@@ -831,66 +817,62 @@ impl Planner {
         priors: &[Option<Trajectory>],
         t0_s: f64,
         span_s: f32,
-        fallbacks: &mut [Option<Fallback>],
-    ) -> Vec<Vec<usize>> {
+        mut chosen: Vec<Option<Fallback>>,
+    ) -> FallbackSet {
         let n = agents.len();
-        let mut held = vec![false; n];
         let wanted: Vec<bool> = (0..n).map(|i| replan[i] && !agents[i].grounded).collect();
-        if !wanted.contains(&true) {
-            return vec![Vec::new(); n];
-        }
-        let mut others: Vec<Option<Fallback>> = (0..n)
+        let mut other: Vec<Option<Fallback>> = (0..n)
             .map(|i| {
-                let f = fallbacks[i].as_ref().filter(|_| wanted[i])?;
+                let f = chosen[i].as_ref().filter(|_| wanted[i])?;
                 match f.new {
                     true => Some(Fallback::kept(&agents[i], &truths[i], t0_s)),
                     false => (!truths[i].is_stationary()).then(|| self.braking(&truths[i], t0_s, span_s)),
                 }
             })
             .collect();
+        let mut needed_by = vec![Vec::new(); n];
+        if !wanted.contains(&true) {
+            return FallbackSet { chosen, other, needed_by };
+        }
         let holdable: Vec<bool> =
             (0..n).map(|j| !replan[j] && agents[j].take_off_s.is_some_and(|s| s >= t0_s)).collect();
         let th = self.gate;
-        let prior_refs: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
-        // Every motion an agent may be given: the neighbours stay the same from pass to pass.
+        let priors: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
+        // Both fallbacks of each agent: the neighbours stay the same from pass to pass.
         let motions: Vec<Vec<&Trajectory>> = (0..n)
-            .map(|j| match (&fallbacks[j], &others[j]) {
+            .map(|j| match (&chosen[j], &other[j]) {
                 _ if agents[j].grounded => Vec::new(),
-                (Some(f), Some(o)) => vec![&f.motion, &o.motion],
-                (Some(f), None) => vec![&f.motion],
+                (Some(f), o) => std::iter::once(&f.motion).chain(o.as_ref().map(|o| &o.motion)).collect(),
                 (None, _) => vec![&truths[j]],
             })
             .collect();
-        let near = neighbours(motions, &prior_refs, &wanted, th.inter_distance_nu, self.settings.pairs);
-        // How sure a fallback `f` of agent `i` is to meet another motion.
-        let risk = |i: usize, f: &Fallback, fallbacks: &[Option<Fallback>], held: &[bool]| {
+        let near = neighbours(motions, &priors, &wanted, th.inter_distance_nu, self.settings.pairs);
+        let mut held = vec![false; n];
+        // How surely agent `i`'s fallback `f` meets another motion (the other replanned
+        // agents' `chosen` fallbacks counted only if given).
+        let risk = |i: usize, f: &Fallback, held: &[bool], chosen: Option<&[Option<Fallback>]>| {
             let collides = |other: &Trajectory| pair_collides(&f.motion, other, &th, CheckMode::Continuous);
             let in_obstacle = match f.new {
-                true => env_collides(
-                    &f.motion,
-                    &self.exact,
-                    &self.scene.bounds,
-                    th.safety_distance_nu,
-                    CheckMode::Continuous,
-                ),
+                true => self.env_collides(&f.motion),
                 false => before.env[i],
             };
             let mut risk = if in_obstacle { Risk::Sure } else { Risk::Clear };
             for &m in &near[i] {
                 let hit = match m {
                     Near::Agent(j) if agents[j].grounded || held[j] => None,
-                    Near::Agent(j) => match &fallbacks[j] {
+                    Near::Agent(j) if replan[j] => match chosen.and_then(|c| c[j].as_ref()) {
                         Some(g) => collides(&g.motion).then_some(Risk::Unsure),
-                        None if holdable[j] => collides(&truths[j]).then_some(Risk::Pads),
-                        None => collides(&truths[j]).then_some(Risk::Sure),
+                        None => None,
                     },
-                    Near::Prior(j) => prior_refs[j].is_some_and(collides).then_some(Risk::Unsure),
+                    Near::Agent(j) if holdable[j] => collides(&truths[j]).then_some(Risk::Pads),
+                    Near::Agent(j) => collides(&truths[j]).then_some(Risk::Sure),
+                    Near::Prior(j) => priors[j].is_some_and(collides).then_some(Risk::Unsure),
                 };
                 risk = risk.max(hit.unwrap_or(Risk::Clear));
             }
             risk
         };
-        // The fixed agents on their pads in the way of `f`.
+        // The take-offs on their pads in the way of `f`.
         let pads_hit = |i: usize, f: &Fallback, held: &[bool]| -> Vec<usize> {
             near[i]
                 .iter()
@@ -904,20 +886,20 @@ impl Planner {
         for _ in 0..SETTLE_PASSES {
             let mut changed = false;
             for i in (0..n).filter(|&i| wanted[i]) {
-                let Some(current) = fallbacks[i].as_ref() else { continue };
-                let now = risk(i, current, fallbacks, &held);
-                if now == Risk::Clear {
+                let Some(current) = chosen[i].as_ref() else { continue };
+                // Meeting only other fallbacks waits for the gate.
+                if risk(i, current, &held, None) == Risk::Clear {
                     continue;
                 }
-                let other = others[i].as_ref().map(|o| risk(i, o, fallbacks, &held));
-                if other.is_some_and(|r| r < now) {
-                    std::mem::swap(&mut fallbacks[i], &mut others[i]);
+                let now = risk(i, current, &held, Some(&chosen));
+                if other[i].as_ref().is_some_and(|o| risk(i, o, &held, Some(&chosen)) < now) {
+                    std::mem::swap(&mut chosen[i], &mut other[i]);
                     changed = true;
-                    tracing::debug!(agent = %agents[i].id, "a fallback would come too close to another motion: it takes its other one");
+                    tracing::debug!(agent = %agents[i].id, ?now, "a fallback would meet a fixed motion, a prior or an obstacle: it takes its other one");
                 }
                 // The take-offs in its way wait on their pads (else they were sure to meet it).
-                let Some(chosen) = fallbacks[i].as_ref() else { continue };
-                for j in pads_hit(i, chosen, &held) {
+                let Some(f) = chosen[i].as_ref() else { continue };
+                for j in pads_hit(i, f, &held) {
                     held[j] = true;
                     changed = true;
                     tracing::debug!(agent = %agents[j].id, for_agent = %agents[i].id, "held on its pad: a fallback needs its place");
@@ -927,9 +909,8 @@ impl Planner {
                 break;
             }
         }
-        let mut needed_by = vec![Vec::new(); n];
         for i in (0..n).filter(|&i| wanted[i]) {
-            let Some(f) = fallbacks[i].as_ref() else { continue };
+            let Some(f) = chosen[i].as_ref() else { continue };
             for &m in &near[i] {
                 if let Near::Agent(j) = m
                     && held[j]
@@ -938,11 +919,89 @@ impl Planner {
                     needed_by[j].push(i);
                 }
             }
-            if risk(i, f, fallbacks, &held) != Risk::Clear {
-                tracing::warn!(agent = %agents[i].id, "a fallback comes too close to another motion, and so does the other");
+            let left = risk(i, f, &held, None);
+            if left == Risk::Sure {
+                tracing::warn!(agent = %agents[i].id, ?left, "a fallback meets a fixed motion or an obstacle, and so does the other");
             }
         }
-        needed_by
+        FallbackSet { chosen, other, needed_by }
+    }
+
+    /// Step 5, after the gate: the fallbacks that are flown (their candidates failed) made
+    /// to fit what is committed. Two agents keeping plans found in conflict (a plan cleared
+    /// while another agent was to land at the end of its own, before that agent's goal
+    /// moved and left it hovering there), neither of which can be replanned, would fly into
+    /// each other round after round.
+    ///
+    /// # Behaviour
+    /// A flown fallback (`gated.committed`) that comes too close to another agent's
+    /// committed motion (where it is not down: `down`) is replaced by the agent's other
+    /// fallback (`set.other`) where that one is clear of every committed motion, every other
+    /// agent's prior and (a braking) the obstacles, in agent order, repeated until nothing
+    /// changes (at most [`SETTLE_PASSES`] times). Only flown motions change, each to one
+    /// checked against everything committed, so nothing the gate passed is undone.
+    fn settle_flown_fallbacks(
+        &self,
+        agents: &[RoundAgent],
+        replan: &[bool],
+        priors: &[Option<Trajectory>],
+        down: &[bool],
+        set: &mut FallbackSet,
+        gated: &mut Gated,
+    ) {
+        let n = agents.len();
+        let flown: Vec<bool> =
+            (0..n).map(|i| replan[i] && !down[i] && gated.verdicts[i] != GateVerdict::Passed).collect();
+        if !flown.contains(&true) {
+            return;
+        }
+        let th = self.gate;
+        let priors: Vec<Option<&Trajectory>> = priors.iter().map(Option::as_ref).collect();
+        let motions: Vec<Vec<&Trajectory>> = (0..n)
+            .map(|j| match down[j] {
+                true => Vec::new(),
+                false => std::iter::once(&gated.committed[j])
+                    .chain(set.other[j].as_ref().filter(|_| flown[j]).map(|o| &o.motion))
+                    .collect(),
+            })
+            .collect();
+        let near = neighbours(motions, &priors, &flown, th.inter_distance_nu, self.settings.pairs);
+        // Whether `motion` (agent `i`'s; `new`: a braking) meets a committed motion, with the
+        // priors and the obstacles too when `strict`.
+        let meets = |i: usize, motion: &Trajectory, new: bool, strict: bool, committed: &[Trajectory]| {
+            let collides = |other: &Trajectory| pair_collides(motion, other, &th, CheckMode::Continuous);
+            (strict && new && self.env_collides(motion))
+                || near[i].iter().any(|&m| match m {
+                    Near::Agent(j) => !down[j] && collides(&committed[j]),
+                    Near::Prior(j) => strict && priors[j].is_some_and(collides),
+                })
+        };
+        for _ in 0..SETTLE_PASSES {
+            let mut changed = false;
+            for i in (0..n).filter(|&i| flown[i]) {
+                let Some(current) = set.chosen[i].as_ref() else { continue };
+                if !meets(i, &current.motion, current.new, false, &gated.committed) {
+                    continue;
+                }
+                if set.other[i].as_ref().is_some_and(|o| !meets(i, &o.motion, o.new, true, &gated.committed)) {
+                    std::mem::swap(&mut set.chosen[i], &mut set.other[i]);
+                    if let Some(f) = &set.chosen[i] {
+                        gated.committed[i] = f.motion.clone();
+                    }
+                    changed = true;
+                    tracing::debug!(agent = %agents[i].id, "a flown fallback would meet a committed motion: it takes its other one");
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+    }
+
+    /// Whether `t` comes closer to an obstacle than the safety distance plus the tracking
+    /// margin, or leaves the bounds (continuous check).
+    fn env_collides(&self, t: &Trajectory) -> bool {
+        env_collides(t, &self.exact, &self.scene.bounds, self.gate.safety_distance_nu, CheckMode::Continuous)
     }
 
     /// A replanned agent's proposal along `path` over `horizon_s` on the grid of
@@ -1166,16 +1225,29 @@ impl Fallback {
     }
 }
 
+/// The fallbacks of a round ([`Planner::settle_fallbacks`]).
+#[derive(Debug)]
+struct FallbackSet {
+    /// Per replanned agent: the fallback it is given.
+    chosen: Vec<Option<Fallback>>,
+    /// Per airborne replanned agent: the other one it could be given (a braking for its
+    /// truth kept, its truth for a braking), if it moves.
+    other: Vec<Option<Fallback>>,
+    /// Per fixed agent to hold on its pad: the agents whose chosen fallbacks need its
+    /// place (it is held only if one of them flies its fallback); else empty.
+    needed_by: Vec<Vec<usize>>,
+}
+
 /// How sure a fallback is to meet another motion ([`Planner::settle_fallbacks`]), the
 /// least first.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum Risk {
-    /// It keeps clear of every other motion and prior, and of the obstacles.
+    /// It keeps clear of the fixed motions, the priors and the obstacles.
     Clear,
     /// It meets only take-offs of fixed agents still on their pads, which can be held.
     Pads,
-    /// It meets another replanned agent's fallback (flown only if that agent's candidate
-    /// fails too) or a prior (flown only if a plan came late).
+    /// It meets a prior (flown only if a plan came late), or another replanned agent's
+    /// fallback (flown only if that agent's candidate fails too).
     Unsure,
     /// It meets a fixed agent's motion, or an obstacle.
     Sure,

@@ -303,7 +303,7 @@ fn a_drone_on_a_clear_path_of_its_own_keeps_it_rather_than_stop_in_a_committed_p
 /// while A was to land there, passes), and no plan can be cleared for either (their goals
 /// are taken): keeping both plans (keep_last) meets; one of them brakes along its plan
 /// instead, and what both fly after the round is clear. The agents' order does not decide
-/// whether that happens.
+/// whether that happens. When a plan can be cleared for one, the other keeps its own.
 #[test]
 fn two_plans_found_in_conflict_are_not_both_kept_when_neither_can_be_replanned() {
     let p = planner();
@@ -332,6 +332,15 @@ fn two_plans_found_in_conflict_are_not_both_kept_when_neither_can_be_replanned()
         assert_eq!(out.conflicts_after, 0, "what everyone flies after the round is clear: {told:?}");
         assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
     }
+    // A's new goal free, on along its line: its plan passes the gate, clear of B's plan,
+    // and B keeps its plan (braking it would only stop it).
+    let a_on = RoundAgent { goal: Point::new(0.6, 0.0, 0.9), ..a };
+    let agents = vec![sitter(goal_b), b, a_on];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(matches!(decision_of(&out, 2), Some(Decision::Follow(_))), "{:?}", out.decisions);
+    assert_eq!(decision_of(&out, 1), Some(Decision::KeepLast(1)), "{:?}", out.decisions);
+    assert_eq!(out.conflicts_after, 0);
+    assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
 /// A drone flying a path of its own that must hold (its path ends at another's place),
