@@ -490,7 +490,8 @@ impl Planner {
         let held: Vec<bool> =
             set.needed_by.iter().map(|by| by.iter().any(|&i| gated.verdicts[i] != GateVerdict::Passed)).collect();
         let stays_down: Vec<bool> = gated.stays_down.iter().zip(&held).map(|(&down, &held)| down || held).collect();
-        self.settle_flown_fallbacks(agents, &replan, &priors, &stays_down, &mut set, &mut gated);
+        let round = (truths.trajectories.as_slice(), t0_s, span_s);
+        self.settle_flown_fallbacks(agents, round, &replan, &priors, &stays_down, &mut set, &mut gated);
         outcome.decisions = decisions(candidates, set.chosen, &gated.verdicts, &held, &truths.trajectories, t0_s);
         let after = match truths.extended {
             false => self.check_after(&before, &gated.committed, &stays_down, &replan),
@@ -647,9 +648,10 @@ impl Planner {
     /// obstacles and stays in bounds (continuous check), keeps the kinematic limits from
     /// its agent's entry velocity ([`PlannerSettings::limits`]), and
     /// keeps the inter-agent distance (continuous check) from every other agent's
-    /// committed motion and from every other agent's prior (two motions that start nearer
-    /// than that, drones hovering side by side where tracking put them, may only move
-    /// apart until they are that far: [`pair_collides_escaping`]). An agent that stays on its pad
+    /// committed motion and from every other agent's prior (two airborne agents whose
+    /// motions start nearer than that, drones hovering side by side where tracking put
+    /// them, may only move apart until they are that far: [`pair_collides_escaping`]; a
+    /// take-off may not start that near). An agent that stays on its pad
     /// (grounded, and not sent up) is no obstacle. A candidate that fails is replaced by
     /// its agent's fallback, and the candidates that passed are checked again against it
     /// until nothing changes; candidates that take off from a pad are dropped before
@@ -685,10 +687,15 @@ impl Planner {
         // Per agent and neighbour: whether their motions collide (the neighbour's committed
         // motion, or its prior), whoever is down. Only a refusal changes a motion, and
         // then only the refused agent's pairs are checked again.
-        // (Two agents already too close at the start, side by side in a hover, may fly apart.)
+        // Two airborne agents already too close at the start (side by side in a hover) may
+        // fly apart; a take-off into a place that close is a collision.
+        let collides = |a: &Trajectory, b: &Trajectory, airborne: bool| match airborne {
+            true => pair_collides_escaping(a, b, &th),
+            false => pair_collides(a, b, &th, CheckMode::Continuous),
+        };
         let hit = |i: usize, n: Near, committed: &[Trajectory]| match n {
-            Near::Agent(j) => pair_collides_escaping(&committed[i], &committed[j], &th),
-            Near::Prior(j) => agents[j].prior.is_some_and(|p| pair_collides_escaping(&committed[i], p, &th)),
+            Near::Agent(j) => collides(&committed[i], &committed[j], !agents[i].grounded && !agents[j].grounded),
+            Near::Prior(j) => agents[j].prior.is_some_and(|p| collides(&committed[i], p, !agents[i].grounded)),
         };
         let mut hits: Vec<Vec<bool>> = (0..agents.len())
             .map(|i| match verdicts[i] {
@@ -759,23 +766,35 @@ impl Planner {
     /// its path to rest ([`brake_along`]) and hovers there until `span_s`; at rest now (it
     /// would move later), it hovers where it is.
     fn braking(&self, truth: &Trajectory, t0_s: f64, span_s: f32) -> Fallback {
-        let here = truth.first().position;
-        let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
-        let Some(braking) = brake_along(truth, deceleration, BRAKE_STEP_S) else {
+        self.braking_after(truth, 0, t0_s, span_s).unwrap_or_else(|| {
+            let here = truth.first().position;
             let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
-            return Fallback { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true };
-        };
-        let stop = *braking.last();
-        let mut rows = braking.waypoints().to_vec();
+            Fallback { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true }
+        })
+    }
+
+    /// A hold for an agent flying `truth` (from `t0_s` on) that flies on along it to its
+    /// waypoint `k` and brakes from there to rest along the rest of it ([`brake_along`]),
+    /// then hovers until `span_s`: with `k = 0`, [`Self::braking`]. `None` where the agent
+    /// stands still at waypoint `k` (or `truth` has no such waypoint).
+    fn braking_after(&self, truth: &Trajectory, k: usize, t0_s: f64, span_s: f32) -> Option<Fallback> {
+        let w = truth.waypoints();
+        let rest = Trajectory::new(w.get(k..)?.to_vec()).ok()?;
+        let deceleration = PROPOSAL_ACCELERATION_SHARE as f32 * self.settings.max_acceleration_nu_per_s2;
+        let braking = brake_along(&rest, deceleration, BRAKE_STEP_S)?;
+        let rows: Vec<Waypoint> = w[..k].iter().chain(braking.waypoints()).copied().collect();
+        let hold = Trajectory::new(rows).ok()?;
+        let stop = *hold.last();
+        let mut rows = hold.waypoints().to_vec();
         if span_s > stop.t_s + HOVER_EPS_S {
             rows.push(Waypoint { t_s: span_s, position: stop.position });
         }
-        let motion = Trajectory::new(rows).unwrap_or_else(|_| braking.clone());
-        Fallback {
-            decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: braking }),
+        let motion = Trajectory::new(rows).unwrap_or_else(|_| hold.clone());
+        Some(Fallback {
+            decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: hold }),
             motion,
             new: true,
-        }
+        })
     }
 
     /// Whether agent `i`'s `truth` keeps the inter-agent distance from every other agent's
@@ -941,11 +960,17 @@ impl Planner {
     /// committed motion (where it is not down: `down`) is replaced by the agent's other
     /// fallback (`set.other`) where that one is clear of every committed motion, every other
     /// agent's prior and (a braking) the obstacles, in agent order, repeated until nothing
-    /// changes (at most [`SETTLE_PASSES`] times). Only flown motions change, each to one
-    /// checked against everything committed, so nothing the gate passed is undone.
+    /// changes (at most [`SETTLE_PASSES`] times); where neither is, by a hold that flies on
+    /// along its truth (`truths`, from `t0_s`) to the first of its waypoints after which
+    /// braking to rest is clear of all of them ([`Self::braking_after`]; it hovers there
+    /// until `span_s`), if there is one (else it is logged). Only flown motions change,
+    /// each to one checked against everything committed, so nothing the gate passed is
+    /// undone.
+    #[allow(clippy::too_many_arguments)] // one round's state, each piece a step's output
     fn settle_flown_fallbacks(
         &self,
         agents: &[RoundAgent],
+        (truths, t0_s, span_s): (&[Trajectory], f64, f32),
         replan: &[bool],
         priors: &[Option<Trajectory>],
         down: &[bool],
@@ -997,6 +1022,53 @@ impl Planner {
             }
             if !changed {
                 break;
+            }
+        }
+        // Neither fits: fly on along the path and brake later, from the first of its
+        // waypoints after which that is clear (the others were cleared against the agent
+        // moving along it, so a later stop may be past them).
+        let stuck: Vec<bool> = (0..n)
+            .map(|i| {
+                flown[i] && set.chosen[i].as_ref().is_some_and(|f| meets(i, &f.motion, f.new, false, &gated.committed))
+            })
+            .collect();
+        if !stuck.contains(&true) {
+            return;
+        }
+        let later: Vec<Vec<Fallback>> = (0..n)
+            .map(|i| match stuck[i] {
+                true => (1..truths[i].waypoints().len())
+                    .filter_map(|k| self.braking_after(&truths[i], k, t0_s, span_s))
+                    .collect(),
+                false => Vec::new(),
+            })
+            .collect();
+        let motions: Vec<Vec<&Trajectory>> = (0..n)
+            .map(|j| match (down[j], stuck[j]) {
+                (true, _) => Vec::new(),
+                (false, true) => later[j].iter().map(|f| &f.motion).collect(),
+                (false, false) => vec![&gated.committed[j]],
+            })
+            .collect();
+        let near = neighbours(motions, &priors, &stuck, th.inter_distance_nu, self.settings.pairs);
+        for i in (0..n).filter(|&i| stuck[i]) {
+            let clear = |f: &&Fallback| {
+                let collides = |other: &Trajectory| pair_collides(&f.motion, other, &th, CheckMode::Continuous);
+                !self.env_collides(&f.motion)
+                    && !near[i].iter().any(|&m| match m {
+                        Near::Agent(j) => !down[j] && collides(&gated.committed[j]),
+                        Near::Prior(j) => priors[j].is_some_and(collides),
+                    })
+            };
+            match later[i].iter().find(clear) {
+                Some(f) => {
+                    tracing::debug!(agent = %agents[i].id, "a flown fallback would meet a committed motion, and so would its other one: it brakes later along its path");
+                    gated.committed[i] = f.motion.clone();
+                    set.chosen[i] = Some(f.clone());
+                }
+                None => {
+                    tracing::warn!(agent = %agents[i].id, "a flown fallback meets a committed motion, and so does every other")
+                }
             }
         }
     }
@@ -1203,7 +1275,7 @@ pub fn clusters(fleet: &Fleet, replan: &[bool], reach_nu: f32, pairs: PairSearch
 }
 
 /// What a replanned agent is told, and flies, when the gate refuses its candidate.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct Fallback {
     /// Keep-last for our plan it flies, its own path when that is clear, else a hold (see
     /// [`Planner::fallback`]).

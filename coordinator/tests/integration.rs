@@ -347,8 +347,9 @@ fn two_plans_found_in_conflict_are_not_both_kept_when_neither_can_be_replanned()
 /// whose braking stops where a take-off not yet begun will pass: the take-off is held on
 /// its pad (a hover from the round's start, which replaces it), and nothing committed
 /// meets. A take-off whose start is not known to come after the round's start, or has
-/// come, cannot be held. A take-off is held only for a braking that is flown: not when
-/// the drone's own plan passes the gate.
+/// come, cannot be held: then the drone flies on along its path past the take-off's line
+/// and brakes there. A take-off is held only for a braking that is flown: not when the
+/// drone's own plan passes the gate.
 #[test]
 fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_place() {
     let p = planner();
@@ -374,12 +375,16 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
     assert!(hover.trajectory.is_stationary() && (hover.trajectory.first().position - pad).norm() < 1e-6);
     assert_eq!(out.conflicts_after, 0);
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
-    // (Then no fallback fits: the braking meets the take-off, the path the sitter.)
+    // Then neither the braking (into the take-off) nor the path (into the sitter) fits:
+    // the mover flies on past the take-off's line and brakes there.
     for unknown_or_begun in [None, Some(0.5)] {
         let agents = vec![sitter(goal), mover.clone(), take_off(unknown_or_begun)];
         let out = p.round(&agents, 1.0, None).expect("round");
         assert_eq!(decision_of(&out, 2), None, "{:?}", out.decisions);
-        assert!(out.conflicts_after > 0);
+        let Some(Decision::Hold(later)) = decision_of(&out, 1) else { panic!("{:?}", out.decisions) };
+        let past_nu = (later.trajectory.last().position - stop).dot(&direction);
+        assert!(past_nu > p.gate_thresholds().inter_distance_nu, "stops {past_nu} nu past the braking's stop");
+        assert_eq!(out.conflicts_after, 0);
     }
     // A mover at 0.05 nu/s whose path crosses a prior (so it would brake), with its goal
     // free: its plan passes the gate, so nobody flies that braking and the take-off is
@@ -408,7 +413,8 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
 /// Two drones hovering side by side nearer than plans keep (0.043 nu; tracking put them
 /// there; seen at 1,024 drones after a braking stopped by a drone hovering at its old goal):
 /// every motion from there starts too close, and the two were held for a thousand rounds.
-/// Flying apart is allowed: both are planned, and never come nearer than they start.
+/// Flying apart is allowed: both are planned, and never come nearer than they start. Not
+/// so a take-off next to a drone in the air.
 #[test]
 fn drones_hovering_too_close_to_each_other_are_planned_apart() {
     let p = planner();
@@ -425,6 +431,20 @@ fn drones_hovering_too_close_to_each_other_are_planned_apart() {
         .collect();
     let closest = closest_approach_nu(&plans[0].trajectory, &plans[1].trajectory).expect("overlap");
     assert!(closest >= 0.043 - 1e-4, "{closest}");
+    // A take-off is not a drone in the air: one from a pad that another drone's plan
+    // passes over at the round's start, moving away, waits (it would start in collision).
+    let pad = Point::new(0.0, -0.5, 0.9);
+    let passing = RoundAgent {
+        committed: TimedTrajectory {
+            time_base_s: 0.0,
+            trajectory: Trajectory::line(pad - Vector::x() * 0.1, pad + Vector::x() * 0.5, 16, 6.0).expect("line"),
+        },
+        following: Some(1),
+        ..agent("passing", pad, pad + Vector::x() * 0.5, false)
+    };
+    let agents = vec![passing, agent("waiting", pad, pad + Vector::y() * 0.5, true)];
+    let out = p.round(&agents, 1.0, None).expect("round");
+    assert!(matches!(decision_of(&out, 1), Some(Decision::Hold(_))), "{:?}", out.decisions);
 }
 
 #[test]
