@@ -24,8 +24,6 @@
 //! by their exact closest approach over every interval where both move linearly
 //! (within the overlap of their time spans; `t_thresh` plays no part).
 
-use std::ops::ControlFlow;
-
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -158,56 +156,6 @@ pub fn closest_approach_nu(a: &Trajectory, b: &Trajectory) -> Option<f32> {
 /// [`closest_approach_nu`], stopping at the first distance below `stop_nu` (then a
 /// distance below `stop_nu`, not necessarily the smallest): what a collision check needs.
 fn closest_approach_until_nu(a: &Trajectory, b: &Trajectory, stop_nu: f32) -> Option<f32> {
-    let mut best = f32::INFINITY;
-    let first = walk_gaps(a, b, |r0, r1| {
-        best = best.min(r0.norm()).min(linear_gap_min_nu(r0, r1));
-        match best < stop_nu {
-            true => ControlFlow::Break(()),
-            false => ControlFlow::Continue(()),
-        }
-    })?;
-    Some(best.min(first.norm()))
-}
-
-/// Whether two continuous motions that may start too close already come too close: while
-/// they are nearer than `th.inter_distance_nu` the gap between them may not shrink, and
-/// once they are that far apart they must stay so. For motions that start apart, the same
-/// as [`pair_collides`] in [`CheckMode::Continuous`]. What lets two drones that hover side
-/// by side nearer than plans keep (tracking put them there) fly apart: every motion from
-/// where they are starts "too close", so without it neither could ever be planned.
-pub fn pair_collides_escaping(a: &Trajectory, b: &Trajectory, th: &Thresholds) -> bool {
-    let dist = th.inter_distance_nu;
-    let mut apart: Option<bool> = None;
-    let mut collides = false;
-    walk_gaps(a, b, |r0, r1| {
-        if *apart.get_or_insert(r0.norm() >= dist) {
-            collides = linear_gap_min_nu(r0, r1) < dist;
-        } else {
-            // The squared gap is convex along a piece: it never shrinks if it does not at
-            // the start, and once at `dist` it stays there or above for the rest of it.
-            collides = r0.dot(&(r1 - r0)) < 0.0;
-            apart = Some(r1.norm() >= dist);
-        }
-        match collides {
-            true => ControlFlow::Break(()),
-            false => ControlFlow::Continue(()),
-        }
-    });
-    collides
-}
-
-/// Walks the gap `a − b` over the overlap of the two time spans, one linear piece `(gap at
-/// its start, gap at its end)` at a time in time order, until `piece` breaks; returns the
-/// gap at the overlap's start (`None` when the spans do not overlap).
-///
-/// # Performance
-/// One walk along both time grids (merged), no allocation: `O(n + m)` for `n` and `m`
-/// waypoints.
-fn walk_gaps(
-    a: &Trajectory,
-    b: &Trajectory,
-    mut piece: impl FnMut(&crate::Vector, &crate::Vector) -> ControlFlow<()>,
-) -> Option<crate::Vector> {
     let (lo, hi) = (a.first().t_s.max(b.first().t_s), a.last().t_s.min(b.last().t_s));
     if lo > hi {
         return None;
@@ -216,28 +164,28 @@ fn walk_gaps(
     if wa.len() == wb.len() && wa.iter().zip(wb).all(|(p, q)| p.t_s == q.t_s) {
         // One time grid (a planned fleet): the gap moves linearly between shared waypoints.
         let gap = |k: usize| wa[k].position - wb[k].position;
+        let mut best = gap(0).norm();
         for k in 1..wa.len() {
-            if piece(&gap(k - 1), &gap(k)).is_break() {
+            if best < stop_nu {
                 break;
             }
+            best = best.min(linear_gap_min_nu(&gap(k - 1), &gap(k)));
         }
-        return Some(gap(0));
+        return Some(best);
     }
     // Every waypoint time of either strictly inside the overlap, and its ends, in order:
     // the gap moves linearly between two of them.
     let (mut ca, mut cb) = (a.cursor(), b.cursor());
     let mut gap_at = |t: f32| ca.at(t) - cb.at(t);
     let (mut i, mut j) = (wa.partition_point(|w| w.t_s <= lo), wb.partition_point(|w| w.t_s <= lo));
-    let first = gap_at(lo);
-    let (mut t_prev, mut gap_prev) = (lo, first);
-    while t_prev < hi {
+    let (mut t_prev, mut gap_prev) = (lo, gap_at(lo));
+    let mut best = gap_prev.norm();
+    while t_prev < hi && best >= stop_nu {
         let next_of = |w: &[Waypoint], k: usize| w.get(k).map_or(hi, |p| p.t_s.min(hi));
         let t = next_of(wa, i).min(next_of(wb, j));
         if t > t_prev {
             let gap = gap_at(t);
-            if piece(&gap_prev, &gap).is_break() {
-                break;
-            }
+            best = best.min(linear_gap_min_nu(&gap_prev, &gap));
             (t_prev, gap_prev) = (t, gap);
         }
         while wa.get(i).is_some_and(|p| p.t_s <= t) {
@@ -247,7 +195,7 @@ fn walk_gaps(
             j += 1;
         }
     }
-    Some(first)
+    Some(best)
 }
 
 /// The collision checks of one fleet.

@@ -52,9 +52,7 @@ use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{
     Limits, Profile, brake_along, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s,
 };
-use ntm_common::metrics::{
-    CheckMode, FleetCheck, Thresholds, check_fleet_of, env_collides, pair_collides, pair_collides_escaping,
-};
+use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet_of, env_collides, pair_collides};
 use ntm_common::trajectory::TrajectoryError;
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Vector, Waypoint};
 use ntm_network::Ntm;
@@ -648,10 +646,7 @@ impl Planner {
     /// obstacles and stays in bounds (continuous check), keeps the kinematic limits from
     /// its agent's entry velocity ([`PlannerSettings::limits`]), and
     /// keeps the inter-agent distance (continuous check) from every other agent's
-    /// committed motion and from every other agent's prior (two airborne agents whose
-    /// motions start nearer than that, drones hovering side by side where tracking put
-    /// them, may only move apart until they are that far: [`pair_collides_escaping`]; a
-    /// take-off may not start that near). An agent that stays on its pad
+    /// committed motion and from every other agent's prior. An agent that stays on its pad
     /// (grounded, and not sent up) is no obstacle. A candidate that fails is replaced by
     /// its agent's fallback, and the candidates that passed are checked again against it
     /// until nothing changes; candidates that take off from a pad are dropped before
@@ -687,15 +682,11 @@ impl Planner {
         // Per agent and neighbour: whether their motions collide (the neighbour's committed
         // motion, or its prior), whoever is down. Only a refusal changes a motion, and
         // then only the refused agent's pairs are checked again.
-        // Two airborne agents already too close at the start (side by side in a hover) may
-        // fly apart; a take-off into a place that close is a collision.
-        let collides = |a: &Trajectory, b: &Trajectory, airborne: bool| match airborne {
-            true => pair_collides_escaping(a, b, &th),
-            false => pair_collides(a, b, &th, CheckMode::Continuous),
-        };
         let hit = |i: usize, n: Near, committed: &[Trajectory]| match n {
-            Near::Agent(j) => collides(&committed[i], &committed[j], !agents[i].grounded && !agents[j].grounded),
-            Near::Prior(j) => agents[j].prior.is_some_and(|p| collides(&committed[i], p, !agents[i].grounded)),
+            Near::Agent(j) => pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous),
+            Near::Prior(j) => {
+                agents[j].prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
+            }
         };
         let mut hits: Vec<Vec<bool>> = (0..agents.len())
             .map(|i| match verdicts[i] {

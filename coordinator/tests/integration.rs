@@ -410,29 +410,11 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
-/// Two drones hovering side by side nearer than plans keep (0.043 nu; tracking put them
-/// there; seen at 1,024 drones after a braking stopped by a drone hovering at its old goal):
-/// every motion from there starts too close, and the two were held for a thousand rounds.
-/// Flying apart is allowed: both are planned, and never come nearer than they start. Not
-/// so a take-off next to a drone in the air.
+/// A take-off from a pad that another drone's plan passes over at the round's start,
+/// moving away, waits: it would start in collision, whatever the other does next.
 #[test]
-fn drones_hovering_too_close_to_each_other_are_planned_apart() {
+fn a_take_off_waits_while_a_drone_passes_over_its_pad() {
     let p = planner();
-    let (a, b) = (Point::new(0.0, 0.0, 0.9), Point::new(0.043, 0.0, 0.9));
-    let agents =
-        vec![agent("a", a, Point::new(-0.6, 0.0, 0.9), false), agent("b", b, Point::new(0.6, 0.0, 0.9), false)];
-    let out = p.round(&agents, 1.0, None).expect("round");
-    assert_eq!(out.conflicts_before, 1);
-    let plans: Vec<TimedTrajectory> = (0..2)
-        .map(|i| match decision_of(&out, i) {
-            Some(Decision::Follow(t)) => t,
-            other => panic!("{i} is planned: {other:?}"),
-        })
-        .collect();
-    let closest = closest_approach_nu(&plans[0].trajectory, &plans[1].trajectory).expect("overlap");
-    assert!(closest >= 0.043 - 1e-4, "{closest}");
-    // A take-off is not a drone in the air: one from a pad that another drone's plan
-    // passes over at the round's start, moving away, waits (it would start in collision).
     let pad = Point::new(0.0, -0.5, 0.9);
     let passing = RoundAgent {
         committed: TimedTrajectory {

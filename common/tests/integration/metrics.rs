@@ -1,6 +1,5 @@
 use ntm_common::metrics::{
-    CheckMode, Thresholds, check_fleet, check_fleet_of, closest_approach_nu, evaluate, pair_collides,
-    pair_collides_escaping, segment_collides,
+    CheckMode, Thresholds, check_fleet, check_fleet_of, closest_approach_nu, evaluate, pair_collides, segment_collides,
 };
 use ntm_common::{Bounds, ExactSdf, Fleet, Point, Trajectory};
 
@@ -86,40 +85,6 @@ fn closest_approach_on_two_grids_is_the_defined_minimum_to_the_bit() {
         colliding += usize::from(want.is_some_and(|d| d < 0.1));
     }
     assert!(overlapping > 500 && colliding > 50 && overlapping - colliding > 50, "{overlapping} {colliding}");
-}
-
-/// Two drones hovering 0.03 nu apart (the distance is 0.04): flying apart, or hovering
-/// on, is no collision for the escaping check (the plain check refuses every motion from
-/// there); closing in, or flying apart and coming back, is; motions that start apart are
-/// checked as by the plain check, on one time grid or two.
-#[test]
-fn the_escaping_check_lets_drones_too_close_already_fly_apart_and_nothing_else() {
-    let th = Thresholds { inter_distance_nu: 0.04, ..Thresholds::default() };
-    let hover = t(&[[0.0, 0.0, 0.0, 0.5], [4.0, 0.0, 0.0, 0.5]]);
-    let away = t(&[[0.0, 0.03, 0.0, 0.5], [1.0, 0.03, 0.0, 0.5], [4.0, 0.5, 0.0, 0.5]]);
-    let sideways = t(&[[0.0, 0.03, 0.0, 0.5], [4.0, 0.03, 0.5, 0.5]]);
-    let still = t(&[[0.0, 0.03, 0.0, 0.5], [4.0, 0.03, 0.0, 0.5]]);
-    let closer = t(&[[0.0, 0.03, 0.0, 0.5], [4.0, 0.01, 0.0, 0.5]]);
-    let back = t(&[[0.0, 0.03, 0.0, 0.5], [2.0, 0.3, 0.0, 0.5], [4.0, 0.02, 0.0, 0.5]]);
-    let past = t(&[[0.0, 0.03, 0.0, 0.5], [4.0, -0.5, 0.0, 0.5]]);
-    for (motion, escapes) in
-        [(&away, true), (&sideways, true), (&still, true), (&closer, false), (&back, false), (&past, false)]
-    {
-        assert!(pair_collides(motion, &hover, &th, CheckMode::Continuous), "{motion:?}");
-        assert_eq!(!pair_collides_escaping(motion, &hover, &th), escapes, "{motion:?}");
-        assert_eq!(!pair_collides_escaping(&hover, motion, &th), escapes, "{motion:?}");
-    }
-    // Apart at the start: the plain check's answer, whichever the grids.
-    let far = t(&[[0.0, 0.5, 0.0, 0.5], [4.0, -0.5, 0.0, 0.5]]);
-    let far_other_grid = t(&[[0.0, 0.5, 0.0, 0.5], [1.5, 0.125, 0.0, 0.5], [4.0, -0.5, 0.0, 0.5]]);
-    let aside = t(&[[0.0, 0.5, 0.1, 0.5], [4.0, -0.5, 0.1, 0.5]]);
-    for motion in [&far, &far_other_grid, &aside] {
-        assert_eq!(
-            pair_collides_escaping(motion, &hover, &th),
-            pair_collides(motion, &hover, &th, CheckMode::Continuous)
-        );
-    }
-    assert!(pair_collides_escaping(&far, &hover, &th) && !pair_collides_escaping(&aside, &hover, &th));
 }
 
 #[test]
