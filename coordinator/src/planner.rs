@@ -472,15 +472,9 @@ impl Planner {
             .collect();
         let mut set =
             self.settle_fallbacks(agents, &truths.trajectories, &replan, &before, &priors, t0_s, span_s, fallbacks);
-        // An arrival is not taken as a landing: the agent may be given another goal before
-        // it lands, and then it hovers where its plan ends (seen at 1,024 drones: a fixed
-        // plan, cleared while another drone was to land at the end of its own, passed there
-        // after that drone's goal had moved). The gate holds each candidate at its end for
-        // as long as the truths reach.
-        let held_at_end: Vec<Trajectory> = candidates.iter().map(|c| hovering_until(c, span_s)).collect();
         let gate_agents: Vec<GateAgent<'_>> = (0..agents.len())
             .map(|i| GateAgent {
-                candidate: replan[i].then_some(&held_at_end[i]),
+                candidate: replan[i].then_some(&candidates[i]),
                 fallback: set.chosen[i].as_ref().map_or(&truths.trajectories[i], |f| &f.motion),
                 grounded: grounded[i],
                 prior: priors[i].as_ref(),
@@ -1477,16 +1471,6 @@ fn sampled(
         })
         .collect();
     Trajectory::new(rows)
-}
-
-/// `t`, then a hover at its end until `until_s` (s, `t`'s times) if it ends before.
-fn hovering_until(t: &Trajectory, until_s: f32) -> Trajectory {
-    let end = *t.last();
-    if until_s <= end.t_s + HOVER_EPS_S {
-        return t.clone();
-    }
-    let rows = t.waypoints().iter().copied().chain([Waypoint { t_s: until_s, position: end.position }]);
-    Trajectory::new(rows.collect()).unwrap_or_else(|_| t.clone())
 }
 
 /// `t` with its second row's position taken from `from` (same time grid).

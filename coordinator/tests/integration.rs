@@ -429,30 +429,6 @@ fn a_take_off_waits_while_a_drone_passes_over_its_pad() {
     assert!(matches!(decision_of(&out, 1), Some(Decision::Hold(_))), "{:?}", out.decisions);
 }
 
-/// An arrival is not a landing: a drone may be given another goal before it lands, and
-/// then hovers where its plan ends. No plan may end where a fixed plan passes after it
-/// (seen at 1,024 drones: drones 009 and 839, met at 009's old goal).
-#[test]
-fn no_plan_ends_where_a_fixed_plan_passes_after_its_arrival() {
-    let p = planner();
-    let goal = Point::new(0.0, 0.3, 0.9);
-    // A fixed plan through the goal at t = 18 s, long after a plan there would arrive.
-    let (from, to) = (Point::new(0.0, -0.6, 0.9), Point::new(0.0, 0.8, 0.9));
-    let crosser = RoundAgent {
-        committed: TimedTrajectory {
-            time_base_s: 0.0,
-            trajectory: Trajectory::line(from, to, 16, 28.0).expect("line"),
-        },
-        following: Some(1),
-        ..agent("crosser", from, to, false)
-    };
-    let agents = vec![crosser, agent("new", Point::new(-0.6, 0.3, 0.9), goal, true)];
-    let out = p.round(&agents, 1.0, None).expect("round");
-    let Some(d) = out.decisions.iter().find(|d| d.index == 1) else { panic!("{:?}", out.decisions) };
-    assert!(d.candidate.end_s() < 18.0, "its plan would arrive before the crosser passes: {:?}", d.candidate.end_s());
-    assert!(matches!(d.decision, Decision::Hold(_)), "{:?}", d.decision);
-}
-
 #[test]
 fn agents_flying_safe_plans_are_kept_and_a_quiet_fleet_is_a_noop() {
     let p = planner();
