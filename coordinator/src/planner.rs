@@ -488,8 +488,7 @@ impl Planner {
         let held: Vec<bool> =
             set.needed_by.iter().map(|by| by.iter().any(|&i| gated.verdicts[i] != GateVerdict::Passed)).collect();
         let stays_down: Vec<bool> = gated.stays_down.iter().zip(&held).map(|(&down, &held)| down || held).collect();
-        let round = (truths.trajectories.as_slice(), t0_s, span_s);
-        self.settle_flown_fallbacks(agents, round, &replan, &priors, &stays_down, &mut set, &mut gated);
+        self.settle_flown_fallbacks(agents, &truths, &replan, &priors, &stays_down, &mut set, &mut gated);
         outcome.decisions = decisions(candidates, set.chosen, &gated.verdicts, &held, &truths.trajectories, t0_s);
         let after = match truths.extended {
             false => self.check_after(&before, &gated.committed, &stays_down, &replan),
@@ -952,16 +951,16 @@ impl Planner {
     /// fallback (`set.other`) where that one is clear of every committed motion, every other
     /// agent's prior and (a braking) the obstacles, in agent order, repeated until nothing
     /// changes (at most [`SETTLE_PASSES`] times); where neither is, by a hold that flies on
-    /// along its truth (`truths`, from `t0_s`) to the first of its waypoints after which
-    /// braking to rest is clear of all of them ([`Self::braking_after`]; it hovers there
-    /// until `span_s`), if there is one (else it is logged). Only flown motions change,
+    /// along its truth (`truths`) to the first of its waypoints after which braking to rest
+    /// is clear of all of them ([`Self::braking_after`]; it hovers there as long as the
+    /// truths reach), if there is one (else it is logged). Only flown motions change,
     /// each to one checked against everything committed, so nothing the gate passed is
     /// undone.
     #[allow(clippy::too_many_arguments)] // one round's state, each piece a step's output
     fn settle_flown_fallbacks(
         &self,
         agents: &[RoundAgent],
-        (truths, t0_s, span_s): (&[Trajectory], f64, f32),
+        truths: &Truths,
         replan: &[bool],
         priors: &[Option<Trajectory>],
         down: &[bool],
@@ -969,6 +968,7 @@ impl Planner {
         gated: &mut Gated,
     ) {
         let n = agents.len();
+        let span_s = (truths.until_s - truths.t0_s) as f32;
         let flown: Vec<bool> =
             (0..n).map(|i| replan[i] && !down[i] && gated.verdicts[i] != GateVerdict::Passed).collect();
         if !flown.contains(&true) {
@@ -1028,8 +1028,8 @@ impl Planner {
         }
         let later: Vec<Vec<Fallback>> = (0..n)
             .map(|i| match stuck[i] {
-                true => (1..truths[i].waypoints().len())
-                    .filter_map(|k| self.braking_after(&truths[i], k, t0_s, span_s))
+                true => (1..truths.trajectories[i].waypoints().len())
+                    .filter_map(|k| self.braking_after(&truths.trajectories[i], k, truths.t0_s, span_s))
                     .collect(),
                 false => Vec::new(),
             })
