@@ -155,8 +155,9 @@ impl Member {
         let prior = flown.clone().filter(|_| !grounded);
         self.awaiting = Some(Awaiting { seq, prior, followed: self.following.clone() });
         self.take_off_s = match decision {
-            Decision::Follow(_) if !self.on_pad() => None,
-            Decision::Follow(_) => Some(self.take_off_s.map_or(next.time_base_s, |t| t.min(next.time_base_s))),
+            Decision::Follow(_) if self.on_pad() => {
+                Some(self.take_off_s.map_or(next.time_base_s, |t| t.min(next.time_base_s)))
+            }
             _ => None,
         };
         self.following = matches!(decision, Decision::Follow(_)).then(|| (seq, next.clone()));

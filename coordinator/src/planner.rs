@@ -985,24 +985,25 @@ impl Planner {
             })
             .collect();
         let near = neighbours(motions, &priors, &flown, th.inter_distance_nu, self.settings.pairs);
-        // Whether `motion` (agent `i`'s; `new`: a braking) meets a committed motion, with the
-        // priors and the obstacles too when `strict`.
-        let meets = |i: usize, motion: &Trajectory, new: bool, strict: bool, committed: &[Trajectory]| {
-            let collides = |other: &Trajectory| pair_collides(motion, other, &th, CheckMode::Continuous);
-            (strict && new && self.env_collides(motion))
-                || near[i].iter().any(|&m| match m {
-                    Near::Agent(j) => !down[j] && collides(&committed[j]),
-                    Near::Prior(j) => strict && priors[j].is_some_and(collides),
-                })
-        };
+        // Whether `motion` (agent `i`'s, its neighbours in `near`; `new`: a braking) meets a
+        // committed motion, with the priors and the obstacles too when `strict`.
+        let meets =
+            |near: &[Vec<Near>], i: usize, motion: &Trajectory, new: bool, strict: bool, committed: &[Trajectory]| {
+                let collides = |other: &Trajectory| pair_collides(motion, other, &th, CheckMode::Continuous);
+                (strict && new && self.env_collides(motion))
+                    || near[i].iter().any(|&m| match m {
+                        Near::Agent(j) => !down[j] && collides(&committed[j]),
+                        Near::Prior(j) => strict && priors[j].is_some_and(collides),
+                    })
+            };
         for _ in 0..SETTLE_PASSES {
             let mut changed = false;
             for i in (0..n).filter(|&i| flown[i]) {
                 let Some(current) = set.chosen[i].as_ref() else { continue };
-                if !meets(i, &current.motion, current.new, false, &gated.committed) {
+                if !meets(&near, i, &current.motion, current.new, false, &gated.committed) {
                     continue;
                 }
-                if set.other[i].as_ref().is_some_and(|o| !meets(i, &o.motion, o.new, true, &gated.committed)) {
+                if set.other[i].as_ref().is_some_and(|o| !meets(&near, i, &o.motion, o.new, true, &gated.committed)) {
                     std::mem::swap(&mut set.chosen[i], &mut set.other[i]);
                     if let Some(f) = &set.chosen[i] {
                         gated.committed[i] = f.motion.clone();
@@ -1020,7 +1021,10 @@ impl Planner {
         // moving along it, so a later stop may be past them).
         let stuck: Vec<bool> = (0..n)
             .map(|i| {
-                flown[i] && set.chosen[i].as_ref().is_some_and(|f| meets(i, &f.motion, f.new, false, &gated.committed))
+                flown[i]
+                    && set.chosen[i]
+                        .as_ref()
+                        .is_some_and(|f| meets(&near, i, &f.motion, f.new, false, &gated.committed))
             })
             .collect();
         if !stuck.contains(&true) {
@@ -1041,21 +1045,14 @@ impl Planner {
                 (false, false) => vec![&gated.committed[j]],
             })
             .collect();
-        let near = neighbours(motions, &priors, &stuck, th.inter_distance_nu, self.settings.pairs);
+        let near_later = neighbours(motions, &priors, &stuck, th.inter_distance_nu, self.settings.pairs);
         for i in (0..n).filter(|&i| stuck[i]) {
-            let clear = |f: &&Fallback| {
-                let collides = |other: &Trajectory| pair_collides(&f.motion, other, &th, CheckMode::Continuous);
-                !self.env_collides(&f.motion)
-                    && !near[i].iter().any(|&m| match m {
-                        Near::Agent(j) => !down[j] && collides(&gated.committed[j]),
-                        Near::Prior(j) => priors[j].is_some_and(collides),
-                    })
-            };
-            match later[i].iter().find(clear) {
+            let clear = later[i].iter().find(|f| !meets(&near_later, i, &f.motion, f.new, true, &gated.committed));
+            match clear.cloned() {
                 Some(f) => {
                     tracing::debug!(agent = %agents[i].id, "a flown fallback would meet a committed motion, and so would its other one: it brakes later along its path");
                     gated.committed[i] = f.motion.clone();
-                    set.chosen[i] = Some(f.clone());
+                    set.chosen[i] = Some(f);
                 }
                 None => {
                     tracing::warn!(agent = %agents[i].id, "a flown fallback meets a committed motion, and so does every other")
