@@ -43,6 +43,11 @@
 //!   the largest distance from the plan's polyline.
 //! - It *arrives* when its plan is over and it has stopped at its goal; then it lands and
 //!   leaves the airspace (and the fleet).
+//! - A plan is gated with the drone landing at its end: the others' plans may pass there
+//!   after it was to land. So a drone whose goal moved after its plan was made, and that
+//!   comes to rest at the plan's end before a later plan takes effect, lands there too
+//!   (it must not hover where it was cleared to be gone): it waits on the ground, out of
+//!   the airspace, and asks from there for a plan to its new goal ([`Drone::landings`]).
 
 use ntm_common::kinematics::{Blended, Limits, State, profile};
 use ntm_common::{Point, TimedTrajectory, Vector};
@@ -241,6 +246,11 @@ pub struct Drone {
     term: u64,
     /// Plans ignored because their term was below the highest term seen.
     pub old_term_ignored: u64,
+    /// Times it landed at a plan's end short of its goal (its goal had moved): each one a
+    /// late answer to a goal change, flown safely but not as asked.
+    pub landings: u64,
+    /// It landed short of its goal and has not told the fleet yet ([`Drone::take_landing`]).
+    landing_untold: bool,
     intent_seq: u64,
     state_seq: u64,
 }
@@ -271,6 +281,8 @@ impl Drone {
             late_by_s: None,
             term: 0,
             old_term_ignored: 0,
+            landings: 0,
+            landing_untold: false,
             intent_seq: 0,
             state_seq: 0,
         }
@@ -433,12 +445,34 @@ impl Drone {
         self.max_tracking_error_nu = self.max_tracking_error_nu.max((self.position - self.target(t1_s)).norm());
         if let Motion::Plan(_, t) = &self.motion
             && t1_s >= t.end_s()
-            && (self.position - self.goal).norm() <= ARRIVAL_TOLERANCE_NU
             && self.velocity.norm() <= ARRIVAL_SPEED_NU_PER_S
         {
-            self.mode = AgentMode::Arrived;
+            let end = t.trajectory.last().position;
+            if (self.position - self.goal).norm() <= ARRIVAL_TOLERANCE_NU {
+                self.mode = AgentMode::Arrived;
+            } else if (self.position - end).norm() <= ARRIVAL_TOLERANCE_NU {
+                self.land_short(end);
+            }
         }
         Some((from, self.position))
+    }
+
+    /// Lands at `end`, its plan's end, short of its (moved) goal: on the ground there, out
+    /// of the airspace, until a plan takes it up again.
+    fn land_short(&mut self, end: Point) {
+        self.mode = AgentMode::Waiting;
+        self.motion = Motion::Hover(end);
+        self.reference = Reference::Hover(end);
+        self.position = end;
+        self.velocity = Vector::zeros();
+        self.landings += 1;
+        self.landing_untold = true;
+    }
+
+    /// Whether it landed short of its goal since the last call: its intent (now from the
+    /// ground) is to be published at once.
+    pub fn take_landing(&mut self) -> bool {
+        std::mem::take(&mut self.landing_untold)
     }
 
     /// One step of the tracking controller from `t0_s` to `t1_s` (see the module doc):

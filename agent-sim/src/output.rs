@@ -79,7 +79,13 @@ pub fn report_text(r: &SwarmReport) -> String {
     let _ = writeln!(out, "round latency ms    {}", spread(&r.round_latency_ms));
     let _ = writeln!(out, "intent→plan ms      {}", spread(&r.intent_to_plan_ms));
     let _ = writeln!(out, "first plan ms       {}", spread(&r.first_plan_ms));
-    let _ = writeln!(out, "replan ms           {} ({} goals changed in flight)", spread(&r.replan_ms), r.goal_changes);
+    let _ = writeln!(
+        out,
+        "replan ms           {} ({} goals changed in flight, {} landed short of them first)",
+        spread(&r.replan_ms),
+        r.goal_changes,
+        r.landings_short
+    );
     let _ = writeln!(out, "plan lead mission s {}", spread(&r.plan_lead_s));
     let _ = writeln!(out, "sim plan queue ms   {}", spread(&r.plan_queue_ms));
     let _ = writeln!(out, "sim tick ms         {}", spread(&r.tick_ms));

@@ -131,6 +131,9 @@ pub struct SwarmReport {
     pub first_plan_ms: Option<Spread>,
     /// Goals changed in flight (goal commands taken, and `retargets`).
     pub goal_changes: u64,
+    /// Landings at a plan's end short of a goal that moved in flight: the answer to the
+    /// goal change came after the plan ended (the drone then waited on the ground there).
+    pub landings_short: u64,
     /// From the intent announcing a goal changed in flight to the first `follow` or `hold`
     /// plan answering it (wall ms): a replan, apart from first plans.
     pub replan_ms: Option<Spread>,
@@ -838,12 +841,16 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// Drones that arrived since the last tick: tell the fleet once, land, leave.
+    /// Drones that arrived since the last tick: tell the fleet once, land, leave. Drones
+    /// that landed short of a moved goal: their intent from the ground at once.
     async fn announce_arrivals(&mut self, now_s: f64) {
         for d in &mut self.drones {
             if d.in_fleet() && !d.drone.on_mission() && d.link.token.is_some() {
                 d.publish_state(now_s, self.config.speedup).await;
                 d.link.token = None;
+            }
+            if d.drone.take_landing() && d.active() {
+                d.publish_intent(now_s).await;
             }
         }
     }
@@ -874,6 +881,7 @@ impl<'a> Swarm<'a> {
             intent_to_plan_ms: Spread::of(&self.latencies_ms),
             first_plan_ms: Spread::of(&self.first_plan_ms),
             goal_changes: self.goal_changes,
+            landings_short: sum(|d| d.landings),
             replan_ms: Spread::of(&self.replan_ms),
             plan_lead_s: Spread::of(&self.plan_lead_s),
             plan_queue_ms: Spread::of(&self.plan_queue_ms),

@@ -52,7 +52,9 @@ use ntm_common::grid_sdf::GridSdf;
 use ntm_common::kinematics::{
     Limits, Profile, brake_along, profile, ramp_share, ramped_progress, segment_velocities_nu_per_s,
 };
-use ntm_common::metrics::{CheckMode, FleetCheck, Thresholds, check_fleet_of, env_collides, pair_collides};
+use ntm_common::metrics::{
+    CheckMode, FleetCheck, Thresholds, check_fleet_of, closest_approach_nu, env_collides, pair_collides,
+};
 use ntm_common::trajectory::TrajectoryError;
 use ntm_common::{ExactSdf, Fleet, Point, Scene, TimedTrajectory, Trajectory, Vector, Waypoint};
 use ntm_network::Ntm;
@@ -482,7 +484,7 @@ impl Planner {
             })
             .collect();
         let mut gated = self.safety_gate(&gate_agents);
-        log_refusals(agents, &candidates, &entries, &gated.verdicts);
+        log_refusals(agents, &candidates, &entries, &gate_agents, &gated);
         // A take-off waits on its pad only for fallbacks that are flown (every candidate
         // was gated against the take-off all the same); then it stays down.
         let held: Vec<bool> =
@@ -1379,24 +1381,76 @@ fn who_is_replanned(agents: &[RoundAgent], truths: &[Trajectory], before: &Fleet
 }
 
 /// The gate's refusals, for debugging a fleet that does not move.
-fn log_refusals(agents: &[RoundAgent], candidates: &[Trajectory], entries: &[Vector], verdicts: &[GateVerdict]) {
-    for (i, verdict) in verdicts.iter().enumerate() {
+fn log_refusals(
+    agents: &[RoundAgent],
+    candidates: &[Trajectory],
+    entries: &[Vector],
+    gate: &[GateAgent<'_>],
+    gated: &Gated,
+) {
+    if !tracing::enabled!(tracing::Level::DEBUG) {
+        return;
+    }
+    for (i, verdict) in gated.verdicts.iter().enumerate() {
         match verdict {
             GateVerdict::Unsafe => {
                 let Profile { max_speed_nu_per_s, max_acceleration_nu_per_s2, max_corner_cut_nu, .. } =
                     profile(&candidates[i], entries[i]);
                 tracing::debug!(
                     agent = %agents[i].id,
+                    failures = agents[i].failures,
                     max_speed_nu_per_s,
                     max_acceleration_nu_per_s2,
                     max_corner_cut_nu,
                     "fails the environment check or the kinematic limits"
                 );
             }
-            GateVerdict::Conflicts => tracing::debug!(agent = %agents[i].id, "conflicts with a committed motion"),
+            GateVerdict::Conflicts if agents[i].failures < DIAGNOSED_FAILURES => {
+                tracing::debug!(agent = %agents[i].id, failures = agents[i].failures, "conflicts with a committed motion");
+            }
+            GateVerdict::Conflicts => {
+                let (with, closest_nu) = conflict_partner(i, &candidates[i], gate, gated);
+                tracing::debug!(
+                    agent = %agents[i].id,
+                    failures = agents[i].failures,
+                    with = %with.map_or_else(|| "?".to_owned(), |(j, prior)| format!("{}{}", agents[j].id, if prior { " (prior)" } else { "" })),
+                    closest_nu,
+                    "conflicts with a committed motion"
+                );
+            }
             GateVerdict::Fixed | GateVerdict::Passed => {}
         }
     }
+}
+
+/// Rounds in a row an agent's candidates were refused after which the log names the
+/// motion its candidate came closest to: a drone held that long may be in a standoff.
+const DIAGNOSED_FAILURES: u32 = 8;
+
+/// Whose motion agent `i`'s refused `candidate` comes closest to among those the gate
+/// held it against (every other agent's committed motion where that agent is not down, and
+/// the priors): the agent's index, whether it was that agent's prior, and the closest
+/// approach (nu); `None` when no motion overlaps it in time. A diagnosis for the log: it
+/// looks at every agent, so it runs only for agents held long ([`DIAGNOSED_FAILURES`])
+/// while debug logging is on.
+fn conflict_partner(
+    i: usize,
+    candidate: &Trajectory,
+    gate: &[GateAgent<'_>],
+    gated: &Gated,
+) -> (Option<(usize, bool)>, f32) {
+    let mut best = (None, f32::INFINITY);
+    for j in (0..gate.len()).filter(|&j| j != i) {
+        let motions = [(!gated.stays_down[j]).then_some(&gated.committed[j]), gate[j].prior];
+        for (k, motion) in motions.iter().enumerate() {
+            if let Some(d) = motion.and_then(|m| closest_approach_nu(candidate, m))
+                && d < best.1
+            {
+                best = (Some((j, k == 1)), d);
+            }
+        }
+    }
+    best
 }
 
 /// Step 6: per replanned agent (those with a fallback), in order: follow its candidate

@@ -608,6 +608,52 @@ fn a_plan_stays_unconfirmed_until_the_agent_answers_it() {
     assert_eq!((kept.following, &kept.committed), (Some(1), &plan));
 }
 
+/// A drone whose goal moved in flight and whose plan ended before an answer came lands at
+/// the plan's end (WIRE.md, *Plan*): until it says so it is airborne there, an obstacle;
+/// once its intent says it is on the ground there, it is no obstacle and its take-off to
+/// the new goal starts where it landed (its mission start unchanged).
+#[test]
+fn a_drone_landed_short_of_a_moved_goal_is_sent_up_from_where_it_landed() {
+    let p = planner();
+    let keys = FleetKeys::new(&Id::try_from("t").expect("id"));
+    let a = Id::try_from("a").expect("id");
+    let (s, g) = (Point::new(-0.5, 0.0, 0.9), Point::new(0.5, 0.0, 0.9));
+    let plan =
+        TimedTrajectory { time_base_s: 2.0, trajectory: ntm_common::Trajectory::line(s, g, 8, 10.0).expect("line") };
+    let mut fleet = fleet_of_a_flying(&keys, &TimedTrajectory::hover(s, 1.0, 1.0), g);
+    let agents = fleet.round_agents();
+    fleet.apply(1, &agents, &one_decision(2.0, Decision::Follow(plan.clone()), &plan, GateVerdict::Passed));
+    let now = Instant::now();
+    fleet.on_intent(&keys.intent(&a), &intent_flying(2, &plan, g, Some(1)), p, now).expect("echo");
+    // Sent back to its start: it flies on along plan 1, airborne.
+    fleet.on_intent(&keys.intent(&a), &intent_flying_from(s, 3, &plan, s, Some(1)), p, now).expect("new goal");
+    let moved = fleet.round_agents().pop().expect("agent");
+    assert!(!moved.grounded && moved.following.is_none());
+    // It landed at plan 1's end, short of its new goal.
+    let landed = AgentIntent {
+        v: WIRE_VERSION,
+        agent: a.clone(),
+        seq: 4,
+        time_base_s: 13.0,
+        start: wire::from_point(&s),
+        goal: wire::from_point(&s),
+        trajectory: wire::to_rows(&TimedTrajectory::hover(g, 0.0, 1.0).trajectory),
+        grounded: true,
+        plan_seq: Some(1),
+        late_by_s: None,
+    };
+    fleet.on_intent(&keys.intent(&a), &wire::encode(&landed).expect("encode"), p, now).expect("accepted");
+    let down = fleet.round_agents();
+    assert!(down[0].grounded, "on the ground: no obstacle");
+    assert!((down[0].committed.trajectory.first().position - g).norm() < 1e-6);
+    let out = p.round(&down, 13.5, None).expect("round");
+    let [AgentDecision { decision: Decision::Follow(up), .. }] = out.decisions.as_slice() else {
+        panic!("{:?}", out.decisions)
+    };
+    assert!((up.trajectory.first().position - g).norm() < 1e-6, "from where it landed");
+    assert!((up.trajectory.last().position - s).norm() < 1e-3, "to its new goal");
+}
+
 /// A braking hold goes out with its rows (a hover's without), is what the fleet state
 /// commits the agent to, and is what a standby that hears the plan commits too. An agent
 /// kept on its own path is told nothing; a hold is told again only when it changes what

@@ -279,3 +279,46 @@ fn a_hold_with_rows_brakes_along_them_and_a_hold_in_place_overshoots() {
     let (in_place, _) = held(false);
     assert!(in_place.max_tracking_error_nu > 0.03, "{} nu past its hover", in_place.max_tracking_error_nu);
 }
+
+/// A plan is gated with the drone landing at its end. A drone whose goal moved in flight
+/// and whose new plan has not come by then lands at its plan's end all the same (hovering
+/// there would stand where others were cleared to pass once it was gone), tells the
+/// fleet from the ground, and takes off from there when a plan to its new goal comes.
+#[test]
+fn a_drone_whose_goal_moved_lands_at_its_plans_end_until_a_plan_to_the_new_goal_comes() {
+    let mut d = drone();
+    let first = follow(1, 1.0, d.start);
+    d.on_plan(&first, 0.5);
+    fly(&mut d, 0.5, 3.0);
+    // Sent back to its start; no plan answers before plan 1 ends (at 11 s).
+    d.goal = d.start;
+    assert!(fly(&mut d, 3.0, 11.5));
+    let end = from_rows(&first.trajectory).expect("rows").last().position;
+    assert!(!fly(&mut d, 11.5, 20.0), "out of the airspace once it has landed");
+    assert_eq!((d.mode, d.position, d.landings), (AgentMode::Waiting, end, 1));
+    assert!(d.on_mission(), "landed short of its goal, not arrived");
+    assert!(d.take_landing(), "to be told at once");
+    assert!(!d.take_landing(), "once");
+    let intent = d.intent(20.0);
+    assert!(intent.grounded);
+    assert_eq!(from_rows(&intent.trajectory).expect("rows").first().position, end);
+    assert_eq!((intent.start, intent.goal), (ntm_wire::from_point(&d.start), ntm_wire::from_point(&d.start)));
+
+    // A plan from there to the new goal takes it up, and it arrives (no second landing).
+    let back = Trajectory::along_path_timed(&[end, d.start], 32, 0.0, 10.0, ramped_progress(0.0, 0.5)).expect("line");
+    let plan = Plan { trajectory: to_rows(&back), ..follow(2, 21.0, end) };
+    assert_eq!(d.on_plan(&plan, 20.5), Reaction::IntentChanged);
+    assert!(fly(&mut d, 20.5, 33.0));
+    assert_eq!((d.mode, d.landings), (AgentMode::Arrived, 1));
+    assert!((d.position - d.start).norm() < 2e-3);
+}
+
+/// A drone whose plan ends where its goal is arrives there (and never counts a landing).
+#[test]
+fn a_drone_at_its_plans_end_at_its_goal_arrives() {
+    let mut d = drone();
+    d.on_plan(&follow(1, 1.0, d.start), 0.5);
+    fly(&mut d, 0.5, 13.0);
+    assert_eq!((d.mode, d.landings), (AgentMode::Arrived, 0));
+    assert!(!d.take_landing());
+}

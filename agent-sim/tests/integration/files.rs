@@ -52,6 +52,7 @@ fn report() -> SwarmReport {
         intent_to_plan_ms: None,
         first_plan_ms: None,
         goal_changes: 0,
+        landings_short: 0,
         replan_ms: None,
         plan_lead_s: None,
         plan_queue_ms: None,
