@@ -20,12 +20,16 @@ pub fn positive(flag: &'static str, v: f64) -> Result<f64, InvalidArg> {
     }
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's own at warn).
+/// Logs to stderr, filtered by `RUST_LOG` (default: info, Zenoh's own at warn), in colour
+/// only when stderr is a terminal: a log written to a file, a pipe or a container's log
+/// keeps its fields as `key=value`, for grep.
 pub fn init_logging() {
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()),
         )
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .init();
 }
