@@ -651,7 +651,9 @@ impl Planner {
     /// (grounded, and not sent up) is no obstacle. A candidate that fails is replaced by
     /// its agent's fallback, and the candidates that passed are checked again against it
     /// until nothing changes; candidates that take off from a pad are dropped before
-    /// airborne ones.
+    /// airborne ones. Last, an airborne agent dropped whose candidate is clear of every
+    /// motion then committed (a fallback where it was dropped for it) is taken back, in
+    /// input order.
     ///
     /// # Arguments
     /// `agents`: every agent of the round, replanned or fixed (see [`GateAgent`]).
@@ -683,12 +685,11 @@ impl Planner {
         // Per agent and neighbour: whether their motions collide (the neighbour's committed
         // motion, or its prior), whoever is down. Only a refusal changes a motion, and
         // then only the refused agent's pairs are checked again.
-        let hit = |i: usize, n: Near, committed: &[Trajectory]| match n {
-            Near::Agent(j) => pair_collides(&committed[i], &committed[j], &th, CheckMode::Continuous),
-            Near::Prior(j) => {
-                agents[j].prior.is_some_and(|p| pair_collides(&committed[i], p, &th, CheckMode::Continuous))
-            }
+        let meets = |t: &Trajectory, n: Near, committed: &[Trajectory]| match n {
+            Near::Agent(j) => pair_collides(t, &committed[j], &th, CheckMode::Continuous),
+            Near::Prior(j) => agents[j].prior.is_some_and(|p| pair_collides(t, p, &th, CheckMode::Continuous)),
         };
+        let hit = |i: usize, n: Near, committed: &[Trajectory]| meets(&committed[i], n, committed);
         let mut hits: Vec<Vec<bool>> = (0..agents.len())
             .map(|i| match verdicts[i] {
                 GateVerdict::Passed => near[i].iter().map(|&n| hit(i, n, &committed)).collect(),
@@ -719,6 +720,22 @@ impl Planner {
                     }
                     colliding[j] = collides(j, &hits, &verdicts);
                 }
+            }
+        }
+        // Refusals go by index, so of two airborne agents whose candidates meet the first is
+        // refused, and the second may then meet the first's fallback and be refused too,
+        // where refusing the second alone would have cleared the first: the same round
+        // after round, both held for good. So an airborne agent refused is taken back when
+        // its candidate is clear of every motion now committed: its own pairs are checked,
+        // and the others, whose motions do not change, stay as clear as they were.
+        for i in 0..agents.len() {
+            let Some(c) = agents[i].candidate else { continue };
+            if verdicts[i] != GateVerdict::Conflicts || agents[i].grounded {
+                continue;
+            }
+            if near[i].iter().all(|&n| matches!(n, Near::Agent(j) if down(j, &verdicts)) || !meets(c, n, &committed)) {
+                verdicts[i] = GateVerdict::Passed;
+                committed[i] = c.clone();
             }
         }
         let stays_down = (0..agents.len()).map(|j| down(j, &verdicts)).collect();

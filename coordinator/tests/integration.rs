@@ -914,6 +914,30 @@ fn the_gate_refuses_a_candidate_through_a_fixed_agent_and_accepts_one_that_keeps
     assert_eq!(take_off.stays_down, [true, false]);
 }
 
+#[test]
+fn of_two_airborne_candidates_that_meet_the_gate_refuses_the_one_whose_refusal_clears_the_other() {
+    let p = planner();
+    // `turning` hovers at (0.3, 0) and would fly back along y = 0, head-on into `passing`,
+    // which flies (-0.6, 0) → (0.6, 0) over `turning`'s hover. Refusing `turning` leaves it
+    // in `passing`'s way; refusing `passing` leaves it at its start, 0.3 nu clear of
+    // `turning`'s candidate: only `passing` need be refused, in either order.
+    let (turning, turning_stays) = (line([0.3, 0.0], [-0.3, 0.0]), hover([0.3, 0.0]));
+    let (passing, passing_stays) = (line([-0.6, 0.0], [0.6, 0.0]), hover([-0.6, 0.0]));
+    let first = gate_agent(Some(&turning), &turning_stays, false);
+    let second = gate_agent(Some(&passing), &passing_stays, false);
+    let gated = p.safety_gate(&[first, second]);
+    assert_eq!(gated.verdicts, [GateVerdict::Passed, GateVerdict::Conflicts]);
+    assert_eq!(gated.committed, [turning.clone(), passing_stays.clone()]);
+    let swapped = p.safety_gate(&[second, first]);
+    assert_eq!(swapped.verdicts, [GateVerdict::Conflicts, GateVerdict::Passed]);
+
+    // Where the second one's fallback is in the first one's way too, both stay refused.
+    let blocking = hover([-0.3, 0.0]);
+    let both = p.safety_gate(&[first, gate_agent(Some(&passing), &blocking, false)]);
+    assert_eq!(both.verdicts, [GateVerdict::Conflicts, GateVerdict::Conflicts]);
+    assert_eq!(both.committed, [turning_stays.clone(), blocking.clone()]);
+}
+
 // The coordinator on an in-process fabric: a Zenoh router on loopback.
 
 /// Awaits `fut` for at most 30 s.
@@ -1352,7 +1376,9 @@ fn the_broad_phase_decides_as_every_pair_does() {
 /// candidate) changes which pairs are looked at, never a verdict: a crowd of seeded
 /// crossing lines — fixed agents, candidates with and without priors, some on their pads —
 /// gated with the broad phase and with every pair, gives the same verdicts and commitments,
-/// and the pair checks mattered (some candidates conflict, some pass).
+/// and the pair checks mattered (some candidates conflict, some pass). And what it lets
+/// through is safe: every candidate that passed keeps the gate's distance from every other
+/// agent's committed motion (but those that stay on their pads) and from every prior.
 #[test]
 fn the_gate_decides_with_its_broad_phase_as_with_every_pair() {
     use ntm_common::broad_phase::PairSearch;
@@ -1384,6 +1410,14 @@ fn the_gate_decides_with_its_broad_phase_as_with_every_pair() {
     assert_eq!(a.stays_down, b.stays_down);
     let count = |v: GateVerdict| a.verdicts.iter().filter(|&&x| x == v).count();
     assert!(count(GateVerdict::Conflicts) > 0 && count(GateVerdict::Passed) > 0, "{:?}", a.verdicts);
+    let th = broad.gate_thresholds();
+    let meets = |x: &Trajectory, y: &Trajectory| ntm_common::metrics::pair_collides(x, y, th, CheckMode::Continuous);
+    for i in (0..n).filter(|&i| a.verdicts[i] == GateVerdict::Passed) {
+        for j in (0..n).filter(|&j| j != i) {
+            assert!(a.stays_down[j] || !meets(&a.committed[i], &a.committed[j]), "{i} passed into {j}");
+            assert!(agents[j].prior.is_none_or(|p| !meets(&a.committed[i], p)), "{i} passed into {j}'s prior");
+        }
+    }
 }
 
 /// Clusters link replanned agents whose proposals come within reach, directly or through
