@@ -188,6 +188,19 @@ impl Trajectory {
         self.last().t_s - self.first().t_s
     }
 
+    /// The same motion, then held at its last position for `duration_s` more (a waypoint
+    /// appended there); unchanged where `duration_s` is not a positive number (or too small
+    /// to move the end's time in `f32`).
+    pub fn held_for(&self, duration_s: f32) -> Self {
+        let last = *self.last();
+        let t_s = last.t_s + duration_s;
+        let mut held = self.clone();
+        if t_s.is_finite() && t_s > last.t_s {
+            held.waypoints.push(Waypoint { t_s, position: last.position });
+        }
+        held
+    }
+
     /// Whether it stays at one point (a hover, or waiting on a pad).
     pub fn is_stationary(&self) -> bool {
         let first = self.first().position;

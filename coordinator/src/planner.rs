@@ -80,6 +80,11 @@ const BRAKE_STEP_S: f32 = 0.25;
 const HOVER_EPS_S: f32 = 1e-3;
 /// The most passes [`Planner::settle_fallbacks`] makes over the fallbacks.
 const SETTLE_PASSES: usize = 8;
+/// Mission time the gate keeps a candidate's agent at its last row after the end, beyond
+/// its last segment's duration (s): a flier comes to rest half a segment after the last
+/// row (its last corner, [`ntm_common::kinematics`]), settles there and lands. A plan's
+/// end is no place to pass the moment it ends.
+pub use ntm_wire::LANDING_S;
 
 /// Why the planner could not be built or could not run.
 #[derive(Debug, thiserror::Error)]
@@ -653,16 +658,22 @@ impl Planner {
     /// until nothing changes; candidates that take off from a pad are dropped before
     /// airborne ones. Last, an airborne agent dropped whose candidate is clear of every
     /// motion then committed (a fallback where it was dropped for it) is taken back, in
-    /// input order.
+    /// input order. In every check a candidate's agent stays at its last row for its last
+    /// segment's duration and [`LANDING_S`] after its end ([`landing_held`]).
     ///
     /// # Arguments
     /// `agents`: every agent of the round, replanned or fixed (see [`GateAgent`]).
     ///
     /// # Returns
-    /// Per agent, in input order: its verdict, what it is committed to fly, whether it
-    /// stays down. Nothing that failed a check is [`GateVerdict::Passed`].
+    /// Per agent, in input order: its verdict, what it is committed to fly (a candidate
+    /// that passed, held at its end as checked), whether it stays down. Nothing that failed
+    /// a check is [`GateVerdict::Passed`].
     pub fn safety_gate(&self, agents: &[GateAgent<'_>]) -> Gated {
         let th = self.gate;
+        let held: Vec<Option<Trajectory>> = agents.iter().map(|a| a.candidate.map(landing_held)).collect();
+        let agents: Vec<GateAgent<'_>> =
+            agents.iter().zip(&held).map(|(a, h)| GateAgent { candidate: h.as_ref(), ..*a }).collect();
+        let agents = &agents[..];
         let mut verdicts: Vec<GateVerdict> = agents
             .iter()
             .map(|a| match a.candidate {
@@ -1354,6 +1365,15 @@ fn gate_neighbours(agents: &[GateAgent<'_>], reach_nu: f32, pairs: PairSearch) -
         agents.iter().map(|a| a.candidate.into_iter().chain([a.fallback]).collect()).collect();
     let priors: Vec<Option<&Trajectory>> = agents.iter().map(|a| a.prior).collect();
     neighbours(motions, &priors, &gated, reach_nu, pairs)
+}
+
+/// `candidate` held at its last row for its last segment's duration and [`LANDING_S`]
+/// more: where its agent is until it has landed (or is told what next). The held end
+/// keeps the last corner as it was (its half-width is half the last segment) and adds no
+/// motion.
+pub fn landing_held(candidate: &Trajectory) -> Trajectory {
+    let last_segment_s = candidate.waypoints().windows(2).last().map_or(0.0, |w| w[1].t_s - w[0].t_s);
+    candidate.held_for(last_segment_s + LANDING_S)
 }
 
 /// Per agent, the other agents and priors (`priors[j]`: agent `j`'s) whose motions may come

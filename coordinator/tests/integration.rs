@@ -11,7 +11,8 @@ use ntm_common::metrics::{CheckMode, closest_approach_nu, env_collides};
 use ntm_common::{Point, TimedTrajectory, Trajectory, Vector};
 use ntm_coordinator::fleet::{FleetState, LOST_GRACE_S, LOST_MAX};
 use ntm_coordinator::planner::{
-    AgentDecision, Decision, GateAgent, GateVerdict, Grouping, Planner, PlannerSettings, RoundAgent, RoundOutcome,
+    AgentDecision, Decision, GateAgent, GateVerdict, Grouping, LANDING_S, Planner, PlannerSettings, RoundAgent,
+    RoundOutcome, landing_held,
 };
 use ntm_coordinator::{CoordinatorConfig, ModelChoice};
 use ntm_net::{self as net, ZenohArgs};
@@ -876,7 +877,7 @@ fn the_gate_refuses_a_candidate_through_a_fixed_agent_and_accepts_one_that_keeps
         gate_agent(Some(&clear), &clear_stays, false),
     ]);
     assert_eq!(gated.verdicts, [GateVerdict::Fixed, GateVerdict::Conflicts, GateVerdict::Passed]);
-    assert_eq!(gated.committed, [fixed.clone(), crossing_stays.clone(), clear.clone()], "the refused one stays");
+    assert_eq!(gated.committed, [fixed.clone(), crossing_stays.clone(), landing_held(&clear)], "the refused one stays");
     assert_eq!(gated.stays_down, [false; 3]);
 
     // A fixed agent on its pad in the clear candidate's way is no obstacle; hovering there,
@@ -927,7 +928,7 @@ fn of_two_airborne_candidates_that_meet_the_gate_refuses_the_one_whose_refusal_c
     let second = gate_agent(Some(&passing), &passing_stays, false);
     let gated = p.safety_gate(&[first, second]);
     assert_eq!(gated.verdicts, [GateVerdict::Passed, GateVerdict::Conflicts]);
-    assert_eq!(gated.committed, [turning.clone(), passing_stays.clone()]);
+    assert_eq!(gated.committed, [landing_held(&turning), passing_stays.clone()]);
     let swapped = p.safety_gate(&[second, first]);
     assert_eq!(swapped.verdicts, [GateVerdict::Conflicts, GateVerdict::Passed]);
 
@@ -936,6 +937,29 @@ fn of_two_airborne_candidates_that_meet_the_gate_refuses_the_one_whose_refusal_c
     let both = p.safety_gate(&[first, gate_agent(Some(&passing), &blocking, false)]);
     assert_eq!(both.verdicts, [GateVerdict::Conflicts, GateVerdict::Conflicts]);
     assert_eq!(both.committed, [turning_stays.clone(), blocking.clone()]);
+}
+
+#[test]
+fn the_gate_keeps_a_candidate_at_its_end_until_its_agent_has_landed() {
+    let p = planner();
+    // `arriving` comes to its goal (0, 0.3) at t = 10 s; a fixed agent flies along x = 0
+    // at 0.2 nu/s through that goal at `t_s`, 0.06 nu from it at t = 10 s when it passes
+    // after: clear of the candidate's rows, but not of its agent, which comes to rest half
+    // a segment after its last row and lands from there.
+    let arriving = line([-0.6, 0.3], [0.0, 0.3]);
+    let passing_at = |t_s: f32| {
+        let path = [Point::new(0.0, -0.5, 0.9), Point::new(0.0, 0.7, 0.9)];
+        Trajectory::along_path(&path, 8, t_s - 4.0, 6.0).expect("path")
+    };
+    let stays = hover([-0.6, 0.3]);
+    let gate = |passing: &Trajectory| {
+        p.safety_gate(&[gate_agent(Some(&arriving), &stays, false), gate_agent(None, passing, false)]).verdicts[0]
+    };
+    let last_segment_s = 10.0 / 32.0;
+    assert_eq!(gate(&passing_at(10.3)), GateVerdict::Conflicts, "passing 0.3 s after the end");
+    assert_eq!(gate(&passing_at(10.0 + last_segment_s + LANDING_S - 0.05)), GateVerdict::Conflicts);
+    assert_eq!(gate(&passing_at(10.0 + last_segment_s + LANDING_S + 0.4)), GateVerdict::Passed, "passing once down");
+    assert_eq!(gate(&passing_at(6.0)), GateVerdict::Passed, "passing well ahead of it");
 }
 
 // The coordinator on an in-process fabric: a Zenoh router on loopback.

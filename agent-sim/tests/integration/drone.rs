@@ -4,7 +4,7 @@
 use ntm_agent_sim::drone::{Airframe, Drone, Reaction};
 use ntm_common::kinematics::{brake_along, profile, ramped_progress};
 use ntm_common::{Point, Trajectory, Vector};
-use ntm_wire::{AgentMode, Id, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
+use ntm_wire::{AgentMode, Id, LANDING_S, Plan, PlanAction, WIRE_VERSION, from_rows, to_rows};
 
 const AIRFRAME: Airframe = Airframe { max_speed_nu_per_s: 0.25, max_acceleration_nu_per_s2: 0.2 };
 
@@ -313,12 +313,14 @@ fn a_drone_whose_goal_moved_lands_at_its_plans_end_until_a_plan_to_the_new_goal_
     assert!((d.position - d.start).norm() < 2e-3);
 }
 
-/// A drone whose plan ends where its goal is arrives there (and never counts a landing).
+/// A drone whose plan ends where its goal is arrives there (and never counts a landing),
+/// out of the airspace within the time the coordinator keeps the plan's end clear (its last
+/// segment and `LANDING_S`, WIRE.md).
 #[test]
 fn a_drone_at_its_plans_end_at_its_goal_arrives() {
     let mut d = drone();
     d.on_plan(&follow(1, 1.0, d.start), 0.5);
-    fly(&mut d, 0.5, 13.0);
+    fly(&mut d, 0.5, 1.0 + 10.0 + 10.0 / 32.0 + f64::from(LANDING_S));
     assert_eq!((d.mode, d.landings), (AgentMode::Arrived, 0));
     assert!(!d.take_landing());
 }

@@ -204,6 +204,11 @@ pub enum PlanAction {
     KeepLast,
 }
 
+/// Mission time past a plan's last segment's duration after its last row during which
+/// the coordinator keeps that row clear (s): its agent comes to rest there half a segment
+/// after the row and must be down, out of the airspace, by then (WIRE.md, *Plan*).
+pub const LANDING_S: f32 = 1.0;
+
 /// A corrected plan for one agent.
 /// Key: [`crate::FleetKeys::plan`]. Published after every planning round that involves the agent.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
