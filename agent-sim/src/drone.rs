@@ -355,8 +355,11 @@ impl Drone {
             self.late_by_s = None;
         }
         let from_s = plan.time_base_s;
-        // On its pad a hold keeps it there, whatever its rows.
-        let on_pad = self.mode == AgentMode::Waiting && self.pending.is_empty();
+        // On its pad then (no plan taken in takes it up before `from_s`) a hold keeps it
+        // there, whatever its rows (WIRE.md), and so does what it declares: a plan that
+        // starts along those rows does not start where it is.
+        let on_pad = self.mode == AgentMode::Waiting
+            && !self.pending.iter().any(|p| p.from_s < from_s && matches!(p.next, Next::Follow(..)));
         let rows = match plan.action {
             PlanAction::KeepLast => return Reaction::None,
             PlanAction::Hold if plan.trajectory.is_empty() || on_pad => None,

@@ -280,6 +280,52 @@ fn a_hold_with_rows_brakes_along_them_and_a_hold_in_place_overshoots() {
     assert!(in_place.max_tracking_error_nu > 0.03, "{} nu past its hover", in_place.max_tracking_error_nu);
 }
 
+/// On its pad, a drone told to hold before the take-off it was sent stays there, the rows
+/// of the hold or not (a hold on the ground keeps it there, WIRE.md), and so does what it
+/// declares: a later plan that starts along those rows does not start where it is, and is
+/// refused; one from its pad is flown. (It took the rows as its motion and stayed down,
+/// then took such a plan and flew from its pad to catch it up: 22 and 116 collisions in two
+/// runs of 1,024 drones.)
+#[test]
+fn a_hold_before_a_take_off_keeps_the_drone_on_its_pad_whatever_its_rows() {
+    let mut d = drone();
+    let take_off = follow(1, 4.0, d.start);
+    d.on_plan(&take_off, 0.5);
+    let rows =
+        ntm_common::TimedTrajectory { time_base_s: 2.0, trajectory: from_rows(&take_off.trajectory).expect("rows") };
+    let hold = Plan {
+        action: PlanAction::Hold,
+        valid: false,
+        trajectory: take_off.trajectory.clone(),
+        ..follow(2, 2.0, d.start)
+    };
+    assert_eq!(d.on_plan(&hold, 1.0), Reaction::IntentChanged);
+    assert!(!fly(&mut d, 1.0, 8.0), "it never leaves its pad");
+    assert_eq!((d.mode, d.position, d.holds), (AgentMode::Waiting, d.start, 1));
+    let intent = d.intent(8.0);
+    assert!(intent.grounded);
+    assert_eq!(from_rows(&intent.trajectory).expect("rows").first().position, d.start);
+    let along = follow(3, 9.0, rows.position_at(9.0));
+    assert_eq!(d.on_plan(&along, 8.0), Reaction::IntentChanged);
+    assert_eq!(d.stale_refused, 1);
+    assert_eq!(d.on_plan(&follow(4, 9.0, d.start), 8.0), Reaction::IntentChanged);
+    assert!(fly(&mut d, 8.0, 10.0));
+    assert_eq!((d.mode, d.stale_refused), (AgentMode::Flying, 1));
+
+    // A hold that comes after the take-off has begun brakes along its rows.
+    let mut flying = drone();
+    flying.on_plan(&take_off, 0.5);
+    let own =
+        ntm_common::TimedTrajectory { time_base_s: 4.0, trajectory: from_rows(&take_off.trajectory).expect("rows") };
+    let braking = brake_along(&own.remainder(8.0, 8.0), 0.1, 0.25).expect("moving");
+    let late_hold =
+        Plan { action: PlanAction::Hold, valid: false, trajectory: to_rows(&braking), ..follow(2, 8.0, d.start) };
+    assert_eq!(flying.on_plan(&late_hold, 1.0), Reaction::IntentChanged);
+    assert!(fly(&mut flying, 1.0, 20.0));
+    assert_eq!(flying.mode, AgentMode::Holding);
+    assert!((flying.position - braking.last().position).norm() < 1e-3);
+}
+
 /// A plan is gated with the drone landing at its end. A drone whose goal moved in flight
 /// and whose new plan has not come by then lands at its plan's end all the same (hovering
 /// there would stand where others were cleared to pass once it was gone), tells the
