@@ -786,11 +786,8 @@ impl Planner {
     /// its path to rest ([`brake_along`]) and hovers there until `span_s`; at rest now (it
     /// would move later), it hovers where it is.
     fn braking(&self, truth: &Trajectory, t0_s: f64, span_s: f32) -> Fallback {
-        self.braking_after(truth, 0, t0_s, span_s).unwrap_or_else(|| {
-            let here = truth.first().position;
-            let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
-            Fallback { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true }
-        })
+        self.braking_after(truth, 0, t0_s, span_s)
+            .unwrap_or_else(|| Fallback::hover(truth.first().position, t0_s, span_s))
     }
 
     /// A hold for an agent flying `truth` (from `t0_s` on) that flies on along it to its
@@ -983,7 +980,8 @@ impl Planner {
     /// changes (at most [`SETTLE_PASSES`] times); where neither is, by a hold that flies on
     /// along its truth (`truths`) to the first of its waypoints after which braking to rest
     /// is clear of all of them ([`Self::braking_after`]; it hovers there as long as the
-    /// truths reach), if there is one (else it is logged). Only flown motions change,
+    /// truths reach), if there is one (else it is logged); an agent still on its pad for
+    /// a take-off not yet begun is held there instead. Only flown motions change,
     /// each to one checked against everything committed, so nothing the gate passed is
     /// undone.
     #[allow(clippy::too_many_arguments)] // one round's state, each piece a step's output
@@ -1049,7 +1047,7 @@ impl Planner {
         // Neither fits: fly on along the path and brake later, from the first of its
         // waypoints after which that is clear (the others were cleared against the agent
         // moving along it, so a later stop may be past them).
-        let stuck: Vec<bool> = (0..n)
+        let mut stuck: Vec<bool> = (0..n)
             .map(|i| {
                 flown[i]
                     && set.chosen[i]
@@ -1057,6 +1055,21 @@ impl Planner {
                         .is_some_and(|f| meets(&near, i, &f.motion, f.new, false, &gated.committed))
             })
             .collect();
+        // An agent still on its pad for a take-off not yet begun stays there: on the ground
+        // a hold keeps it there whatever its rows (WIRE.md), so it would fly no braking
+        // along its path, and down it is in nobody's way. (A braking later along a path
+        // that starts with a take-off asked for one: the drone stayed down, its next plan
+        // started along the braking, and a drone that took that plan flew from its pad to
+        // catch it up.)
+        let on_pad: Vec<usize> =
+            (0..n).filter(|&i| stuck[i] && agents[i].take_off_s.is_some_and(|s| s >= truths.t0_s)).collect();
+        for i in on_pad {
+            let f = Fallback::hover(truths.trajectories[i].first().position, truths.t0_s, span_s);
+            tracing::debug!(agent = %agents[i].id, "a flown fallback of a take-off not yet begun would meet a committed motion: it is held on its pad");
+            gated.committed[i] = f.motion.clone();
+            set.chosen[i] = Some(f);
+            stuck[i] = false;
+        }
         if !stuck.contains(&true) {
             return;
         }
@@ -1308,6 +1321,13 @@ struct Fallback {
 impl Fallback {
     /// Its truth `truth` (from `t0_s` on), kept: keep_last for our plan it follows, a hold
     /// where it stands still (the same motion), else its own path (nothing is sent).
+    /// A hold where the agent is, `here`, from `t0_s` (on its pad, it stays there), and its
+    /// motion: hovering there until `span_s`.
+    fn hover(here: Point, t0_s: f64, span_s: f32) -> Self {
+        let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
+        Self { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true }
+    }
+
     fn kept(agent: &RoundAgent, truth: &Trajectory, t0_s: f64) -> Self {
         let decision = match agent.following {
             Some(seq) => Decision::KeepLast(seq),

@@ -411,6 +411,26 @@ fn a_take_off_not_yet_begun_is_held_on_its_pad_for_a_braking_that_needs_its_plac
     assert_follows_are_safe(p, &agents, 1.0, &out.decisions);
 }
 
+/// A take-off not yet begun whose plan fails and whose fallbacks both meet a committed
+/// motion (a drone hovering beside its pad) is held on its pad: on the ground a hold keeps
+/// a drone there whatever its rows (WIRE.md), so no braking later along the take-off is
+/// sent (the drone would stay down while the coordinator took it to fly it).
+#[test]
+fn a_take_off_not_yet_begun_that_nothing_fits_is_held_on_its_pad() {
+    let p = planner();
+    let take_off = take_off_through(Point::new(0.0, -0.3, 0.9), Vector::new(1.0, 0.0, 0.0), Some(4.0));
+    let pad = take_off.committed.trajectory.first().position;
+    let moved = RoundAgent { goal: Point::new(-0.4, 0.4, 0.9), ..take_off };
+    // Hovering 0.03 nu beside the pad; its latest plan is unanswered, so it is not replanned.
+    let at = pad + Vector::new(0.0, 0.03, 0.0);
+    let beside = RoundAgent { following: Some(2), unconfirmed: true, ..agent("beside", at, at, false) };
+    let out = p.round(&[moved, beside], 1.0, None).expect("round");
+    let Some(Decision::Hold(hold)) = decision_of(&out, 0) else { panic!("{:?}", out.decisions) };
+    assert_eq!(hold.time_base_s, 1.0);
+    assert!(hold.trajectory.is_stationary() && (hold.trajectory.first().position - pad).norm() < 1e-6, "{hold:?}");
+    assert_eq!(decision_of(&out, 1), None, "{:?}", out.decisions);
+}
+
 /// A take-off from a pad that another drone's plan passes over at the round's start,
 /// moving away, waits: it would start in collision, whatever the other does next.
 #[test]
