@@ -1319,8 +1319,6 @@ struct Fallback {
 }
 
 impl Fallback {
-    /// Its truth `truth` (from `t0_s` on), kept: keep_last for our plan it follows, a hold
-    /// where it stands still (the same motion), else its own path (nothing is sent).
     /// A hold where the agent is, `here`, from `t0_s` (on its pad, it stays there), and its
     /// motion: hovering there until `span_s`.
     fn hover(here: Point, t0_s: f64, span_s: f32) -> Self {
@@ -1328,6 +1326,8 @@ impl Fallback {
         Self { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true }
     }
 
+    /// Its truth `truth` (from `t0_s` on), kept: keep_last for our plan it follows, a hold
+    /// where it stands still (the same motion), else its own path (nothing is sent).
     fn kept(agent: &RoundAgent, truth: &Trajectory, t0_s: f64) -> Self {
         let decision = match agent.following {
             Some(seq) => Decision::KeepLast(seq),
