@@ -430,8 +430,22 @@ impl Drone {
             let entry = self.motion.velocity_at(p.from_s);
             self.motion = self.motion.then(&p);
             self.reference = Reference::of(&self.motion, entry);
-            if self.motion.trajectory().is_some_and(|t| !self.airframe.can_fly(t, entry)) {
+            if let Some(t) = self.motion.trajectory().filter(|t| !self.airframe.can_fly(t, entry)) {
                 self.over_limit_plans += 1;
+                let flown = profile(&t.trajectory, entry);
+                tracing::debug!(
+                    drone = %self.id,
+                    plan = match &p.next {
+                        Next::Follow(seq, _) => format!("follow #{seq}"),
+                        Next::Hold(Some(_)) => "hold with rows".to_owned(),
+                        Next::Hold(None) => "hold in place".to_owned(),
+                    },
+                    from_s = p.from_s,
+                    entry_nu_per_s = entry.norm(),
+                    max_speed_nu_per_s = flown.max_speed_nu_per_s,
+                    max_acceleration_nu_per_s2 = flown.max_acceleration_nu_per_s2,
+                    "a plan over the airframe's limits"
+                );
             }
             match p.next {
                 Next::Follow(..) => self.mode = AgentMode::Flying,
