@@ -249,6 +249,13 @@ pub enum Decision {
     KeepOwnPath,
 }
 
+impl Decision {
+    /// A hold where the agent is, `here`, from `t0_s` (mission s): two rows at one point.
+    fn hover(here: Point, t0_s: f64) -> Self {
+        Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0))
+    }
+}
+
 /// What a round decided for one replanned agent.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AgentDecision {
@@ -801,12 +808,8 @@ impl Planner {
         let braking = brake_along(&rest, deceleration, BRAKE_STEP_S)?;
         let rows: Vec<Waypoint> = w[..k].iter().chain(braking.waypoints()).copied().collect();
         let hold = Trajectory::new(rows).ok()?;
-        let stop = *hold.last();
-        let mut rows = hold.waypoints().to_vec();
-        if span_s > stop.t_s + HOVER_EPS_S {
-            rows.push(Waypoint { t_s: span_s, position: stop.position });
-        }
-        let motion = Trajectory::new(rows).unwrap_or_else(|_| hold.clone());
+        let stop_s = hold.last().t_s;
+        let motion = if span_s > stop_s + HOVER_EPS_S { hold.held_for(span_s - stop_s) } else { hold.clone() };
         Some(Fallback {
             decision: Decision::Hold(TimedTrajectory { time_base_s: t0_s, trajectory: hold }),
             motion,
@@ -1323,7 +1326,7 @@ impl Fallback {
     /// motion: hovering there until `span_s`.
     fn hover(here: Point, t0_s: f64, span_s: f32) -> Self {
         let motion = TimedTrajectory::hover(here, 0.0, span_s).trajectory;
-        Self { decision: Decision::Hold(TimedTrajectory::hover(here, t0_s, 1.0)), motion, new: true }
+        Self { decision: Decision::hover(here, t0_s), motion, new: true }
     }
 
     /// Its truth `truth` (from `t0_s` on), kept: keep_last for our plan it follows, a hold
@@ -1331,7 +1334,7 @@ impl Fallback {
     fn kept(agent: &RoundAgent, truth: &Trajectory, t0_s: f64) -> Self {
         let decision = match agent.following {
             Some(seq) => Decision::KeepLast(seq),
-            None if truth.is_stationary() => Decision::Hold(TimedTrajectory::hover(truth.first().position, t0_s, 1.0)),
+            None if truth.is_stationary() => Decision::hover(truth.first().position, t0_s),
             None => Decision::KeepOwnPath,
         };
         Self { decision, motion: truth.clone(), new: false }
@@ -1466,7 +1469,7 @@ fn log_refusals(
                 tracing::debug!(agent = %agents[i].id, failures = agents[i].failures, "conflicts with a committed motion");
             }
             GateVerdict::Conflicts => {
-                let (with, closest_nu) = conflict_partner(i, &candidates[i], gate, gated);
+                let (with, closest_nu) = conflict_partner(i, &landing_held(&candidates[i]), gate, gated);
                 tracing::debug!(
                     agent = %agents[i].id,
                     failures = agents[i].failures,
@@ -1530,9 +1533,7 @@ fn decisions(
             let decision = match (fallback, verdicts[index]) {
                 (Some(_), GateVerdict::Passed) => Decision::Follow(candidate.clone()),
                 (Some(f), _) => f.decision,
-                (None, _) if held[index] => {
-                    Decision::Hold(TimedTrajectory::hover(truths[index].first().position, t0_s, 1.0))
-                }
+                (None, _) if held[index] => Decision::hover(truths[index].first().position, t0_s),
                 (None, _) => return None,
             };
             Some(AgentDecision { index, decision, candidate, verdict: verdicts[index] })
